@@ -1,0 +1,31 @@
+# ahmpc: every entry point of the study. See README.md.
+PY ?= .venv/bin/python
+export OMP_NUM_THREADS := 1
+export MKL_NUM_THREADS := 1
+export MPLBACKEND := Agg
+
+.PHONY: install study test bench quick clean-quick
+
+.venv/bin/python:
+	python3.11 -m venv .venv || python3 -m venv .venv
+
+install: .venv/bin/python
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "torch==2.13.0"
+	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m dvc config core.analytics false
+
+# Install and reproduce every result of the study (paper scale).
+study: install
+	.venv/bin/dvc repro
+
+# Install and run the tests (the command CI runs).
+test: install
+	$(PY) -m pytest -q
+
+bench: install
+	$(PY) -m ahmpc.bench
+
+# Every stage with tiny budgets, in a scratch copy; committed results are untouched.
+quick: install
+	$(PY) -m ahmpc.quick

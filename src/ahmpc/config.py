@@ -1,0 +1,330 @@
+"""Strict configuration: ``params.yaml`` mirrored as frozen, typed dataclasses.
+
+Every number of the study lives in ``params.yaml``. :func:`load_config` builds a
+:class:`Config` from it and fails at once, with one message naming the key, on an
+unknown key, a missing key, a wrong type or an out-of-range value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+SYSTEMS = ("cart_pendulum", "collision_avoidance")
+
+
+class ConfigError(ValueError):
+    """A bad ``params.yaml``: the message names the offending key."""
+
+
+def _positive(v: float) -> bool:
+    return v > 0
+
+
+def _nonneg(v: float) -> bool:
+    return v >= 0
+
+
+def check(cond: bool, key: str, expected: str, value: Any) -> None:
+    if not cond:
+        raise ConfigError(f"params.yaml: '{key}' must be {expected}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CartPendulumConfig:
+    """Cart-pendulum of paper eq. (10) and its episode distribution (SPEC 1.1)."""
+
+    m: float  # kg, pole mass
+    M: float  # kg, total mass (cart + pole)
+    l: float  # m, half length of the pole
+    g: float  # m/s^2
+    dt: float  # s
+    max_steps: int
+    plant_substeps: int
+    u_max: float  # N
+    eta_max: float  # m
+    beta_max: float  # rad
+    position_weight: float
+    input_weight: float
+    reference_low: float  # m
+    reference_high: float  # m
+    reference_period: int  # steps
+    init_eta: float  # m, half-width
+    init_v: float  # m/s
+    init_beta: float  # rad
+    init_omega: float  # rad/s
+
+    def validate(self, key: str) -> None:
+        for name in ("m", "M", "l", "g", "dt", "u_max", "eta_max", "beta_max"):
+            check(_positive(getattr(self, name)), f"{key}.{name}", "> 0", getattr(self, name))
+        check(self.M > self.m, f"{key}.M", "> m (total mass includes the pole)", self.M)
+        for name in ("max_steps", "plant_substeps", "reference_period"):
+            check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
+        for name in ("position_weight", "input_weight", "init_eta", "init_v", "init_beta", "init_omega"):
+            check(_nonneg(getattr(self, name)), f"{key}.{name}", ">= 0", getattr(self, name))
+        check(self.reference_low <= self.reference_high, f"{key}.reference_low", "<= reference_high", self.reference_low)
+        check(self.init_eta < self.eta_max, f"{key}.init_eta", "< eta_max", self.init_eta)
+        check(self.init_beta < self.beta_max, f"{key}.init_beta", "< beta_max", self.init_beta)
+
+
+@dataclass(frozen=True)
+class CollisionAvoidanceConfig:
+    """Unicycle among uncertain obstacles (SPEC 1.2)."""
+
+    dt: float  # s
+    max_steps: int
+    plant_substeps: int
+    us_max: float  # m/s
+    uw_max: float  # rad/s
+    ref_heading_max_deg: float  # deg
+    ref_length_min: int  # steps
+    ref_length_max: int  # steps
+    ref_step: float  # m per step
+    goal_tolerance: float  # m
+    n_obstacles: int
+    obstacle_radius_min: float  # m
+    obstacle_radius_max: float  # m
+    obstacle_clearance: float  # multiples of r
+    bias_xy_min: float  # m
+    bias_xy_max: float  # m
+    bias_r_min: float  # m
+    bias_r_max: float  # m
+    bias_distance_scale: float  # m
+    bias_mode: Literal["episode", "step"]
+    soft_radius_factor: float
+    slack_weight: float
+
+    def validate(self, key: str) -> None:
+        for name in ("dt", "us_max", "uw_max", "ref_step", "goal_tolerance", "obstacle_radius_min",
+                     "bias_distance_scale", "soft_radius_factor"):
+            check(_positive(getattr(self, name)), f"{key}.{name}", "> 0", getattr(self, name))
+        for name in ("max_steps", "plant_substeps", "ref_length_min"):
+            check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
+        check(self.n_obstacles >= 0, f"{key}.n_obstacles", ">= 0", self.n_obstacles)
+        check(self.ref_length_max >= self.ref_length_min, f"{key}.ref_length_max", ">= ref_length_min", self.ref_length_max)
+        check(self.obstacle_radius_max >= self.obstacle_radius_min, f"{key}.obstacle_radius_max", ">= obstacle_radius_min", self.obstacle_radius_max)
+        check(self.bias_xy_max >= self.bias_xy_min >= 0, f"{key}.bias_xy_min", "in [0, bias_xy_max]", self.bias_xy_min)
+        check(self.bias_r_max >= self.bias_r_min >= 0, f"{key}.bias_r_min", "in [0, bias_r_max]", self.bias_r_min)
+        check(0 < self.ref_heading_max_deg < 90, f"{key}.ref_heading_max_deg", "in (0, 90)", self.ref_heading_max_deg)
+        check(self.soft_radius_factor >= 1, f"{key}.soft_radius_factor", ">= 1", self.soft_radius_factor)
+        check(_nonneg(self.slack_weight), f"{key}.slack_weight", ">= 0", self.slack_weight)
+        check(self.obstacle_clearance >= 0, f"{key}.obstacle_clearance", ">= 0", self.obstacle_clearance)
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """NLP solver of one system's MPC."""
+
+    solver: Literal["fatrop", "ipopt"]
+    fallback: Literal["fatrop", "ipopt", "none"]
+    input_change_weight: float  # [D], scalar times identity
+    max_iter: int
+    tol: float
+
+    def validate(self, key: str) -> None:
+        check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)
+        check(self.max_iter >= 1, f"{key}.max_iter", ">= 1", self.max_iter)
+        check(self.tol > 0, f"{key}.tol", "> 0", self.tol)
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    gamma: float
+    horizon_max: int
+    cart_pendulum: SolverConfig
+    collision_avoidance: SolverConfig
+
+    def validate(self, key: str) -> None:
+        check(0 < self.gamma <= 1, f"{key}.gamma", "in (0, 1]", self.gamma)
+        check(self.horizon_max >= 1, f"{key}.horizon_max", ">= 1", self.horizon_max)
+
+
+@dataclass(frozen=True)
+class ValueFunctionConfig:
+    n_step: int  # Bellman bootstrap length [n]
+    refit_every: int  # steps [K]
+    iterations: int  # fitted value iteration sweeps per refit
+    ridge: float
+    min_samples: int
+    solver: str
+
+    def validate(self, key: str) -> None:
+        for name in ("n_step", "refit_every", "iterations", "min_samples"):
+            check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
+        check(self.ridge >= 0, f"{key}.ridge", ">= 0", self.ridge)
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    horizons: tuple[int, ...]
+    steps: int
+    seed: int
+    workers: int
+
+    def validate(self, key: str) -> None:
+        check(len(self.horizons) > 0, f"{key}.horizons", "a non-empty list", list(self.horizons))
+        check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
+        check(self.workers >= 1, f"{key}.workers", ">= 1", self.workers)
+        check(len(set(self.horizons)) == len(self.horizons), f"{key}.horizons", "without duplicates", list(self.horizons))
+
+
+@dataclass(frozen=True)
+class HorizonCostConfig:
+    lambda_N: float  # computation weight
+    lambda_C: float  # constraint weight
+    reward_scale: float
+
+    def validate(self, key: str) -> None:
+        check(self.lambda_N >= 0, f"{key}.lambda_N", ">= 0", self.lambda_N)
+        check(self.lambda_C >= 0, f"{key}.lambda_C", ">= 0", self.lambda_C)
+        check(self.reward_scale > 0, f"{key}.reward_scale", "> 0", self.reward_scale)
+
+
+@dataclass(frozen=True)
+class HorizonPolicyConfig:
+    cart_pendulum: HorizonCostConfig
+    collision_avoidance: HorizonCostConfig
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    seeds: tuple[int, ...]
+    total_steps: int
+    eval_every: int
+    learning_rate: float
+    batch_size: int
+    buffer_size: int
+    tau: float
+    gamma: float
+    learning_starts: int
+    policy_layers: tuple[int, ...]
+    critic_layers: tuple[int, ...]
+    workers: int
+
+    def validate(self, key: str) -> None:
+        check(len(self.seeds) > 0, f"{key}.seeds", "a non-empty list", list(self.seeds))
+        for name in ("total_steps", "eval_every", "batch_size", "buffer_size", "workers"):
+            check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
+        check(self.learning_rate > 0, f"{key}.learning_rate", "> 0", self.learning_rate)
+        check(0 < self.tau <= 1, f"{key}.tau", "in (0, 1]", self.tau)
+        check(0 < self.gamma < 1, f"{key}.gamma", "in (0, 1)", self.gamma)
+        check(self.learning_starts >= 0, f"{key}.learning_starts", ">= 0", self.learning_starts)
+
+
+@dataclass(frozen=True)
+class TestConfig:
+    episodes: int
+    seed: int
+
+    def validate(self, key: str) -> None:
+        check(self.episodes >= 1, f"{key}.episodes", ">= 1", self.episodes)
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    record_rerun: bool
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole ``params.yaml``."""
+
+    cart_pendulum: CartPendulumConfig
+    collision_avoidance: CollisionAvoidanceConfig
+    mpc: MPCConfig
+    value_function: ValueFunctionConfig
+    collect: CollectConfig
+    horizon_policy: HorizonPolicyConfig
+    sac: SACConfig
+    test: TestConfig
+    evaluation: EvaluationConfig
+
+    def system(self, name: str) -> CartPendulumConfig | CollisionAvoidanceConfig:
+        check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
+        return getattr(self, name)
+
+    def validate(self, key: str) -> None:
+        check(all(1 <= N <= self.mpc.horizon_max for N in self.collect.horizons), "collect.horizons",
+              f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
+
+
+def _build(cls: type, data: Any, key: str) -> Any:
+    """Build dataclass ``cls`` from ``data`` with exact key and type checks."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"params.yaml: '{key or '<root>'}' must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f"params.yaml: unknown key '{_join(key, unknown[0])}' (expected one of {names})")
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ConfigError(f"params.yaml: missing key '{_join(key, missing[0])}'")
+    values = {n: _coerce(hints[n], data[n], _join(key, n)) for n in names}
+    obj = cls(**values)
+    if hasattr(obj, "validate"):
+        obj.validate(key)
+    return obj
+
+
+def _join(key: str, name: str) -> str:
+    return f"{key}.{name}" if key else name
+
+
+def _coerce(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, key)
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        check(value in allowed, key, f"one of {list(allowed)}", value)
+        return value
+    if origin is tuple:
+        (inner, _ellipsis) = typing.get_args(tp)
+        check(isinstance(value, list), key, "a list", value)
+        return tuple(_coerce(inner, v, f"{key}[{i}]") for i, v in enumerate(value))
+    if tp is bool:
+        check(isinstance(value, bool), key, "true or false", value)
+        return value
+    if tp is int:
+        check(isinstance(value, int) and not isinstance(value, bool), key, "an integer", value)
+        return value
+    if tp is float:
+        check(isinstance(value, (int, float)) and not isinstance(value, bool), key, "a number", value)
+        check(math.isfinite(float(value)), key, "finite", value)
+        return float(value)
+    if tp is str:
+        check(isinstance(value, str), key, "a string", value)
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {key}")  # programming error
+
+
+def config_from_dict(data: dict) -> Config:
+    """Build and validate a :class:`Config` from a parsed ``params.yaml``."""
+    return _build(Config, data, "")
+
+
+def load_config(path: str | Path = "params.yaml") -> Config:
+    """Load ``params.yaml`` strictly; raises :class:`ConfigError` naming the bad key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"params file not found: {path}")
+    with path.open() as fh:
+        data = yaml.safe_load(fh)
+    return config_from_dict(data)
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain-data view of a config (for provenance files)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        return [to_dict(v) for v in obj]
+    return obj
