@@ -1,0 +1,73 @@
+"""Gymnasium environments: the two plants and the horizon-choosing closed loop.
+
+Registered ids: ``ahmpc/CartPendulum-v0``, ``ahmpc/CollisionAvoidance-v0`` (plants) and
+``ahmpc/CartPendulumHorizon-v0``, ``ahmpc/CollisionAvoidanceHorizon-v0`` (horizon envs).
+Each factory takes an optional ``cfg`` (a :class:`ahmpc.config.Config`); without it
+``params.yaml`` of the working directory is loaded.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from ahmpc.config import Config, load_config
+from ahmpc.envs.cart_pendulum import CartPendulumEnv
+from ahmpc.envs.collision_avoidance import CollisionAvoidanceEnv
+from ahmpc.envs.horizon import HorizonEnv, action_to_horizon, horizon_cost, horizon_to_action
+from ahmpc.envs.plant import PlantEnv, spec_to_json
+from ahmpc.mpc import MPC
+from ahmpc.systems import make_model
+
+
+def make_plant(cfg: Config | None, system: str, render_mode: str | None = None) -> PlantEnv:
+    cfg = cfg or load_config()
+    if system == "cart_pendulum":
+        return CartPendulumEnv(cfg.cart_pendulum, render_mode=render_mode)
+    if system == "collision_avoidance":
+        return CollisionAvoidanceEnv(cfg.collision_avoidance, cfg.mpc.horizon_max, render_mode=render_mode)
+    raise ValueError(f"unknown system {system!r}; expected 'cart_pendulum' or 'collision_avoidance'")
+
+
+def make_mpc(cfg: Config, system: str) -> MPC:
+    return MPC(make_model(cfg, system), getattr(cfg.mpc, system), cfg.mpc.gamma, cfg.mpc.horizon_max)
+
+
+def make_horizon_env(cfg: Config | None, system: str, mpc: MPC | None = None, **kwargs) -> HorizonEnv:
+    """Horizon env of ``system``; ``mpc`` may be shared between envs (it is stateless)."""
+    cfg = cfg or load_config()
+    plant = make_plant(cfg, system, kwargs.pop("render_mode", None))
+    return HorizonEnv(plant, mpc or make_mpc(cfg, system), getattr(cfg.horizon_policy, system), **kwargs)
+
+
+def _register() -> None:
+    specs = {
+        "ahmpc/CartPendulum-v0": ("make_plant", "cart_pendulum"),
+        "ahmpc/CollisionAvoidance-v0": ("make_plant", "collision_avoidance"),
+        "ahmpc/CartPendulumHorizon-v0": ("make_horizon_env", "cart_pendulum"),
+        "ahmpc/CollisionAvoidanceHorizon-v0": ("make_horizon_env", "collision_avoidance"),
+    }
+    for env_id, (factory, system) in specs.items():
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point=f"ahmpc.envs:_{factory}_{system}", disable_env_checker=True)
+
+
+def _make_plant_cart_pendulum(cfg: Config | None = None, render_mode: str | None = None):
+    return make_plant(cfg, "cart_pendulum", render_mode)
+
+
+def _make_plant_collision_avoidance(cfg: Config | None = None, render_mode: str | None = None):
+    return make_plant(cfg, "collision_avoidance", render_mode)
+
+
+def _make_horizon_env_cart_pendulum(cfg: Config | None = None, **kwargs):
+    return make_horizon_env(cfg, "cart_pendulum", **kwargs)
+
+
+def _make_horizon_env_collision_avoidance(cfg: Config | None = None, **kwargs):
+    return make_horizon_env(cfg, "collision_avoidance", **kwargs)
+
+
+_register()
+
+__all__ = ["CartPendulumEnv", "CollisionAvoidanceEnv", "HorizonEnv", "PlantEnv", "action_to_horizon",
+           "horizon_cost", "horizon_to_action", "make_horizon_env", "make_mpc", "make_plant", "spec_to_json"]

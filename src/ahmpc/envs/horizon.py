@@ -1,0 +1,129 @@
+"""The horizon-choosing environment (paper 3.1, SPEC 4): plant + MPC, action = horizon.
+
+This closed loop is the one mechanism every result goes through: fixed-horizon data
+collection, SAC training and test-set evaluation all step a :class:`HorizonEnv`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ahmpc.config import HorizonCostConfig
+from ahmpc.envs.plant import PlantEnv
+from ahmpc.mpc import MPC, WarmStart
+from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
+
+
+def action_to_horizon(a: float | np.ndarray, horizon_max: int) -> int:
+    """Paper eq. (9): scale ``a in [-1, 1]`` linearly to ``[1, N_max]`` and round half up.
+
+    Out-of-range actions are clipped first.
+    """
+    a = float(np.clip(np.asarray(a, dtype=float).ravel()[0], -1.0, 1.0))
+    return int(np.floor(1.0 + (a + 1.0) / 2.0 * (horizon_max - 1) + 0.5))
+
+
+def horizon_to_action(N: int, horizon_max: int) -> float:
+    """Inverse of :func:`action_to_horizon` (the centre of ``N``'s rounding interval)."""
+    if horizon_max == 1:
+        return 0.0
+    return 2.0 * (N - 1) / (horizon_max - 1) - 1.0
+
+
+def horizon_cost(R_P: float, violation: bool, t_after: int, t_max: int, N: int, cost: HorizonCostConfig) -> dict[str, float]:
+    """``R = R_P(s') + lambda_C (t_max - t) R_C(s') + lambda_N N`` with its parts.
+
+    ``t_after`` is the number of steps taken including this one, so a violation on the
+    last admissible step costs nothing extra and one at the first costs ``t_max - 1``.
+    """
+    performance = float(R_P)
+    constraint = cost.lambda_C * (t_max - t_after) * float(violation)
+    computation = cost.lambda_N * N
+    return {"cost_performance": performance, "cost_constraint": constraint, "cost_computation": computation,
+            "cost_total": performance + constraint + computation}
+
+
+class HorizonEnv(gym.Env):
+    """Plant and MPC in closed loop; the agent picks the horizon ``N`` every step.
+
+    Args:
+        plant: a plant env (cart-pendulum or collision avoidance).
+        mpc: the variable-horizon MPC of the same system.
+        cost: weights ``lambda_N``, ``lambda_C`` and the reward scale.
+        value_function: fixed terminal cost (``None``: no value function).
+        learner: if given, every transition is added to it and its current fit is the
+            terminal cost (joint learning; the solver is never rebuilt).
+
+    Observation: the plant observation followed by the last applied input.
+    Reward: ``-reward_scale * R``. Violations and the goal terminate; time-outs truncate.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig,
+                 value_function: QuadraticValueFunction | None = None,
+                 learner: ValueFunctionLearner | None = None):
+        self.plant = plant
+        self.mpc = mpc
+        self.cost = cost
+        self.value_function = value_function
+        self.learner = learner
+        self.horizon_max = mpc.horizon_max
+        nu = plant.model.nu
+        low = np.concatenate([plant.observation_space.low, np.full(nu, -np.inf)]).astype(np.float32)
+        high = np.concatenate([plant.observation_space.high, np.full(nu, np.inf)]).astype(np.float32)
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self.render_mode = plant.render_mode
+        self.u_prev = np.zeros(nu)
+        self.warm: WarmStart | None = None
+        self.last_record = None
+
+    @property
+    def theta(self) -> np.ndarray | None:
+        """Terminal-cost weights the MPC uses now."""
+        vf = self.learner.vf if self.learner is not None else self.value_function
+        return None if vf is None else vf.theta
+
+    def _obs(self, plant_obs: np.ndarray) -> np.ndarray:
+        u_scale = 1.0 / np.maximum(np.abs(self.plant.model.u_ub), 1.0)
+        return np.concatenate([plant_obs, self.u_prev * u_scale]).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, info = self.plant.reset(seed=seed, options=options)
+        self.u_prev = np.zeros(self.plant.model.nu)
+        self.warm = None
+        return self._obs(obs), info
+
+    def step(self, action):
+        return self.step_horizon(action_to_horizon(action, self.horizon_max))
+
+    def step_horizon(self, N: int):
+        """One closed-loop step with horizon ``N`` (what every horizon policy calls)."""
+        if not 1 <= N <= self.horizon_max:
+            raise ValueError(f"horizon must be in [1, {self.horizon_max}], got {N}")
+        plant = self.plant
+        P_stage = plant.mpc_parameters(N)
+        record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
+        self.last_record = record
+        obs, _, terminated, truncated, pinfo = plant.step(record.u0)
+        self.u_prev = pinfo["u"]
+        parts = horizon_cost(pinfo["stage_cost_next"], pinfo["violation"], plant.t, plant.max_steps, N, self.cost)
+        refit = False
+        if self.learner is not None:
+            refit = self.learner.add(pinfo["z"], pinfo["stage_cost"], pinfo["z_next"], terminated,
+                                     terminated or truncated)
+        info: dict[str, Any] = {
+            **pinfo, **parts, "N": N, "P_stage": P_stage, "record": record, "vf_refit": refit,
+            "solve_time_s": record.solve_time_s, "success": record.success, "iterations": record.iterations,
+            "fallback_used": record.fallback_used, "plan_reused": record.plan_reused,
+        }
+        reward = -self.cost.reward_scale * parts["cost_total"]
+        return self._obs(obs), float(reward), bool(terminated), bool(truncated), info
+
+    def render(self):
+        return self.plant.render()

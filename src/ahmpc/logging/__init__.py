@@ -1,0 +1,1 @@
+"""Recording of episodes (rerun .rrd files)."""

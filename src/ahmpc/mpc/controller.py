@@ -1,0 +1,211 @@
+"""Variable-horizon NMPC: one cached NLP per horizon, warm starts, failures as values."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ahmpc.config import SolverConfig
+from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
+from ahmpc.systems.base import SystemModel
+
+
+@dataclass
+class SolveRecord:
+    """Outcome of one MPC call; a failed solve is a record, never an exception.
+
+    ``solve_time_s`` is the measured wall time of the whole call (all attempts);
+    ``solver_time_s`` the solver's own ``t_wall_total`` of the attempt that was used.
+    """
+
+    N: int
+    u0: np.ndarray
+    x_pred: np.ndarray  # (N+1, nx)
+    u_pred: np.ndarray  # (N, nu)
+    cost: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    solver_time_s: float
+    solver: str
+    fallback_used: bool
+    plan_reused: bool
+
+
+@dataclass
+class WarmStart:
+    """Primal-dual solution of the last solve, kept by the caller (the MPC is stateless)."""
+
+    N: int
+    w: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+
+
+def _shift_w(old: np.ndarray, o: OCP, n: OCP, shift: int, fill: np.ndarray) -> np.ndarray:
+    """Map a variable-shaped vector of ``o`` onto ``n``, advanced ``shift`` steps in time.
+
+    Stage ``k`` of the new problem takes stage ``k + shift`` of the old, the last stage
+    repeated when the new horizon is longer (padding), dropped when shorter (truncation).
+    """
+    new = fill.copy()
+    No, Nn = o.N, n.N
+    kx = np.minimum(np.arange(Nn + 1) + shift, No)
+    new[n.idx_x] = old[o.idx_x[kx]]
+    ku = np.minimum(np.arange(Nn) + shift, No - 1)
+    new[n.idx_u] = old[o.idx_u[ku]]
+    if n.idx_s.shape[1]:
+        ks = np.minimum(np.arange(1, Nn + 1) + shift, No)
+        new[n.idx_s[1:]] = old[o.idx_s[ks]]
+    return new
+
+
+def _shift_g(old: np.ndarray, o: OCP, n: OCP, shift: int) -> np.ndarray:
+    """Same as :func:`_shift_w` for constraint-shaped vectors (multipliers)."""
+    new = np.zeros(n.ng)
+    nx = o.model.nx
+    new[:nx] = old[:nx]
+    kg = np.minimum(np.arange(n.N) + shift, o.N - 1)
+    new[n.idx_gap] = old[o.idx_gap[kg]]
+    if n.idx_path.shape[1]:
+        kp = np.minimum(np.arange(1, n.N + 1) + shift, o.N)
+        new[n.idx_path[1:]] = old[o.idx_path[kp]]
+    return new
+
+
+class MPC:
+    """NMPC of paper eq. (1) for horizons ``1..horizon_max``.
+
+    The NLP of each horizon is built on first use and cached, so a short horizon really
+    costs less. Value-function weights, initial state, last input and all stage
+    parameters are NLP parameters.
+
+    Args:
+        model: the system (dynamics, costs, constraints).
+        cfg: solver choice and options of this system.
+        gamma: discount factor of the objective.
+        horizon_max: largest admissible horizon ``N_max``.
+    """
+
+    def __init__(self, model: SystemModel, cfg: SolverConfig, gamma: float, horizon_max: int):
+        self.model = model
+        self.cfg = cfg
+        self.gamma = gamma
+        self.horizon_max = horizon_max
+        self._ocps: dict[int, OCP] = {}
+        self.n_theta = None
+
+    # ------------------------------------------------------------------ building
+    def ocp(self, N: int) -> OCP:
+        """The (cached) NLP of horizon ``N``."""
+        if not isinstance(N, (int, np.integer)) or not 1 <= N <= self.horizon_max:
+            raise ValueError(f"horizon N must be an integer in [1, {self.horizon_max}], got {N!r}")
+        N = int(N)
+        if N not in self._ocps:
+            ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
+            ocp.solvers["primary"] = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, solver_options(self.cfg.solver, self.cfg, ocp))
+            if self.cfg.fallback != "none":
+                opts = solver_options(self.cfg.fallback, self.cfg, ocp)
+                if self.cfg.fallback == "ipopt":
+                    # the retry starts cold and may take longer: a warm start is what just failed
+                    opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
+                                     "max_iter": 3 * self.cfg.max_iter}
+                ocp.solvers["fallback"] = ca.nlpsol(f"mpc_{N}_fallback", self.cfg.fallback, nlp, opts)
+            self._ocps[N] = ocp
+            self.n_theta = ocp.n_theta
+        return self._ocps[N]
+
+    def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
+        """Cold start: every predicted state at ``x0``, inputs at the middle of their box."""
+        w = np.zeros(ocp.nw)
+        w[ocp.idx_x] = x0
+        u_mid = np.clip(0.0, self.model.u_lb, self.model.u_ub)
+        w[ocp.idx_u] = u_mid
+        return w
+
+    # ------------------------------------------------------------------- solving
+    def solve(
+        self,
+        N: int,
+        x0: np.ndarray,
+        u_prev: np.ndarray,
+        P_stage: np.ndarray,
+        theta: np.ndarray | None = None,
+        warm: WarmStart | None = None,
+        shift: int = 1,
+    ) -> tuple[SolveRecord, WarmStart]:
+        """Solve the OCP of horizon ``N`` from ``x0``.
+
+        Args:
+            N: horizon.
+            x0: measured state.
+            u_prev: last applied input (for the input-change term).
+            P_stage: stage parameters, shape ``(>= N+1, np_stage)``, row ``k`` for step ``k``.
+            theta: terminal-cost weights (``None``: no value function).
+            warm: previous solution (any horizon); shifted by ``shift`` steps.
+
+        Returns:
+            The solve record and the warm start for the next call.
+        """
+        t_start = time.perf_counter()
+        ocp = self.ocp(N)
+        x0 = np.asarray(x0, dtype=float)
+        if theta is None:
+            theta = np.zeros(ocp.n_theta)
+        if P_stage.shape[0] < N + 1:
+            raise ValueError(f"P_stage has {P_stage.shape[0]} rows, horizon {N} needs {N + 1}")
+        p = ocp.pack_parameters(x0, np.asarray(u_prev, dtype=float), P_stage, np.asarray(theta, dtype=float))
+        cold = self.initial_guess(ocp, x0)
+        if warm is not None:
+            w0 = _shift_w(warm.w, self._ocps[warm.N], ocp, shift, cold)
+            w0[ocp.idx_x[0]] = x0
+            lam_g0 = _shift_g(warm.lam_g, self._ocps[warm.N], ocp, shift)
+            lam_x0 = _shift_w(warm.lam_x, self._ocps[warm.N], ocp, shift, np.zeros(ocp.nw))
+        else:
+            w0, lam_g0, lam_x0 = cold, np.zeros(ocp.ng), np.zeros(ocp.nw)
+
+        attempts = [("primary", w0, lam_g0, lam_x0)]
+        if "fallback" in ocp.solvers:
+            attempts.append(("fallback", w0, np.zeros(ocp.ng), np.zeros(ocp.nw)))
+        status, iterations, solver_time = "not_solved", 0, 0.0
+        for role, w_init, lg, lx in attempts:
+            solver = ocp.solvers[role]
+            sol = solver(x0=w_init, p=p, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg, lam_g0=lg, lam_x0=lx)
+            stats = solver.stats()
+            status = str(stats.get("return_status", stats.get("success")))
+            iterations += int(stats.get("iter_count", 0))
+            solver_time = float(stats.get("t_wall_total", 0.0))
+            w = np.asarray(sol["x"]).ravel()
+            if bool(stats.get("success", False)) and np.all(np.isfinite(w)):
+                new_warm = WarmStart(N, w, np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel())
+                record = self._record(ocp, w, float(sol["f"]), True, status, iterations, t_start, solver_time,
+                                      self.cfg.solver if role == "primary" else self.cfg.fallback, role == "fallback", False)
+                return record, new_warm
+        # Every attempt failed: apply the previous plan shifted one step (or the cold guess).
+        w = w0
+        new_warm = WarmStart(N, w, lam_g0, lam_x0)
+        cost = float(ocp.objective(w, p))
+        record = self._record(ocp, w, cost, False, status, iterations, t_start, solver_time, "none",
+                              len(attempts) > 1, warm is not None)
+        return record, new_warm
+
+    def _record(self, ocp: OCP, w: np.ndarray, cost: float, success: bool, status: str, iterations: int,
+                t_start: float, solver_time: float, solver: str, fallback_used: bool, plan_reused: bool) -> SolveRecord:
+        x_pred = w[ocp.idx_x]
+        u_pred = w[ocp.idx_u]
+        u0 = np.clip(u_pred[0], self.model.u_lb, self.model.u_ub)
+        return SolveRecord(
+            N=ocp.N, u0=u0, x_pred=x_pred, u_pred=u_pred, cost=cost, success=success, status=status,
+            iterations=iterations, solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time,
+            solver=solver, fallback_used=fallback_used, plan_reused=plan_reused,
+        )
+
+    def cost_of(self, N: int, w: np.ndarray, x0, u_prev, P_stage, theta=None) -> float:
+        """Objective of a given variable vector (for checks)."""
+        ocp = self.ocp(N)
+        theta = np.zeros(ocp.n_theta) if theta is None else theta
+        return float(ocp.objective(w, ocp.pack_parameters(np.asarray(x0, float), np.asarray(u_prev, float), P_stage, theta)))

@@ -1,0 +1,152 @@
+"""The OCP of paper eq. (1) for one horizon ``N``, built once as a CasADi ``nlpsol``.
+
+Decision variables in stage-wise order (what fatrop's structure detection needs):
+``[x_0, u_0, x_1, u_1, s_1, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N, s_N]`` where ``s_k`` are
+the soft-constraint slacks (absent when the system has none). Constraints, also
+stage-wise: ``x_0 - xbar = 0``, then for ``k = 0..N-1`` the gap
+``x_{k+1} - F(x_k, u_k) = 0`` followed by the path constraints of step ``k+1``
+(hard obstacle constraints and softened ones).
+
+NLP parameters: ``[xbar, u_prev, p_0..p_N, theta]`` with ``theta`` the flat weights of
+the quadratic terminal cost ``V(z) = z'Pz + q'z + c``. Setting ``theta = 0`` removes
+the value function; no solver is rebuilt when it changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ahmpc.config import SolverConfig
+from ahmpc.systems.base import SystemModel
+from ahmpc.value_function import n_params
+
+
+@dataclass
+class OCP:
+    """One horizon's NLP, its solver(s) and the index maps used for warm starts."""
+
+    N: int
+    model: SystemModel
+    nw: int
+    ng: int
+    n_theta: int
+    idx_x: np.ndarray  # (N+1, nx) variable indices of x_k
+    idx_u: np.ndarray  # (N, nu)
+    idx_s: np.ndarray  # (N+1, n_soft); row 0 unused (-1)
+    idx_gap: np.ndarray  # (N, nx) constraint rows of gap k (x_{k+1} - F(x_k, u_k))
+    idx_path: np.ndarray  # (N+1, n_hard + n_soft); row 0 unused (-1)
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    solvers: dict[str, ca.Function] = field(default_factory=dict)
+    objective: ca.Function | None = None  # J(w, p), for cost checks
+
+    def pack_parameters(self, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        return np.concatenate([x0, u_prev, P_stage[: self.N + 1].ravel(), theta])
+
+
+def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: float) -> tuple[OCP, dict]:
+    """Symbolic NLP of horizon ``N``; returns the index maps and the ``nlp`` dict."""
+    if N < 1:
+        raise ValueError(f"horizon N must be >= 1, got {N}")
+    nx, nu, ns, nh, npk, nz = model.nx, model.nu, model.n_soft, model.n_hard, model.np_stage, model.nz
+    F = model.discrete(1)
+    xbar = ca.SX.sym("xbar", nx)
+    u_prev = ca.SX.sym("u_prev", nu)
+    Pk = ca.SX.sym("p", npk, N + 1)
+    n_theta = n_params(nz)
+    theta = ca.SX.sym("theta", n_theta)
+
+    w, lbw, ubw = [], [], []
+    g, lbg, ubg = [], [], []
+    idx_x = np.zeros((N + 1, nx), dtype=int)
+    idx_u = np.zeros((N, nu), dtype=int)
+    idx_s = -np.ones((N + 1, ns), dtype=int)
+    idx_gap = np.zeros((N, nx), dtype=int)
+    idx_path = -np.ones((N + 1, nh + ns), dtype=int)
+    nw = 0
+    ng = 0
+
+    def add_var(name: str, n: int, lb: np.ndarray, ub: np.ndarray) -> tuple[ca.SX, np.ndarray]:
+        nonlocal nw
+        v = ca.SX.sym(name, n)
+        w.append(v)
+        lbw.append(lb)
+        ubw.append(ub)
+        idx = np.arange(nw, nw + n)
+        nw += n
+        return v, idx
+
+    def add_con(expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+        nonlocal ng
+        n = expr.shape[0]
+        g.append(expr)
+        lbg.append(lb)
+        ubg.append(ub)
+        idx = np.arange(ng, ng + n)
+        ng += n
+        return idx
+
+    J = 0
+    inf = np.full(nx, np.inf)
+    # x_0 is fixed by an equality constraint, so its bounds are left free (a measured
+    # state on the boundary must not make the NLP infeasible).
+    x, idx_x[0] = add_var("x_0", nx, -inf, inf)
+    add_con(x - xbar, np.zeros(nx), np.zeros(nx))
+    u_last = u_prev
+    for k in range(N):
+        u, idx_u[k] = add_var(f"u_{k}", nu, model.u_lb, model.u_ub)
+        du = u - u_last
+        J += gamma**k * (model.stage_cost(x, u, Pk[:, k]) + input_change_weight * ca.dot(du, du))
+        x_next, idx_x[k + 1] = add_var(f"x_{k + 1}", nx, model.x_lb, model.x_ub)
+        if ns:
+            s, idx_s[k + 1] = add_var(f"s_{k + 1}", ns, np.zeros(ns), np.full(ns, np.inf))
+        idx_gap[k] = add_con(x_next - F(x, u), np.zeros(nx), np.zeros(nx))
+        path = []
+        if nh:
+            path.append(model.hard(x_next, Pk[:, k + 1]))
+        if ns:
+            path.append(model.soft(x_next, Pk[:, k + 1]) + s)
+            J += gamma ** (k + 1) * model.slack_weight * ca.sum1(s)
+        if path:
+            idx_path[k + 1] = add_con(ca.vertcat(*path), np.zeros(nh + ns), np.full(nh + ns, np.inf))
+        x, u_last = x_next, u
+    z = model.z(x, Pk[:, N])
+    P = ca.reshape(theta[: nz * nz], nz, nz).T  # theta holds P row-major
+    q = theta[nz * nz: nz * nz + nz]
+    c = theta[-1]
+    J += gamma**N * (ca.dot(z, ca.mtimes(P, z)) + ca.dot(q, z) + c)
+
+    wv = ca.vertcat(*w)
+    pv = ca.vertcat(xbar, u_prev, ca.vec(Pk), theta)
+    nlp = {"x": wv, "p": pv, "f": J, "g": ca.vertcat(*g)}
+    ocp = OCP(
+        N=N, model=model, nw=nw, ng=ng, n_theta=n_theta,
+        idx_x=idx_x, idx_u=idx_u, idx_s=idx_s, idx_gap=idx_gap, idx_path=idx_path,
+        lbw=np.concatenate(lbw), ubw=np.concatenate(ubw),
+        lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
+    )
+    ocp.objective = ca.Function(f"J_{N}", [wv, pv], [J])
+    return ocp, nlp
+
+
+def solver_options(name: str, cfg: SolverConfig, ocp: OCP) -> dict:
+    """nlpsol options per solver, as measured fastest on this problem class (SPEC 2)."""
+    common = {"print_time": False, "record_time": True, "error_on_fail": False}
+    if name == "fatrop":
+        equality = [bool(lo == hi) for lo, hi in zip(ocp.lbg, ocp.ubg)]
+        return {**common, "structure_detection": "auto", "equality": equality, "expand": True,
+                "fatrop": {"mu_init": 1e-3, "print_level": 0, "max_iter": cfg.max_iter, "tol": cfg.tol}}
+    if name == "ipopt":
+        return {**common, "expand": True,
+                "ipopt": {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter, "tol": cfg.tol,
+                          "warm_start_init_point": "yes", "mu_init": 1e-3,
+                          # measured on the unicycle at N=30: 9 instead of 16 iterations per warm solve
+                          "mu_strategy": "adaptive",
+                          "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                          "linear_solver": "mumps"}}
+    raise ValueError(f"unknown solver {name!r}")

@@ -1,0 +1,89 @@
+"""What the MPC and the plant need to know about a system, written once.
+
+A :class:`SystemModel` holds CasADi functions that work on symbols (to build the OCP)
+and on numbers (for the plant and for cost bookkeeping). The plant integrates the same
+continuous dynamics ``f`` more finely than the MPC model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+
+def rk4(f: ca.Function, dt: float, substeps: int, name: str) -> ca.Function:
+    """Discrete step ``F(x, u) = x(t + dt)`` of ``xdot = f(x, u)`` by ``substeps`` RK4 steps."""
+    nx, nu = f.size1_in(0), f.size1_in(1)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", nu)
+    h = dt / substeps
+    xk = x
+    for _ in range(substeps):
+        k1 = f(xk, u)
+        k2 = f(xk + h / 2 * k1, u)
+        k3 = f(xk + h / 2 * k2, u)
+        k4 = f(xk + h * k3, u)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x, u], [xk], ["x", "u"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class SystemModel:
+    """Dynamics, costs and constraints of one control problem.
+
+    Stage parameters ``p_k`` (dimension ``np_stage``) carry everything time-varying the
+    MPC sees at prediction step ``k`` (reference, goal, projected obstacles).
+
+    Attributes:
+        name: system key (``cart_pendulum`` / ``collision_avoidance``).
+        f: continuous dynamics ``xdot = f(x, u)``.
+        dt: control interval (s).
+        x_lb, x_ub: state bounds (hard for prediction steps k >= 1; the plant terminates outside).
+        u_lb, u_ub: input bounds.
+        np_stage: dimension of the stage parameter.
+        stage_cost: ``l(x, u, p)``.
+        hard: ``h(x, p) >= 0`` for k >= 1 (may have zero rows).
+        soft: ``s(x, p) + slack >= 0``, slack >= 0, cost ``slack_weight * slack`` (may be empty).
+        slack_weight: weight of the soft-constraint slack.
+        z: value-function input ``z(x, p)`` (dimension ``nz``).
+    """
+
+    name: str
+    f: ca.Function
+    dt: float
+    x_lb: np.ndarray
+    x_ub: np.ndarray
+    u_lb: np.ndarray
+    u_ub: np.ndarray
+    np_stage: int
+    stage_cost: ca.Function
+    hard: ca.Function
+    soft: ca.Function
+    slack_weight: float
+    z: ca.Function
+
+    @property
+    def nx(self) -> int:
+        return self.f.size1_in(0)
+
+    @property
+    def nu(self) -> int:
+        return self.f.size1_in(1)
+
+    @property
+    def nz(self) -> int:
+        return self.z.size1_out(0)
+
+    @property
+    def n_hard(self) -> int:
+        return self.hard.size1_out(0)
+
+    @property
+    def n_soft(self) -> int:
+        return self.soft.size1_out(0)
+
+    def discrete(self, substeps: int = 1) -> ca.Function:
+        """RK4 discretisation with ``substeps`` steps per ``dt`` (MPC: 1; plant: more)."""
+        return rk4(self.f, self.dt, substeps, f"F_{self.name}_{substeps}")

@@ -1,0 +1,559 @@
+"""Quadratic terminal value function, n-step Bellman targets and fitted value iteration.
+
+SPEC.md section 3 (paper sections 2.2 and 3.2). The value function of the MPC's terminal cost is a
+full quadratic in ``z = [x, p]``::
+
+    V(z) = z' P z + q' z + c,    P symmetric positive semidefinite,
+
+PSD so that the MPC stays convex in its terminal cost. It is learned by fitted value
+iteration: n-step Bellman targets are computed with the current fit, a new fit is obtained by
+least squares under the constraint ``P >= 0`` (cvxpy), and this is repeated.
+
+Public interface (other modules rely on it):
+
+* :func:`n_params` -- length of the flat parameter vector ``theta`` the MPC receives.
+* :class:`QuadraticValueFunction` -- immutable ``(P, q, c)`` with evaluation and (de)serialisation.
+* :func:`n_step_targets` -- vectorised n-step Bellman targets, cut at episode ends.
+* :func:`fit_quadratic` -- PSD-constrained least-squares fit, reduced to the normal equations.
+* :class:`ValueFunctionLearner` -- transition buffer plus periodic refitting.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from ahmpc.config import ValueFunctionConfig
+
+__all__ = [
+    "QuadraticValueFunction",
+    "ValueFunctionLearner",
+    "fit_quadratic",
+    "n_params",
+    "n_step_targets",
+]
+
+# A z column whose std is below this (relative to max(1, |mean|)) is treated as constant.
+_STD_FLOOR = 1e-8
+# Same for the targets y.
+_Y_STD_FLOOR = 1e-12
+# Relative tolerance used when validating symmetry / positive semidefiniteness of P.
+_PSD_RTOL = 1e-8
+
+
+def n_params(nz: int) -> int:
+    """Length of :attr:`QuadraticValueFunction.theta` for a ``nz``-dimensional ``z``."""
+    if nz < 1:
+        raise ValueError(f"nz must be >= 1, got {nz}")
+    return nz * nz + nz + 1
+
+
+# --------------------------------------------------------------------------------------------
+# The value function
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)  # eq=False: element-wise numpy equality has no truth value
+class QuadraticValueFunction:
+    """V(z) = z' P z + q' z + c, P symmetric positive semidefinite.
+
+    The arrays are copied to float64 and made read-only on construction, so an instance can be
+    shared freely (e.g. between the learner and an MPC) without defensive copies.
+
+    Attributes:
+        P: ``(nz, nz)`` symmetric PSD matrix.
+        q: ``(nz,)`` linear coefficients.
+        c: constant offset.
+    """
+
+    P: np.ndarray
+    q: np.ndarray
+    c: float
+
+    def __post_init__(self) -> None:
+        P = np.array(self.P, dtype=np.float64)
+        q = np.array(self.q, dtype=np.float64).reshape(-1)
+        c = float(self.c)
+        if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < 1:
+            raise ValueError(f"P must be a square (nz, nz) matrix with nz >= 1, got shape {P.shape}")
+        nz = P.shape[0]
+        if q.shape != (nz,):
+            raise ValueError(f"q must have shape ({nz},) to match P, got {q.shape}")
+        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(q)) and np.isfinite(c)):
+            raise ValueError("P, q and c must be finite")
+        scale = max(1.0, float(np.max(np.abs(P))))
+        if np.max(np.abs(P - P.T)) > _PSD_RTOL * scale:
+            raise ValueError("P must be symmetric")
+        # Exact symmetry so the quadratic form and theta are unambiguous.
+        P = 0.5 * (P + P.T)
+        min_eig = float(np.linalg.eigvalsh(P)[0])
+        if min_eig < -_PSD_RTOL * scale:
+            raise ValueError(f"P must be positive semidefinite, smallest eigenvalue {min_eig:.3e}")
+        P.flags.writeable = False
+        q.flags.writeable = False
+        object.__setattr__(self, "P", P)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "c", c)
+
+    @property
+    def nz(self) -> int:
+        """Dimension of ``z``."""
+        return int(self.P.shape[0])
+
+    @classmethod
+    def zero(cls, nz: int) -> QuadraticValueFunction:
+        """The all-zero function, meaning "no value function" (no terminal cost)."""
+        n_params(nz)  # validates nz
+        return cls(P=np.zeros((nz, nz)), q=np.zeros(nz), c=0.0)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Flat float64 vector ``[P.ravel() (row major), q, c]`` of length ``n_params(nz)``.
+
+        This is the layout in which the MPC receives the value function as NLP parameters.
+        """
+        return np.concatenate([self.P.ravel(order="C"), self.q, [self.c]]).astype(np.float64)
+
+    @classmethod
+    def from_theta(cls, theta: np.ndarray, nz: int) -> QuadraticValueFunction:
+        """Inverse of :attr:`theta`."""
+        theta = np.asarray(theta, dtype=np.float64).reshape(-1)
+        if theta.shape != (n_params(nz),):
+            raise ValueError(f"theta must have length n_params({nz}) = {n_params(nz)}, got {theta.size}")
+        P = theta[: nz * nz].reshape(nz, nz)
+        q = theta[nz * nz : nz * nz + nz]
+        return cls(P=P, q=q, c=float(theta[-1]))
+
+    def __call__(self, z: np.ndarray) -> np.ndarray | float:
+        """Evaluate V: ``z`` of shape ``(nz,)`` gives a float, ``(n, nz)`` gives an ``(n,)`` array."""
+        z = np.asarray(z, dtype=np.float64)
+        nz = self.nz
+        if z.shape == (nz,):
+            return float(z @ self.P @ z + self.q @ z + self.c)
+        if z.ndim == 2 and z.shape[1] == nz:
+            return np.einsum("ni,ij,nj->n", z, self.P, z) + z @ self.q + self.c
+        raise ValueError(f"z must have shape ({nz},) or (n, {nz}), got {z.shape}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable representation (plain lists and floats)."""
+        return {"nz": self.nz, "P": self.P.tolist(), "q": self.q.tolist(), "c": self.c}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> QuadraticValueFunction:
+        """Inverse of :meth:`to_dict`."""
+        try:
+            vf = cls(P=np.asarray(d["P"], dtype=np.float64), q=np.asarray(d["q"], dtype=np.float64), c=d["c"])
+        except KeyError as e:
+            raise ValueError(f"value function dict is missing key {e.args[0]!r}") from None
+        if "nz" in d and int(d["nz"]) != vf.nz:
+            raise ValueError(f"value function dict says nz={d['nz']} but P is {vf.nz}x{vf.nz}")
+        return vf
+
+    def save(self, path: str | Path) -> None:
+        """Write as JSON (parent directories are created)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> QuadraticValueFunction:
+        """Read a file written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist (the message names the path).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"value function file not found: {path}")
+        return cls.from_dict(json.loads(path.read_text()))
+
+
+# --------------------------------------------------------------------------------------------
+# n-step Bellman targets
+# --------------------------------------------------------------------------------------------
+
+
+def n_step_targets(
+    l: np.ndarray,
+    z_next: np.ndarray,
+    terminated: np.ndarray,
+    episode_end: np.ndarray,
+    gamma: float,
+    n: int,
+    V: Callable[[np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """n-step Bellman targets ``y_t = sum_{i<n'} gamma^i l_{t+i} + gamma^{n'} V(z_next_{t+n'-1})``.
+
+    The bootstrap term is omitted when transition ``t+n'-1`` terminated.
+
+    Arrays are aligned per transition ``t`` (in time order, episodes concatenated):
+
+    * ``l[t]``: stage cost label of transition ``t``;
+    * ``z_next[t]``: the ``z`` after transition ``t``, shape ``(T, nz)`` (a 1-D array is read as
+      ``nz = 1``);
+    * ``terminated[t]``: transition ``t`` ended its episode by termination (constraint violation
+      or goal): no bootstrap;
+    * ``episode_end[t]``: transition ``t`` is the last of its episode for any reason
+      (termination, time-out truncation, or the data simply ending mid-episode).
+
+    ``n' = min(n, number of transitions left in t's episode from t)``, so a window never reaches
+    into the next episode. A window ended by a truncation (episode end but not terminated)
+    bootstraps from ``z_next`` of its last transition. The final transition of the array is always
+    treated as an episode end (bootstrap unless terminated), which is how a buffer that stops
+    mid-episode is handled. A terminated transition is always treated as an episode end.
+
+    Args:
+        l, z_next, terminated, episode_end: per-transition data, length ``T``.
+        gamma: discount factor in ``(0, 1]``.
+        n: maximal window length, ``>= 1``.
+        V: value function, called once on an ``(T, nz)`` array, returning ``(T,)``.
+
+    Returns:
+        ``(T,)`` float64 array of targets.
+
+    The cost is ``O(T * n)`` numpy work with a Python loop over the ``n`` window offsets only.
+    """
+    l = np.asarray(l, dtype=np.float64).reshape(-1)
+    T = l.shape[0]
+    z_next = np.asarray(z_next, dtype=np.float64)
+    if z_next.ndim == 1:
+        z_next = z_next[:, None]
+    terminated = np.asarray(terminated, dtype=bool).reshape(-1)
+    episode_end = np.asarray(episode_end, dtype=bool).reshape(-1)
+    if z_next.ndim != 2 or z_next.shape[0] != T or terminated.shape != (T,) or episode_end.shape != (T,):
+        raise ValueError(
+            "l, z_next, terminated and episode_end must have the same length, got "
+            f"{T}, {z_next.shape}, {terminated.shape}, {episode_end.shape}"
+        )
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if T == 0:
+        return np.zeros(0)
+
+    ends = episode_end | terminated
+    ends[-1] = True
+    t = np.arange(T)
+    end_idx = np.flatnonzero(ends)
+    # Last transition of t's episode: the first end at or after t.
+    episode_last = end_idx[np.searchsorted(end_idx, t, side="left")]
+    last = np.minimum(t + (n - 1), episode_last)  # last transition of t's window
+    length = last - t + 1  # n'
+
+    # Discounted window sums, accumulated over the n offsets (never a T*n Python loop).
+    acc = np.zeros(T)
+    for k in range(n):
+        active = k < length
+        if not active.any():
+            break
+        idx = np.minimum(t + k, T - 1)
+        acc += np.where(active, gamma**k * l[idx], 0.0)
+
+    # Evaluate V once on all successors; a window's bootstrap is V at its last successor.
+    v_next = np.asarray(V(z_next), dtype=np.float64).reshape(-1)
+    if v_next.shape != (T,):
+        raise ValueError(f"V must map ({T}, nz) to ({T},), got shape {v_next.shape}")
+    bootstrap = np.where(terminated[last], 0.0, np.power(gamma, length) * v_next[last])
+    return acc + bootstrap
+
+
+# --------------------------------------------------------------------------------------------
+# PSD-constrained least-squares fit
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _FitProblem:
+    """A cached, parametrised cvxpy problem for one ``nz`` (DPP: recompiling is avoided)."""
+
+    problem: cp.Problem
+    F: cp.Parameter  # square root of the regularised normal matrix
+    g: cp.Parameter  # matching right-hand side
+    P: cp.Variable  # normalised P (PSD)
+    q: cp.Variable
+    c: cp.Variable
+
+
+_PROBLEMS: dict[int, _FitProblem] = {}
+
+
+def _triu(nz: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row/column indices of the upper triangle (with diagonal) of an ``nz x nz`` matrix."""
+    return np.triu_indices(nz)
+
+
+def _fit_problem(nz: int) -> _FitProblem:
+    """The cvxpy problem ``min ||F w - g||^2`` with ``w = [triu(P), q, c]``, ``P >= 0``."""
+    if nz in _PROBLEMS:
+        return _PROBLEMS[nz]
+    rows, cols = _triu(nz)
+    n_feat = rows.size + nz + 1
+    P = cp.Variable((nz, nz), PSD=True)
+    q = cp.Variable(nz)
+    c = cp.Variable(1)
+    # Constant selection matrix: triu(P) = S @ vec_C(P), so w is affine in the variables.
+    S = np.zeros((rows.size, nz * nz))
+    S[np.arange(rows.size), rows * nz + cols] = 1.0
+    w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
+    F = cp.Parameter((n_feat, n_feat))
+    g = cp.Parameter(n_feat)
+    problem = cp.Problem(cp.Minimize(cp.norm(F @ w - g, 2)))
+    fp = _FitProblem(problem=problem, F=F, g=g, P=P, q=q, c=c)
+    _PROBLEMS[nz] = fp
+    return fp
+
+
+def _solve(fp: _FitProblem, solver: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Solve with ``solver``, then the other installed fallbacks; raise RuntimeError if all fail."""
+    installed = set(cp.installed_solvers())
+    candidates = [solver] + [s for s in ("CLARABEL", "SCS") if s != solver and s in installed]
+    errors: list[str] = []
+    for name in candidates:
+        try:
+            fp.problem.solve(solver=name)
+        except cp.error.SolverError as e:  # also raised for a solver that is not installed
+            errors.append(f"{name}: {e}")
+            continue
+        status = fp.problem.status
+        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and fp.P.value is not None:
+            if name != solver or status != cp.OPTIMAL:
+                warnings.warn(
+                    f"value function fit: solved by {name} with status {status!r}"
+                    + (f" after failures: {'; '.join(errors)}" if errors else ""),
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+            return np.array(fp.P.value), np.array(fp.q.value), float(fp.c.value[0])
+        errors.append(f"{name}: status {status!r}")
+    raise RuntimeError(f"value function fit failed with every solver tried: {'; '.join(errors)}")
+
+
+def fit_quadratic(
+    z: np.ndarray,
+    y: np.ndarray,
+    ridge: float = 1e-6,
+    solver: str = "CLARABEL",
+) -> QuadraticValueFunction:
+    """Least-squares fit of ``V(z) = z'Pz + q'z + c`` to targets ``y`` with ``P`` PSD.
+
+    Minimises ``mean((V(z_i) - y_i)^2)`` (in normalised coordinates, see below) plus
+    ``ridge * (||P_n||_F^2 + ||q_n||^2)`` over all cross terms of ``P`` subject to ``P >= 0``.
+
+    Steps, and why:
+
+    1. Normalise ``z`` per dimension (mean/std) and ``y`` (mean/std) so that the problem is well
+       conditioned whatever the units of the state; the ridge acts on these normalised
+       coefficients ``P_n, q_n`` (not on the offset). A (numerically) constant ``z`` column is
+       zeroed after centring and its coefficients are pinned to zero -- they cannot affect the
+       fit, and leaving them free would make the solution non-unique.
+    2. Build quadratic features and reduce the data to the normal equations
+       ``A = Phi'Phi / N``, ``b = Phi'y / N``; with ``A + R = F'F`` (a symmetric square root) the
+       objective is ``||F w - g||^2`` up to a constant, so cvxpy sees a problem whose size is the
+       number of features, not of samples.
+    3. Solve with ``P_n`` a cvxpy PSD variable (problem cached per ``nz``), minimising the norm
+       ``||F w - g||`` rather than its square so that the solver's tolerance applies to the
+       residual itself. Shortcut: if the unconstrained minimiser already has ``P_n >= 0`` it is
+       the answer, computed exactly by linear algebra.
+    4. Map back to raw coordinates exactly: with ``z_n = D (z - mu)``, ``D = diag(1/s)``,
+       ``P = s_y D P_n D`` (a congruence, so PSD is preserved), ``q = s_y D q_n - 2 P mu``,
+       ``c = mu'P mu - s_y q_n'D mu + s_y c_n + m_y``.
+
+    Args:
+        z: ``(N, nz)`` inputs (a 1-D array is read as ``nz = 1``).
+        y: ``(N,)`` targets.
+        ridge: ``>= 0`` penalty on normalised coefficients.
+        solver: cvxpy solver name; if it fails, the other installed of CLARABEL / SCS are tried
+            (with a RuntimeWarning).
+
+    Raises:
+        ValueError: on bad shapes or non-finite data.
+        RuntimeError: if every solver failed.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    if z.ndim == 1:
+        z = z[:, None]
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if z.ndim != 2 or z.shape[0] != y.shape[0] or z.shape[0] < 1 or z.shape[1] < 1:
+        raise ValueError(f"z must be (N, nz) and y (N,) with N >= 1, got {z.shape} and {y.shape}")
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(y))):
+        raise ValueError("z and y must be finite")
+    if ridge < 0:
+        raise ValueError(f"ridge must be >= 0, got {ridge}")
+    N, nz = z.shape
+
+    # 1. Normalisation.
+    mu = z.mean(axis=0)
+    std = z.std(axis=0)
+    constant = std <= _STD_FLOOR * np.maximum(1.0, np.abs(mu))
+    s = np.where(constant, 1.0, std)
+    zn = (z - mu) / s
+    zn[:, constant] = 0.0  # exact zeros: the mean is absorbed by the offset
+    y_mean = float(y.mean())
+    y_std = float(y.std())
+    y_scale = y_std if y_std > _Y_STD_FLOOR * max(1.0, abs(y_mean)) else 1.0
+    yn = (y - y_mean) / y_scale
+
+    # 2. Features w = [triu(P_n), q_n, c_n]; off-diagonal P entries appear twice in z'Pz.
+    rows, cols = _triu(nz)
+    off = rows != cols
+    quad = zn[:, rows] * zn[:, cols]
+    quad[:, off] *= 2.0
+    Phi = np.hstack([quad, zn, np.ones((N, 1))])
+    A = Phi.T @ Phi / N
+    b = Phi.T @ yn / N
+    # Ridge on ||P_n||_F^2 (off-diagonals count twice) and ||q_n||^2; none on the offset.
+    r = np.concatenate([np.where(off, 2.0 * ridge, ridge), np.full(nz, ridge), [0.0]])
+    # Coefficients touching a constant column have zero features: pin them to zero.
+    pinned = np.concatenate([constant[rows] | constant[cols], constant, [False]])
+    r = np.where(pinned, max(ridge, 1.0), r)
+    M = A + np.diag(r)
+    # Symmetric square root via eigh (robust even if M is singular): w'Mw - 2b'w = ||Fw - g||^2 - const,
+    # with g = lam^{-1/2} U'b; b lies in range(M) because b = Phi'y and R is PSD.
+    lam, U = np.linalg.eigh(0.5 * (M + M.T))
+    lam_tol = max(float(lam[-1]), 1.0) * 1e-14
+    pos = lam > lam_tol
+    sqrt_lam = np.sqrt(np.where(pos, lam, 0.0))
+    F = sqrt_lam[:, None] * U.T
+    g = np.where(pos, (U.T @ b) / np.where(pos, sqrt_lam, 1.0), 0.0)
+
+    # 3. Solve. If the unconstrained minimiser already has P_n >= 0 it is the constrained optimum
+    # too (convex problem, feasible unconstrained minimiser): take it, exactly, without cvxpy.
+    w_free = U @ np.where(pos, (U.T @ b) / np.where(pos, lam, 1.0), 0.0)  # pseudo-inverse of M
+    P_free = np.zeros((nz, nz))
+    P_free[rows, cols] = w_free[: rows.size]
+    P_free[cols, rows] = w_free[: rows.size]
+    if np.linalg.eigvalsh(P_free)[0] >= 0.0:
+        P_n, q_n, c_n = P_free, w_free[rows.size : rows.size + nz], float(w_free[-1])
+    else:
+        fp = _fit_problem(nz)
+        fp.F.value = F
+        fp.g.value = g
+        P_n, q_n, c_n = _solve(fp, solver)
+
+    # The solver meets the cone only to its tolerance: project P_n onto the PSD cone exactly.
+    w_eig, V_eig = np.linalg.eigh(0.5 * (P_n + P_n.T))
+    P_n = (V_eig * np.maximum(w_eig, 0.0)) @ V_eig.T
+    P_n[constant, :] = 0.0
+    P_n[:, constant] = 0.0
+    q_n = np.where(constant, 0.0, q_n)
+
+    # 4. Back to raw coordinates.
+    d = 1.0 / s
+    P = y_scale * (d[:, None] * P_n * d[None, :])
+    P = 0.5 * (P + P.T)
+    q = y_scale * d * q_n - 2.0 * P @ mu
+    c = float(mu @ P @ mu - y_scale * (q_n * d) @ mu + y_scale * c_n + y_mean)
+    return QuadraticValueFunction(P=P, q=q, c=c)
+
+
+# --------------------------------------------------------------------------------------------
+# Fitted value iteration on a growing buffer
+# --------------------------------------------------------------------------------------------
+
+
+class ValueFunctionLearner:
+    """Fitted value iteration on a growing transition buffer.
+
+    Used by the fixed-horizon data collection and by the RL training (SPEC section 3): closed-loop
+    transitions are appended with :meth:`add`; every ``cfg.refit_every`` transitions (counted over
+    the whole buffer, i.e. when ``len(self)`` is a multiple of ``refit_every``, and only once
+    ``len(self) >= cfg.min_samples``) :meth:`fit` runs ``cfg.iterations`` sweeps of
+    "n-step targets with the current fit, then refit". :meth:`fit` may also be called directly
+    (e.g. for the final fit after data collection), whatever the buffer size.
+
+    Attributes:
+        nz: dimension of ``z``.
+        cfg: value-function settings.
+        gamma: discount factor.
+        vf: current fit; :meth:`QuadraticValueFunction.zero` until the first fit.
+        n_fits: number of completed :meth:`fit` calls.
+    """
+
+    def __init__(self, nz: int, cfg: ValueFunctionConfig, gamma: float) -> None:
+        n_params(nz)  # validates nz
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+        cfg.validate("value_function")
+        self.nz = nz
+        self.cfg = cfg
+        self.gamma = float(gamma)
+        self.vf: QuadraticValueFunction = QuadraticValueFunction.zero(nz)
+        self.n_fits = 0
+        self._z: list[np.ndarray] = []
+        self._l: list[float] = []
+        self._z_next: list[np.ndarray] = []
+        self._terminated: list[bool] = []
+        self._episode_end: list[bool] = []
+
+    def __len__(self) -> int:
+        return len(self._l)
+
+    def _as_z(self, z: np.ndarray, name: str) -> np.ndarray:
+        z = np.array(z, dtype=np.float64).reshape(-1)
+        if z.shape != (self.nz,):
+            raise ValueError(f"{name} must have shape ({self.nz},), got {z.shape}")
+        if not np.all(np.isfinite(z)):
+            raise ValueError(f"{name} must be finite, got {z}")
+        return z
+
+    def add(self, z: np.ndarray, l: float, z_next: np.ndarray, terminated: bool, episode_end: bool) -> bool:
+        """Append one transition ``(z, l, z_next)``; refit when due. Returns True if it refit.
+
+        ``terminated`` implies an episode end. A buffer whose last transition is not marked
+        ``episode_end`` is treated as ending there (bootstrap), see :func:`n_step_targets`.
+        """
+        l = float(l)
+        if not np.isfinite(l):
+            raise ValueError(f"stage cost l must be finite, got {l}")
+        self._z.append(self._as_z(z, "z"))
+        self._l.append(l)
+        self._z_next.append(self._as_z(z_next, "z_next"))
+        self._terminated.append(bool(terminated))
+        self._episode_end.append(bool(episode_end) or bool(terminated))
+        n = len(self)
+        if n >= self.cfg.min_samples and n % self.cfg.refit_every == 0:
+            self.fit()
+            return True
+        return False
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The buffer as arrays: ``z`` and ``z_next`` ``(T, nz)``, ``l`` ``(T,)``, flags bool ``(T,)``."""
+        T = len(self)
+        return {
+            "z": np.array(self._z, dtype=np.float64).reshape(T, self.nz),
+            "l": np.array(self._l, dtype=np.float64),
+            "z_next": np.array(self._z_next, dtype=np.float64).reshape(T, self.nz),
+            "terminated": np.array(self._terminated, dtype=bool),
+            "episode_end": np.array(self._episode_end, dtype=bool),
+        }
+
+    def fit(self) -> QuadraticValueFunction:
+        """Run ``cfg.iterations`` fitted-value-iteration sweeps on the whole buffer.
+
+        Each sweep computes n-step targets with the current :attr:`vf` and replaces it by the
+        PSD least-squares fit to them. Returns the new :attr:`vf`.
+        """
+        if len(self) == 0:
+            raise ValueError("cannot fit a value function on an empty buffer")
+        data = self.arrays()
+        for _ in range(self.cfg.iterations):
+            y = n_step_targets(
+                data["l"],
+                data["z_next"],
+                data["terminated"],
+                data["episode_end"],
+                self.gamma,
+                self.cfg.n_step,
+                self.vf,
+            )
+            self.vf = fit_quadratic(data["z"], y, self.cfg.ridge, self.cfg.solver)
+        self.n_fits += 1
+        return self.vf
