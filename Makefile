@@ -3,6 +3,9 @@ PY ?= .venv/bin/python
 export OMP_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export MPLBACKEND := Agg
+export OPENBLAS_NUM_THREADS := 1
+# dvc stage commands call `python`: the project's venv
+export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
 .PHONY: install study test bench quick clean-quick
 

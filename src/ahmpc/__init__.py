@@ -8,3 +8,11 @@ solver cache, solve records), ``value_function`` (quadratic terminal cost learne
 """
 
 __version__ = "0.1.0"
+
+import os as _os
+
+# One BLAS/OpenMP thread per process unless the user says otherwise: on a small shared
+# machine the default thread pools made cvxpy fits and SAC updates tens of times slower.
+# Set here, before numpy/torch load their thread pools (ahmpc is imported first).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")

@@ -1,0 +1,84 @@
+"""Fixed-horizon data collection with joint value-function learning (paper 3.3, SPEC 3).
+
+For one horizon ``N``: ``collect.steps`` closed-loop steps of the MPC with that horizon,
+the value function refitted every ``value_function.refit_every`` steps and used as the
+MPC's terminal cost from then on, then a final fit on all the data.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from ahmpc.config import Config
+from ahmpc.envs import make_horizon_env
+from ahmpc.seeding import episode_seeds, seed_sequence
+from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
+
+
+@dataclass
+class CollectionResult:
+    system: str
+    N: int
+    transitions: pd.DataFrame
+    value_function: QuadraticValueFunction
+    summary: dict[str, Any]
+
+
+def transitions_frame(arrays: dict[str, np.ndarray], extra: dict[str, np.ndarray]) -> pd.DataFrame:
+    z, z_next = arrays["z"], arrays["z_next"]
+    cols = {f"z{i}": z[:, i] for i in range(z.shape[1])}
+    cols.update({f"z_next{i}": z_next[:, i] for i in range(z.shape[1])})
+    cols.update(l=arrays["l"], terminated=arrays["terminated"], episode_end=arrays["episode_end"], **extra)
+    return pd.DataFrame(cols)
+
+
+def frame_arrays(df: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Inverse of :func:`transitions_frame` (for refits from stored data)."""
+    nz = sum(1 for c in df.columns if c.startswith("z") and not c.startswith("z_next"))
+    return {"z": df[[f"z{i}" for i in range(nz)]].to_numpy(), "z_next": df[[f"z_next{i}" for i in range(nz)]].to_numpy(),
+            "l": df["l"].to_numpy(), "terminated": df["terminated"].to_numpy(bool),
+            "episode_end": df["episode_end"].to_numpy(bool)}
+
+
+def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = None,
+                          progress: bool = True) -> CollectionResult:
+    """Run the MPC of horizon ``N`` for ``steps`` steps, learning its value function."""
+    steps = cfg.collect.steps if steps is None else steps
+    t0 = time.perf_counter()
+    ss = seed_sequence(cfg.collect.seed, "collect", system, N)
+    learner = ValueFunctionLearner(make_horizon_env(cfg, system).plant.model.nz, cfg.value_function, cfg.mpc.gamma)
+    env = make_horizon_env(cfg, system, learner=learner)
+    seeds = iter(episode_seeds(ss, steps + 1))  # at most one episode per step
+    extra = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}
+    episode, violations, goals = 0, 0, 0
+    env.reset(seed=next(seeds))
+    bar = tqdm(total=steps, desc=f"collect {system} N={N}", mininterval=5.0, disable=not progress)
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step_horizon(N)
+        for key, value in (("episode", episode), ("t", info["t"]), ("solve_time_s", info["solve_time_s"]),
+                           ("success", info["success"]), ("violation", info["violation"])):
+            extra[key].append(value)
+        bar.update()
+        if terminated or truncated:
+            violations += info["violation"]
+            goals += info["goal_reached"]
+            episode += 1
+            env.reset(seed=next(seeds))
+    bar.close()
+    learner.fit()  # final fit on all the data
+    arrays = learner.arrays()
+    df = transitions_frame(arrays, {k: np.asarray(v) for k, v in extra.items()})
+    summary = {
+        "system": system, "N": N, "steps": steps, "episodes_completed": episode,
+        "violations": violations, "goals": goals, "fits": learner.n_fits,
+        "solver_failure_rate": float(1 - np.mean(extra["success"])),
+        "median_solve_ms": float(1e3 * np.median(extra["solve_time_s"])),
+        "wall_s": time.perf_counter() - t0,
+    }
+    return CollectionResult(system, N, df, learner.vf, summary)

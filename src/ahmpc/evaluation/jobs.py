@@ -1,0 +1,22 @@
+"""Evaluation jobs: one policy (with or without its value function) on a stored test set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from ahmpc.agents import HorizonPolicy
+from ahmpc.config import Config
+from ahmpc.envs import make_horizon_env
+from ahmpc.evaluation.rollout import evaluate_policy
+from ahmpc.value_function import QuadraticValueFunction
+
+
+def evaluate_job(cfg: Config, system: str, policy: HorizonPolicy, vf_path: str | None, use_vf: bool,
+                 episodes: list[dict], labels: dict, record_dir: str | None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Score ``policy`` on ``episodes``; the value function from ``vf_path`` if ``use_vf``."""
+    vf = QuadraticValueFunction.load(vf_path) if (use_vf and vf_path) else None
+    env = make_horizon_env(cfg, system, value_function=vf)
+    return evaluate_policy(env, policy, episodes, {**labels, "vf": bool(use_vf)},
+                           Path(record_dir) if record_dir else None, system)
