@@ -69,3 +69,65 @@ stages:
           cache: false
       - reports/timings/evaluate_fixed_horizons_${item.system}.json:
           cache: false
+
+  train_horizon_policy:
+    # one stage for both systems: its 6 runs share both cores (see the stage docstring)
+    cmd: python -m ahmpc.stages.train_horizon_policy
+    deps:
+      - src/ahmpc/stages/train_horizon_policy.py
+      - src/ahmpc/train.py
+      - src/ahmpc/agents
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/envs
+      - src/ahmpc/mpc
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
+      - src/ahmpc/seeding.py
+      - data/test_sets
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - value_function
+      - horizon_policy
+      - sac
+    outs:
+      - data/rl/cart_pendulum
+      - data/rl/collision_avoidance
+      - reports/rl:
+          cache: false
+      - reports/timings/train_horizon_policy.json:
+          cache: false
+
+  evaluate_horizon_policy:
+    cmd: python -m ahmpc.stages.evaluate_horizon_policy
+    deps:
+      - src/ahmpc/stages/evaluate_horizon_policy.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/agents
+      - src/ahmpc/envs
+      - src/ahmpc/mpc
+      - src/ahmpc/systems
+      - src/ahmpc/logging
+      - data/test_sets
+      - data/rl/cart_pendulum
+      - data/rl/collision_avoidance
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - horizon_policy
+      - sac.seeds
+      - evaluation
+    outs:
+      - data/eval/cart_pendulum/rl_steps.parquet
+      - data/eval/collision_avoidance/rl_steps.parquet
+      - data/recordings/cart_pendulum/rl
+      - data/recordings/collision_avoidance/rl
+      - reports/eval/cart_pendulum_rl_episodes.csv:
+          cache: false
+      - reports/eval/collision_avoidance_rl_episodes.csv:
+          cache: false
+      - reports/timings/evaluate_horizon_policy.json:
+          cache: false

@@ -108,16 +108,23 @@ class MPC:
         if N not in self._ocps:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             ocp.solvers["primary"] = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, solver_options(self.cfg.solver, self.cfg, ocp))
-            if self.cfg.fallback != "none":
-                opts = solver_options(self.cfg.fallback, self.cfg, ocp)
-                if self.cfg.fallback == "ipopt":
-                    # the retry starts cold and may take longer: a warm start is what just failed
-                    opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
-                                     "max_iter": 3 * self.cfg.max_iter}
-                ocp.solvers["fallback"] = ca.nlpsol(f"mpc_{N}_fallback", self.cfg.fallback, nlp, opts)
+            ocp.nlp = nlp  # kept to build the fallback solver on its first use
             self._ocps[N] = ocp
             self.n_theta = ocp.n_theta
         return self._ocps[N]
+
+    def fallback_solver(self, ocp: OCP) -> ca.Function | None:
+        """The retry solver of ``ocp``, built on first use (most horizons never need it)."""
+        if self.cfg.fallback == "none":
+            return None
+        if "fallback" not in ocp.solvers:
+            opts = solver_options(self.cfg.fallback, self.cfg, ocp)
+            if self.cfg.fallback == "ipopt":
+                # the retry starts cold and may take longer: a warm start is what just failed
+                opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
+                                 "max_iter": 3 * self.cfg.max_iter}
+            ocp.solvers["fallback"] = ca.nlpsol(f"mpc_{ocp.N}_fallback", self.cfg.fallback, ocp.nlp, opts)
+        return ocp.solvers["fallback"]
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
         """Cold start: every predicted state at ``x0``, inputs at the middle of their box."""
@@ -169,11 +176,11 @@ class MPC:
             w0, lam_g0, lam_x0 = cold, np.zeros(ocp.ng), np.zeros(ocp.nw)
 
         attempts = [("primary", w0, lam_g0, lam_x0)]
-        if "fallback" in ocp.solvers:
+        if self.cfg.fallback != "none":
             attempts.append(("fallback", w0, np.zeros(ocp.ng), np.zeros(ocp.nw)))
         status, iterations, solver_time = "not_solved", 0, 0.0
         for role, w_init, lg, lx in attempts:
-            solver = ocp.solvers[role]
+            solver = ocp.solvers["primary"] if role == "primary" else self.fallback_solver(ocp)
             sol = solver(x0=w_init, p=p, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg, lam_g0=lg, lam_x0=lx)
             stats = solver.stats()
             status = str(stats.get("return_status", stats.get("success")))

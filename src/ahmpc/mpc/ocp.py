@@ -44,6 +44,7 @@ class OCP:
     ubg: np.ndarray
     solvers: dict[str, ca.Function] = field(default_factory=dict)
     objective: ca.Function | None = None  # J(w, p), for cost checks
+    nlp: dict | None = None  # symbolic problem, for solvers built later
 
     def pack_parameters(self, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return np.concatenate([x0, u_prev, P_stage[: self.N + 1].ravel(), theta])

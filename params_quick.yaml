@@ -1,0 +1,14 @@
+# Overrides of params.yaml for the quick profile (`make quick`): every stage, tiny budgets.
+collect:
+  horizons: [5, 20]
+  steps: 300
+value_function:
+  refit_every: 100
+  min_samples: 50
+sac:
+  seeds: [0, 1]
+  total_steps: 300
+  eval_every: 150
+  learning_starts: 100
+test:
+  episodes: 2

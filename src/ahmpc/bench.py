@@ -1,0 +1,201 @@
+"""Benchmark of the variable-horizon MPC in closed loop: ``python -m ahmpc.bench``.
+
+Warm closed-loop episodes of the horizon env (``HorizonEnv.step_horizon``) on both systems,
+for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the
+horizon is redrawn uniformly in ``[1, N_max]`` every step (what an RL horizon policy does to
+the warm start). Timed is ``info['solve_time_s']`` of every solve, i.e. the whole MPC call
+(all attempts, parameter packing and warm-start shifting); excluded are
+
+* building the NLPs (every horizon used is built before the clock starts: the solve record's
+  wall time would otherwise include the build on first use of an ``N``), and
+* the first solve of every episode (a cold start).
+
+Threads are pinned to one (``import ahmpc`` sets ``OMP_NUM_THREADS=1`` etc. unless set; the
+Makefile exports it too). No torch is imported.
+
+Output: a table on stdout and a JSON file::
+
+    {"machine": {...}, "versions": {...}, "settings": {...}, "build_s": {...},
+     "rows": [{"system", "mode", "N", "solves", "median_ms", "p90_ms",
+               "iterations_median", "success_rate", ...}]}
+
+``N`` is null in the switching rows; ``solver_median_ms`` is the solver's own wall time
+(``t_wall_total``), the rest of ``median_ms`` is the Python/CasADi overhead of the call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ahmpc.config import Config, load_config
+from ahmpc.envs import HorizonEnv, make_horizon_env
+
+SYSTEMS = ("cart_pendulum", "collision_avoidance")
+FIXED_HORIZONS = (5, 10, 20, 30, 50)
+DEFAULT_EPISODES = 5
+DEFAULT_SEED = 12345  # episodes use seeds seed, seed + 1, ...; the switching draws seed + 10_000
+
+
+def machine_info() -> dict[str, Any]:
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        usable = os.cpu_count()
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "machine": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": usable,
+        "python": platform.python_version(),
+        "threads": {v: os.environ.get(v) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
+    }
+
+
+def versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
+    for pkg in ("ahmpc", "casadi", "numpy", "scipy", "gymnasium"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
+                 rng: np.random.Generator | None = None) -> dict[str, Any]:
+    """Closed-loop episodes; returns the per-solve samples (cold first solves left out).
+
+    ``horizon=None`` redraws ``N ~ U{1..N_max}`` from ``rng`` every step.
+    """
+    times, solver_times, iters, success, fallback = [], [], [], [], []
+    violations = goals = steps = 0
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        first = True
+        while True:
+            N = int(rng.integers(1, env.horizon_max + 1)) if horizon is None else horizon
+            _, _, terminated, truncated, info = env.step_horizon(N)
+            steps += 1
+            if not first:
+                times.append(info["solve_time_s"])
+                solver_times.append(info["record"].solver_time_s)
+                iters.append(info["iterations"])
+                success.append(info["success"])
+                fallback.append(info["fallback_used"])
+            first = False
+            if terminated or truncated:
+                violations += bool(info["violation"])
+                goals += bool(info["goal_reached"])
+                break
+    return {"times": np.array(times), "solver_times": np.array(solver_times), "iterations": np.array(iters), "success": np.array(success, bool),
+            "fallback": np.array(fallback, bool), "violations": violations, "goals": goals, "steps": steps}
+
+
+def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str, Any]) -> dict[str, Any]:
+    n = int(s["times"].size)
+    ms = 1e3 * s["times"]
+    return {
+        "system": system,
+        "mode": mode,
+        "N": N,
+        "solves": n,
+        "median_ms": float(np.median(ms)) if n else None,
+        "p90_ms": float(np.percentile(ms, 90)) if n else None,
+        "mean_ms": float(np.mean(ms)) if n else None,
+        # the solver's own t_wall_total: the rest of median_ms is packing, shifting and CasADi call overhead
+        "solver_median_ms": float(np.median(1e3 * s["solver_times"])) if n else None,
+        "iterations_median": float(np.median(s["iterations"])) if n else None,
+        "success_rate": float(np.mean(s["success"])) if n else None,
+        "fallback_rate": float(np.mean(s["fallback"])) if n else None,
+        "episodes": episodes,
+        "steps": s["steps"],
+        "violations": s["violations"],
+        "goals_reached": s["goals"],
+    }
+
+
+def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
+        horizons: tuple[int, ...] = FIXED_HORIZONS, systems: tuple[str, ...] = SYSTEMS,
+        log=print) -> dict[str, Any]:
+    """The whole benchmark; returns the JSON-able result."""
+    rows, build_s = [], {}
+    for system in systems:
+        env = make_horizon_env(cfg, system)
+        t0 = time.perf_counter()
+        for N in range(1, env.horizon_max + 1):  # the switching run uses every horizon
+            env.mpc.ocp(N)
+        build_s[system] = time.perf_counter() - t0
+        log(f"{system}: built {env.horizon_max} NLPs in {build_s[system]:.1f} s")
+        for N in horizons:
+            rows.append(summarise(system, "fixed", N, episodes, run_episodes(env, episodes, seed, N)))
+            log(_format_row(rows[-1]))
+        rng = np.random.default_rng(seed + 10_000)
+        rows.append(summarise(system, "switching", None, episodes, run_episodes(env, episodes, seed, None, rng)))
+        log(_format_row(rows[-1]))
+    return {
+        "machine": machine_info(),
+        "versions": versions(),
+        "settings": {"episodes": episodes, "seed": seed, "horizons": list(horizons),
+                     "switching": f"N ~ U{{1..{cfg.mpc.horizon_max}}} every step",
+                     "timed": "info['solve_time_s'] (whole MPC call); NLP builds and each episode's first solve excluded",
+                     "solvers": {s: {"solver": getattr(cfg.mpc, s).solver, "fallback": getattr(cfg.mpc, s).fallback}
+                                 for s in systems}},
+        "build_s": build_s,
+        "torch_imported": "torch" in sys.modules,
+        "rows": rows,
+    }
+
+
+HEADER = (f"{'system':<20} {'mode':<9} {'N':>3} {'solves':>6} {'median ms':>9} {'p90 ms':>7} {'solver ms':>9} "
+          f"{'iter':>5} {'success':>7} {'viol':>4}")
+
+
+def _format_row(r: dict[str, Any]) -> str:
+    N = "-" if r["N"] is None else str(r["N"])
+    med = "nan" if r["median_ms"] is None else f"{r['median_ms']:.2f}"
+    p90 = "nan" if r["p90_ms"] is None else f"{r['p90_ms']:.2f}"
+    sol = "nan" if r["solver_median_ms"] is None else f"{r['solver_median_ms']:.2f}"
+    it = "nan" if r["iterations_median"] is None else f"{r['iterations_median']:.0f}"
+    ok = "nan" if r["success_rate"] is None else f"{r['success_rate']:.3f}"
+    return f"{r['system']:<20} {r['mode']:<9} {N:>3} {r['solves']:>6} {med:>9} {p90:>7} {sol:>9} {it:>5} {ok:>7} {r['violations']:>4}"
+
+
+def table(result: dict[str, Any]) -> str:
+    return "\n".join([HEADER, *(_format_row(r) for r in result["rows"])])
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m ahmpc.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("reports/bench/mpc.json"), help="JSON output file")
+    ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per system and horizon")
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
+    ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
+    args = ap.parse_args(argv)
+    if args.episodes < 1:
+        ap.error("--episodes must be >= 1")
+    cfg = load_config(args.params)
+    t0 = time.perf_counter()
+    result = run(cfg, episodes=args.episodes, seed=args.seed, log=lambda s: print(s, flush=True))
+    result["total_s"] = time.perf_counter() - t0
+    print()
+    print(table(result))
+    print(f"\ntotal {result['total_s']:.0f} s; machine: {result['machine']['platform']}, "
+          f"{result['machine']['cpus_usable']} usable CPUs; casadi {result['versions']['casadi']}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""Learning the horizon: SAC (stable-baselines3) on the horizon env, value function jointly.
+
+The SB3 agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` whose learner
+adds every transition and refits the MPC's quadratic value function every
+``value_function.refit_every`` steps (pushed into the MPC as NLP parameters). A callback
+scores the deterministic policy on the stored test set every ``sac.eval_every`` steps
+(the training curve), with the value function as it is at that moment.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+from ahmpc.agents import SACHorizon
+from ahmpc.config import Config
+from ahmpc.envs import HorizonEnv, make_mpc, make_plant
+from ahmpc.evaluation.rollout import evaluate_policy
+from ahmpc.seeding import seed_sequence
+from ahmpc.value_function import ValueFunctionLearner
+
+
+def sac_seed(seed: int, system: str) -> int:
+    """The integer seed handed to SB3 (torch, action noise, env resets) for run ``seed``."""
+    return int(seed_sequence(seed, "sac", system).generate_state(1, dtype=np.uint32)[0])
+
+
+def make_sac(cfg: Config, env, seed: int, system: str) -> SAC:
+    """SAC with the paper's settings (SPEC 4); the rest are SB3's SAC-paper defaults."""
+    s = cfg.sac
+    return SAC(
+        "MlpPolicy", env,
+        learning_rate=s.learning_rate, buffer_size=s.buffer_size, learning_starts=s.learning_starts,
+        batch_size=s.batch_size, tau=s.tau, gamma=s.gamma, train_freq=1, gradient_steps=1,
+        ent_coef="auto", seed=sac_seed(seed, system), device="cpu", verbose=0,
+        policy_kwargs={"net_arch": {"pi": list(s.policy_layers), "qf": list(s.critic_layers)}},
+    )
+
+
+class TestSetCurve(BaseCallback):
+    """Scores the deterministic policy on the test set every ``every`` steps."""
+
+    def __init__(self, cfg: Config, system: str, env: HorizonEnv, episodes: list[dict], every: int,
+                 learner: ValueFunctionLearner, seed: int, progress: bool):
+        super().__init__()
+        self.cfg, self.system, self.episodes, self.every = cfg, system, episodes, every
+        self.learner, self.seed, self.progress = learner, seed, progress
+        # the evaluation env shares the (stateless) MPC, so no solver is built twice
+        self.eval_env = HorizonEnv(make_plant(cfg, system), env.mpc, env.cost)
+        self.rows: list[dict[str, Any]] = []
+        self.t0 = time.perf_counter()
+
+    def evaluate(self) -> None:
+        self.eval_env.value_function = self.learner.vf  # the value function as learned so far
+        policy = SACHorizon(self.model, self.cfg.mpc.horizon_max)
+        _, eps = evaluate_policy(self.eval_env, policy, self.episodes, {"seed": self.seed})
+        row = {"step": int(self.num_timesteps), "seed": self.seed, "total": eps.total.mean(),
+               "performance": eps.performance.mean(), "computation": eps.computation.mean(),
+               "constraint": eps.constraint.mean(), "mean_N": eps.mean_N.mean(),
+               "violations": int(eps.violation.sum()), "vf_fits": self.learner.n_fits,
+               "wall_s": time.perf_counter() - self.t0}
+        self.rows.append(row)
+        if self.progress:
+            print(f"[train {self.system} seed={self.seed}] step {row['step']}: test total {row['total']:.3f} "
+                  f"(mean N {row['mean_N']:.1f}, violations {row['violations']}, {row['wall_s']:.0f} s)", flush=True)
+
+    def _on_training_start(self) -> None:
+        self.evaluate()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every == 0:
+            self.evaluate()
+        return True
+
+
+def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dict], out_dir: Path,
+                         total_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train one SAC run; writes ``model.zip``, ``value_function.json``, ``curve.csv``."""
+    torch.set_num_threads(1)
+    total_steps = cfg.sac.total_steps if total_steps is None else total_steps
+    t0 = time.perf_counter()
+    plant = make_plant(cfg, system)
+    learner = ValueFunctionLearner(plant.model.nz, cfg.value_function, cfg.mpc.gamma)
+    env = HorizonEnv(plant, make_mpc(cfg, system), getattr(cfg.horizon_policy, system), learner=learner)
+    model = make_sac(cfg, env, seed, system)
+    curve = TestSetCurve(cfg, system, env, episodes, cfg.sac.eval_every, learner, seed, progress)
+    model.learn(total_timesteps=total_steps, callback=curve, progress_bar=False)
+    if not curve.rows or curve.rows[-1]["step"] != total_steps:
+        curve.evaluate()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model.save(out_dir / "model.zip")
+    learner.vf.save(out_dir / "value_function.json")
+    pd.DataFrame(curve.rows).to_csv(out_dir / "curve.csv", index=False)
+    return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits,
+            "final_test_total": curve.rows[-1]["total"], "wall_s": time.perf_counter() - t0}
