@@ -53,30 +53,13 @@ def test_check_env_plants(cfg, env_id):
     check_env(env, skip_render_check=True)
 
 
-class _DeterministicInfoHorizonEnv(HorizonEnv):
-    """The horizon env without the two info entries that cannot repeat: the wall time
-    ``solve_time_s`` and the ``record`` object holding it (see the xfail test below)."""
-
-    def step_horizon(self, N: int):
-        obs, reward, terminated, truncated, info = super().step_horizon(N)
-        info.pop("record")
-        info.pop("solve_time_s")
-        return obs, reward, terminated, truncated, info
-
-
 def test_check_env_horizon_env(cfg, mpcs):
+    """Info holds only deterministic entries (the wall time lives in ``env.last_record``)."""
     env = gymnasium.make("ahmpc/CartPendulumHorizon-v0", cfg=cfg, mpc=mpcs["cart_pendulum"]).unwrapped
     assert isinstance(env, HorizonEnv)
-    check_env(_DeterministicInfoHorizonEnv(env.plant, env.mpc, env.cost), skip_render_check=True)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "HorizonEnv.step_horizon puts the measured wall time (info['solve_time_s'] and the SolveRecord "
-    "info['record']) into info, so gymnasium's step-determinism check cannot pass (the record's "
-    "dataclass __eq__ on numpy arrays even raises). Remove this marker once info is deterministic."))
-def test_check_env_horizon_env_unmodified(cfg, mpcs):
-    env = gymnasium.make("ahmpc/CartPendulumHorizon-v0", cfg=cfg, mpc=mpcs["cart_pendulum"]).unwrapped
     check_env(env, skip_render_check=True)
+
+
 
 
 # -------------------------------------------------------------- reproducibility
@@ -235,11 +218,6 @@ def test_collision_with_true_obstacle_terminates(cfg):
     assert t == 6  # 3.2 m at 0.5 m per step
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "PlantEnv.step fills info with cost_parts(x, u, t) of the state *before* the step, so "
-    "info['clearance'] and info['goal_distance'] describe x_t while the episode end is judged on "
-    "x_{t+1}: a collision step still reports clearance > 0, and the minimum clearance over an "
-    "episode's infos never shows the collision. Remove this marker once they describe x_{t+1}."))
 def test_clearance_in_info_describes_the_state_the_episode_end_is_judged_on(cfg):
     env = make_plant(cfg, "collision_avoidance")
     far = [[0.0, 50.0, 0.5], [0.0, -50.0, 0.5]]

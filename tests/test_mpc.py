@@ -327,7 +327,7 @@ def test_obstacle_on_the_start_fails_as_a_value(cfg, uni_env):
         _, reward, terminated, truncated, info = env.step_horizon(10)
         successes.append(info["success"])
         assert np.isfinite(reward) and np.all(np.isfinite(info["u"]))
-        assert info["record"].status != "Solve_Succeeded"
+        assert env.last_record.status != "Solve_Succeeded"
         if terminated:
             assert info["violation"] and not info["goal_reached"]
             assert info["cost_constraint"] > 0

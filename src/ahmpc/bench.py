@@ -3,7 +3,7 @@
 Warm closed-loop episodes of the horizon env (``HorizonEnv.step_horizon``) on both systems,
 for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the
 horizon is redrawn uniformly in ``[1, N_max]`` every step (what an RL horizon policy does to
-the warm start). Timed is ``info['solve_time_s']`` of every solve, i.e. the whole MPC call
+the warm start). Timed is ``env.last_record.solve_time_s`` of every solve, i.e. the whole MPC call
 (all attempts, parameter packing and warm-start shifting); excluded are
 
 * building the NLPs (every horizon used is built before the clock starts: the solve record's
@@ -88,8 +88,8 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
             _, _, terminated, truncated, info = env.step_horizon(N)
             steps += 1
             if not first:
-                times.append(info["solve_time_s"])
-                solver_times.append(info["record"].solver_time_s)
+                times.append(env.last_record.solve_time_s)
+                solver_times.append(env.last_record.solver_time_s)
                 iters.append(info["iterations"])
                 success.append(info["success"])
                 fallback.append(info["fallback_used"])
@@ -148,7 +148,7 @@ def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
         "versions": versions(),
         "settings": {"episodes": episodes, "seed": seed, "horizons": list(horizons),
                      "switching": f"N ~ U{{1..{cfg.mpc.horizon_max}}} every step",
-                     "timed": "info['solve_time_s'] (whole MPC call); NLP builds and each episode's first solve excluded",
+                     "timed": "SolveRecord.solve_time_s (whole MPC call); NLP builds and each episode's first solve excluded",
                      "solvers": {s: {"solver": getattr(cfg.mpc, s).solver, "fallback": getattr(cfg.mpc, s).fallback}
                                  for s in systems}},
         "build_s": build_s,

@@ -61,7 +61,7 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     bar = tqdm(total=steps, desc=f"collect {system} N={N}", mininterval=5.0, disable=not progress)
     for _ in range(steps):
         _, _, terminated, truncated, info = env.step_horizon(N)
-        for key, value in (("episode", episode), ("t", info["t"]), ("solve_time_s", info["solve_time_s"]),
+        for key, value in (("episode", episode), ("t", info["t"]), ("solve_time_s", env.last_record.solve_time_s),
                            ("success", info["success"]), ("violation", info["violation"])):
             extra[key].append(value)
         bar.update()

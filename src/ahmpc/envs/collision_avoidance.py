@@ -129,9 +129,12 @@ class CollisionAvoidanceEnv(PlantEnv):
         return np.concatenate([[np.cos(th), np.sin(th)], (tau - p) * OBS_SCALE, (self.goal - p) * OBS_SCALE, rel]).astype(np.float32)
 
     def cost_parts(self, x: np.ndarray, u: np.ndarray, t: int) -> dict[str, float]:
-        dist = np.linalg.norm(self.obstacles[:, :2] - x[:2], axis=1) - self.obstacles[:, 2]
-        return {"cost_tracking": self.stage_cost(x, u, t), "clearance": float(dist.min()) if dist.size else np.inf,
-                "goal_distance": float(np.linalg.norm(x[:2] - self.goal))}
+        return {"cost_tracking": self.stage_cost(x, u, t)}
+
+    def diagnostics(self, x_next: np.ndarray) -> dict[str, float]:
+        dist = np.linalg.norm(self.obstacles[:, :2] - x_next[:2], axis=1) - self.obstacles[:, 2]
+        return {"clearance": float(dist.min()) if dist.size else np.inf,
+                "goal_distance": float(np.linalg.norm(x_next[:2] - self.goal))}
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -117,9 +117,11 @@ class HorizonEnv(gym.Env):
         if self.learner is not None:
             refit = self.learner.add(pinfo["z"], pinfo["stage_cost"], pinfo["z_next"], terminated,
                                      terminated or truncated)
+        # The full solve record (predictions, measured wall time) is ``self.last_record``;
+        # info keeps only what is deterministic, so same seed gives the same info.
         info: dict[str, Any] = {
-            **pinfo, **parts, "N": N, "P_stage": P_stage, "record": record, "vf_refit": refit,
-            "solve_time_s": record.solve_time_s, "success": record.success, "iterations": record.iterations,
+            **pinfo, **parts, "N": N, "P_stage": P_stage, "vf_refit": refit,
+            "success": record.success, "iterations": record.iterations,
             "fallback_used": record.fallback_used, "plan_reused": record.plan_reused,
         }
         reward = -self.cost.reward_scale * parts["cost_total"]

@@ -106,7 +106,13 @@ class PlantEnv(gym.Env):
             "z": self.z(x, t), "z_next": self.z(x_next, self.t),
         }
         info.update(self.cost_parts(x, u, t))
+        info.update(self.diagnostics(x_next))
         return self.observation(), -label, terminated, truncated, info
 
     def cost_parts(self, x: np.ndarray, u: np.ndarray, t: int) -> dict[str, float]:
+        """Parts of the stage-cost label ``l(x_t, u_t, p_t)``."""
+        return {}
+
+    def diagnostics(self, x_next: np.ndarray) -> dict[str, float]:
+        """Quantities of the state after the step (the one the episode end is judged on)."""
         return {}

@@ -32,6 +32,8 @@ def run_episode(env: HorizonEnv, policy: HorizonPolicy, episode: dict[str, Any],
     while True:
         N = int(policy.horizon(obs))
         obs, _, terminated, truncated, info = env.step_horizon(N)
+        rec = env.last_record
+        info = {**info, "solve_time_s": rec.solve_time_s}
         row = {"t": info["t"], **{k: info[k] for k in STEP_SCALARS}}
         for i, v in enumerate(info["x"]):
             row[f"x{i}"] = float(v)
@@ -42,7 +44,6 @@ def run_episode(env: HorizonEnv, policy: HorizonPolicy, episode: dict[str, Any],
                 row[key] = info[key]
         rows.append(row)
         if keep_predictions:
-            rec = info["record"]
             frame = {
                 "t": info["t"], "x": info["x"], "u": info["u"], "N": N, "x_pred": rec.x_pred,
                 "stage_cost": info["stage_cost"], "cost_performance": info["cost_performance"],

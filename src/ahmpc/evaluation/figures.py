@@ -1,0 +1,406 @@
+"""Figures of the study (seaborn + matplotlib, headless), from the saved records only.
+
+Every ``fig_*`` function takes loaded data and returns a :class:`matplotlib.figure.Figure`;
+:func:`make_figures` loads the records of a project root and writes
+``reports/figures/<name>.png`` and ``.pdf``:
+
+* ``test_costs`` (paper Fig. 3), ``vf_improvement`` (Fig. 2), ``training_curves`` (Fig. 4),
+  ``ca_episode`` (Fig. 1);
+* [ours] ``solve_time`` (measured solve time against N) and ``rl_horizons`` (the horizon the RL
+  policy picks along test episodes, next to the state that explains it).
+
+Colours: fixed horizons take one sequential palette (short = light, long = dark), the RL
+policy is always the same highlight colour.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import seaborn as sns  # noqa: E402
+from matplotlib.patches import Circle, Patch  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+from ahmpc.config import SYSTEMS, Config  # noqa: E402
+from ahmpc.evaluation import report as rep  # noqa: E402
+
+RL_COLOR = "#d62728"
+PART_COLORS = {"performance": "#4c72b0", "computation": "#dd8452", "constraint": "#8c8c8c"}
+CLIP_FACTOR = 3.0  # test_costs: y axis cut at this multiple of the cheapest policy
+FIGURE_NAMES = tuple(rep.FIGURES)
+TITLES = rep.SYSTEM_TITLES
+
+
+def style() -> None:
+    sns.set_theme(context="paper", style="whitegrid", font_scale=1.1)
+    plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": 150, "savefig.bbox": "tight",
+                         "axes.titleweight": "bold", "legend.frameon": True})
+
+
+def horizon_colors(horizons) -> dict[int, tuple]:
+    horizons = sorted(set(int(h) for h in horizons))
+    pal = sns.color_palette("crest", max(len(horizons), 2))
+    return {h: pal[i] for i, h in enumerate(horizons)}
+
+
+def policy_color(policy: str, colors: dict[int, tuple]) -> Any:
+    n = rep.horizon_of(policy)
+    return RL_COLOR if n is None else colors.get(n, "grey")
+
+
+def _highlight_rl_ticks(ax) -> None:
+    for lab in ax.get_xticklabels():
+        if lab.get_text() == rep.RL:
+            lab.set_color(RL_COLOR)
+            lab.set_fontweight("bold")
+
+
+# ---------------------------------------------------------------------------- data
+def steps_path(root: Path, system: str, kind: str) -> tuple[Path, str]:
+    stage = f"evaluate_fixed_horizons@{system}" if kind == "fixed" else "evaluate_horizon_policy"
+    return Path(root) / "data" / "eval" / system / f"{kind}_steps.parquet", stage
+
+
+def load_steps(root: Path, system: str) -> pd.DataFrame:
+    """Step records of ``system``, fixed horizons and RL together."""
+    frames = []
+    for kind in ("fixed", "rl"):
+        path, stage = steps_path(root, system, kind)
+        frames.append(pd.read_parquet(rep.require(path, stage)))
+    steps = pd.concat(frames, ignore_index=True)
+    steps["vf"] = steps["vf"].map(rep._as_bool)
+    steps["policy"] = steps["policy"].astype(str)
+    return steps
+
+
+def load_test_episodes(root: Path, system: str) -> list[dict]:
+    from ahmpc.evaluation.test_set import load_test_set, test_set_path
+
+    path = rep.require(test_set_path(root, system), "make_test_sets")
+    return load_test_set(path, system)
+
+
+def _rl_seed(df: pd.DataFrame, seed: int = 0) -> int:
+    seeds = sorted(int(s) for s in df.loc[df.policy == rep.RL, "seed"].unique())
+    if not seeds:
+        raise ValueError("no RL records")
+    return seed if seed in seeds else seeds[0]
+
+
+# ------------------------------------------------------------------------- figures
+def fig_test_costs(data: dict[str, dict], clip_factor: float = CLIP_FACTOR) -> plt.Figure:
+    """Stacked mean episode cost per policy with the value function, one panel per system."""
+    systems = list(data)
+    fig, axes = plt.subplots(1, len(systems), figsize=(6.2 * len(systems), 4.4), squeeze=False)
+    for ax, system in zip(axes[0], systems):
+        stats = data[system]["stats"].xs(True, level="vf")
+        policies = rep.policy_order(stats.index)
+        stats = stats.loc[policies]
+        x = np.arange(len(policies))
+        bottom = np.zeros(len(policies))
+        for part in ("performance", "computation", "constraint"):
+            vals = stats[f"{part}_mean"].to_numpy(dtype=float)
+            ax.bar(x, vals, bottom=bottom, color=PART_COLORS[part], label=part, width=0.75,
+                   edgecolor=[RL_COLOR if p == rep.RL else "white" for p in policies],
+                   linewidth=[2.0 if p == rep.RL else 0.5 for p in policies])
+            bottom += vals
+        totals = stats["total_mean"].to_numpy(dtype=float)
+        err = np.nan_to_num(stats["total_seed_std"].to_numpy(dtype=float), nan=0.0)
+        ax.errorbar(x, totals, yerr=np.where(err > 0, err, np.nan), fmt="none", ecolor="black", capsize=4, lw=1.2)
+        finite = totals[np.isfinite(totals)]
+        top = float(np.nanmax(totals + err)) * 1.08 if finite.size else 1.0
+        limit = clip_factor * float(finite[finite > 0].min()) if (finite > 0).any() else top
+        ylim = min(top, limit) if limit < top else top
+        ax.set_ylim(0, ylim)
+        for xi, tot in zip(x, totals):
+            if tot > ylim:
+                ax.annotate(f"{tot:.3g}", (xi, ylim), xytext=(0, -4), textcoords="offset points", ha="center",
+                            va="top", fontsize=8, color="white", fontweight="bold",
+                            bbox=dict(boxstyle="round,pad=0.15", fc="black", alpha=0.6, lw=0))
+                ax.plot([xi - 0.3, xi + 0.3], [ylim * 0.985] * 2, color="black", lw=1)
+        ax.set_xticks(x, policies, rotation=45 if len(policies) > 6 else 0)
+        _highlight_rl_ticks(ax)
+        ax.set_xlabel("horizon policy")
+        ax.set_ylabel("mean episode cost (–)")
+        clipped = (totals > ylim).any()
+        ax.set_title(f"{TITLES[system]}: test-set cost with value function"
+                     + (f"\n(axis cut at {clip_factor:g}× the cheapest policy)" if clipped else ""))
+    handles = [Patch(color=c, label=p) for p, c in PART_COLORS.items()]
+    handles.append(Line2D([], [], color="black", marker="_", ls="none", markersize=10, label="RL: ± 1 std over seeds"))
+    axes[0][-1].legend(handles=handles, loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
+    """Percent improvement of the total from adding the value function, per policy and system."""
+    systems = list(data)
+    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
+    for ax, system in zip(axes[0], systems):
+        stats, eps, colors = data[system]["stats"], data[system]["eps"], data[system]["colors"]
+        imp = rep.vf_improvement(stats)
+        policies = rep.policy_order(imp)
+        vals = np.array([imp[p] for p in policies], dtype=float)
+        x = np.arange(len(policies))
+        ax.bar(x, np.nan_to_num(vals), color=[policy_color(p, colors) for p in policies], width=0.75)
+        per_seed = rep.vf_improvement_per_seed(eps)
+        if len(per_seed) > 1 and rep.RL in policies:
+            i = policies.index(rep.RL)
+            ax.errorbar([i], [vals[i]], yerr=[per_seed.std(ddof=1)], fmt="none", ecolor="black", capsize=4)
+            ax.scatter(np.full(len(per_seed), i), per_seed.to_numpy(), s=12, color="black", zorder=3,
+                       label="RL seeds")
+            ax.legend(loc="best", fontsize=8)
+        for xi, v in zip(x, vals):
+            if np.isfinite(v):
+                ax.annotate(f"{v:.1f}", (xi, v), xytext=(0, 2 if v >= 0 else -2), textcoords="offset points",
+                            ha="center", va="bottom" if v >= 0 else "top", fontsize=7)
+        ax.axhline(0, color="black", lw=0.8)
+        ax.set_xticks(x, policies, rotation=45 if len(policies) > 6 else 0)
+        _highlight_rl_ticks(ax)
+        ax.set_xlabel("horizon policy")
+        ax.set_ylabel("improvement with value function (%)")
+        ax.set_title(f"{TITLES[system]}: total-cost improvement from the value function")
+    fig.tight_layout()
+    return fig
+
+
+def fig_training_curves(data: dict[str, dict]) -> plt.Figure:
+    """Mean test cost during training ± one std over seeds, best fixed horizon as reference."""
+    systems = list(data)
+    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
+    for ax, system in zip(axes[0], systems):
+        curve, m, colors = data[system]["curve"], data[system]["metrics"], data[system]["colors"]
+        g = curve.groupby("step")["total"]
+        mean, std = g.mean(), g.std(ddof=1).fillna(0.0)
+        n_seeds = curve.seed.nunique()
+        ax.plot(mean.index, mean.to_numpy(), color=RL_COLOR, lw=2, label=f"RL, mean of {n_seeds} seeds")
+        ax.fill_between(mean.index, (mean - std).to_numpy(), (mean + std).to_numpy(), color=RL_COLOR, alpha=0.2,
+                        lw=0, label="± 1 std over seeds")
+        for _, d in curve.groupby("seed"):
+            ax.plot(d.step, d.total, color=RL_COLOR, lw=0.6, alpha=0.35)
+        n_best = m["best_fixed_horizon"]
+        if n_best is not None:
+            ax.axhline(m["best_fixed_cost"], color=colors.get(n_best, "black"), ls="--", lw=1.5,
+                       label=f"best fixed horizon N={n_best} (with VF)")
+        if m["convergence_steps"] is not None:
+            ax.axvline(m["convergence_steps"], color="black", ls=":", lw=1,
+                       label=f"converged ({100 * m['convergence_tolerance']:.0f} % band): {m['convergence_steps']:,}")
+        vals = np.concatenate([(mean - std).to_numpy(), (mean + std).to_numpy(), [m["best_fixed_cost"] or np.nan]])
+        vals = vals[np.isfinite(vals)]
+        if vals.size and vals.min() > 0 and vals.max() / vals.min() > 20:
+            ax.set_yscale("log")
+        ax.set_xlabel("training step (environment steps)")
+        ax.set_ylabel("test-set mean episode cost (–)")
+        ax.set_title(f"{TITLES[system]}: test cost during training")
+        ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def pick_ca_episode(eps: pd.DataFrame, best_fixed: str, seed: int) -> tuple[int, float, float]:
+    """Test episode where RL (seed, with VF) and the best fixed horizon differ most in total cost."""
+    rl = eps[(eps.policy == rep.RL) & (eps.seed == seed) & eps.vf].set_index("episode").total
+    fx = eps[(eps.policy == best_fixed) & eps.vf].set_index("episode").total
+    common = rl.index.intersection(fx.index)
+    if common.empty:
+        raise ValueError(f"no common episodes of RL seed {seed} and {best_fixed}")
+    diff = (rl[common] - fx[common]).abs()
+    ep = int(diff.idxmax())
+    return ep, float(rl[ep]), float(fx[ep])
+
+
+def fig_ca_episode(cfg: Config, data: dict, test_episodes: list[dict]) -> plt.Figure:
+    """Reference, true and projected obstacles, and the RL and best-fixed paths of one episode."""
+    from ahmpc.envs import make_plant
+
+    eps, steps, m, colors = data["eps"], data["steps"], data["metrics"], data["colors"]
+    seed = _rl_seed(eps)
+    best = f"N={m['best_fixed_horizon']}"
+    ep, rl_cost, fx_cost = pick_ca_episode(eps, best, seed)
+    plant = make_plant(cfg, "collision_avoidance")
+    plant.reset(options={"episode": test_episodes[ep]})
+    K = cfg.mpc.horizon_max
+    fig, ax = plt.subplots(figsize=(8.0, 6.0))
+    path, goal = plant.path, plant.goal
+    ax.plot(path[:, 0], path[:, 1], "--", color="tab:orange", lw=1.5, label="reference path", zorder=2)
+    ax.plot(*goal, marker="*", ms=14, color="tab:orange", mec="black", ls="none", label="goal", zorder=5)
+    # uncertainty cone seen from the start: the projections at every 5th prediction step
+    cone = plant.projected_obstacles(K, t=0, pos=np.zeros(2))
+    for k in range(0, K, 5):
+        for o in cone[k]:
+            ax.add_patch(Circle(o[:2], o[2], color="gold", alpha=0.08, lw=0, zorder=1))
+    for o in cone[-1]:
+        ax.add_patch(Circle(o[:2], o[2], fill=False, ec="goldenrod", lw=1.4, zorder=3))
+    # projections at the last prediction step seen from points along the reference
+    for j in np.linspace(0, len(path) - 1, 6)[1:-1].astype(int):
+        t = min(j, plant.cfg.max_steps - 1)
+        for o in plant.projected_obstacles(K, t=t, pos=path[j])[-1]:
+            ax.add_patch(Circle(o[:2], o[2], fill=False, ec="goldenrod", lw=0.8, ls=":", zorder=3))
+    for o in plant.obstacles:
+        ax.add_patch(Circle(o[:2], o[2], color="dimgrey", alpha=0.85, zorder=4))
+        ax.add_patch(Circle(o[:2], plant.cfg.soft_radius_factor * o[2], fill=False, ec="dimgrey", lw=0.6,
+                            ls="--", zorder=4))
+    sel = steps[steps.episode == ep]
+    for label, d, color, cost in (
+            (f"RL (seed {seed}, with VF)", sel[(sel.policy == rep.RL) & (sel.seed == seed) & sel.vf], RL_COLOR, rl_cost),
+            (f"best fixed {best} (with VF)", sel[(sel.policy == best) & sel.vf], colors.get(m["best_fixed_horizon"]),
+             fx_cost)):
+        d = d.sort_values("t")
+        if d.empty:
+            continue
+        ax.plot(d.x0, d.x1, color=color, lw=2.2, label=f"{label}: cost {cost:.3g}", zorder=6)
+        end = "X" if d.violation.astype(bool).any() else ("o" if d.goal_reached.astype(bool).any() else "s")
+        ax.plot(d.x0.iloc[-1], d.x1.iloc[-1], marker=end, ms=8, color=color, mec="black", ls="none", zorder=7)
+    ax.plot(0, 0, marker=">", ms=10, color="tab:blue", mec="black", ls="none", label="start", zorder=7)
+    handles, _ = ax.get_legend_handles_labels()
+    handles += [Patch(color="dimgrey", label="true obstacle (dashed: 1.5 r soft margin)"),
+                Patch(color="gold", alpha=0.4, label=f"projected from the start, k = 0..{K - 1}"),
+                Line2D([], [], color="goldenrod", lw=1.4, label=f"projected at k = {K - 1} (from start)"),
+                Line2D([], [], color="goldenrod", lw=0.8, ls=":", label=f"projected at k = {K - 1} along the path"),
+                Line2D([], [], marker="X", color="grey", ls="none", label="end: collision"),
+                Line2D([], [], marker="o", color="grey", ls="none", label="end: goal"),
+                Line2D([], [], marker="s", color="grey", ls="none", label="end: time-out")]
+    ax.legend(handles=handles, loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"Collision avoidance, test episode {ep} (largest cost difference RL vs {best}: "
+                 f"{abs(rl_cost - fx_cost):.3g})")
+    fig.tight_layout()
+    return fig
+
+
+def solve_time_stats(steps: pd.DataFrame) -> pd.DataFrame:
+    """Per N: median, quartiles and count of the measured solve time in ms."""
+    ms = steps.assign(ms=1e3 * steps.solve_time_s).groupby("N")["ms"]
+    return pd.DataFrame({"median": ms.median(), "q25": ms.quantile(0.25), "q75": ms.quantile(0.75),
+                         "count": ms.size()}).sort_index()
+
+
+def fig_solve_time(steps_by_system: dict[str, pd.DataFrame]) -> plt.Figure:
+    """Measured solve time against N (median, IQR) with a least-squares line through the medians."""
+    systems = list(steps_by_system)
+    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
+    for ax, system in zip(axes[0], systems):
+        s = solve_time_stats(steps_by_system[system])
+        N = s.index.to_numpy(dtype=float)
+        sizes = 12 + 40 * np.sqrt(s["count"] / s["count"].max())
+        ax.errorbar(N, s["median"], yerr=[s["median"] - s["q25"], s["q75"] - s["median"]], fmt="none",
+                    ecolor="grey", lw=1, capsize=2, zorder=2)
+        ax.scatter(N, s["median"], s=sizes, color="#4c72b0", zorder=3, label="median per N (bar: IQR; size: steps)")
+        if len(N) >= 2:
+            slope, icpt = np.polyfit(N, s["median"].to_numpy(dtype=float), 1)
+            grid = np.linspace(0, N.max(), 50)
+            ax.plot(grid, icpt + slope * grid, color=RL_COLOR, lw=1.5,
+                    label=f"least squares: {slope:.3f} ms/step · N + {icpt:.2f} ms")
+        ax.set_xlim(0, max(N.max(), 1) + 2)
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel("prediction horizon N (steps)")
+        ax.set_ylabel("MPC solve time (ms)")
+        ax.set_title(f"{TITLES[system]}: measured solve time ({int(s['count'].sum()):,} solves)")
+        ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
+    """The RL horizon along a few test episodes (seed 0, with VF) above the state that explains it."""
+    systems = list(data)
+    eps_lists = {}
+    for system in systems:
+        steps = data[system]["steps"]
+        seed = _rl_seed(steps)
+        rl = steps[(steps.policy == rep.RL) & (steps.seed == seed) & steps.vf]
+        eps_lists[system] = (seed, rl, sorted(rl.episode.unique())[:n_episodes])
+    ncol = max(len(v[2]) for v in eps_lists.values())
+    fig, axes = plt.subplots(2 * len(systems), ncol, figsize=(4.2 * ncol, 2.4 * 2 * len(systems)), squeeze=False,
+                             sharex="col", gridspec_kw={"height_ratios": [1, 1] * len(systems)})
+    n_max = max(int(data[s]["steps"].N.max()) for s in systems)
+    for si, system in enumerate(systems):
+        seed, rl, episodes = eps_lists[system]
+        for ci in range(ncol):
+            ax_n, ax_s = axes[2 * si, ci], axes[2 * si + 1, ci]
+            if ci >= len(episodes):
+                ax_n.axis("off")
+                ax_s.axis("off")
+                continue
+            d = rl[rl.episode == episodes[ci]].sort_values("t")
+            ax_n.step(d.t, d.N, where="post", color=RL_COLOR, lw=1.6)
+            ax_n.set_ylim(0, n_max + 2)
+            ax_n.set_title(f"{TITLES[system]}, test episode {episodes[ci]} (RL seed {seed}, VF)", fontsize=9)
+            if system == "cart_pendulum":
+                ax_s.plot(d.t, np.degrees(np.abs(d.x2)), color="#4c72b0", lw=1.4, label="|β|")
+                ax_s.set_ylabel("pole angle |β| (deg)" if ci == 0 else "")
+                if "reference" in d:
+                    ref = d.reference.to_numpy()
+                    switches = d.t.to_numpy()[1:][np.abs(np.diff(ref)) > 1e-12]
+                    for k, ts in enumerate(switches):
+                        for ax in (ax_n, ax_s):
+                            ax.axvline(ts, color="black", ls=":", lw=1, label="reference switch" if k == 0 else None)
+            else:
+                ax_s.plot(d.t, d.clearance, color="#4c72b0", lw=1.4, label="clearance")
+                ax_s.axhline(0, color="black", lw=0.8)
+                ax_s.set_ylabel("distance to nearest\nobstacle edge (m)" if ci == 0 else "")
+            ax_n.set_ylabel("horizon N (steps)" if ci == 0 else "")
+            ax_s.set_xlabel("time step t")
+            ax_n.tick_params(labelbottom=True)
+            if ci == 0 and system == "cart_pendulum":
+                handles = [Line2D([], [], color="black", ls=":", label="reference switch")]
+                ax_n.legend(handles=handles, loc="upper right", fontsize=7)
+    fig.suptitle("Horizon chosen by the RL policy along test episodes", fontweight="bold")
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------- driver
+def save(fig: plt.Figure, out_dir: Path, name: str) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{name}.png", out_dir / f"{name}.pdf"]
+    for p in paths:
+        fig.savefig(p)
+    plt.close(fig)
+    return paths
+
+
+def load_data(root: Path, systems=SYSTEMS) -> dict[str, dict]:
+    """Episode tables, statistics, metrics, curves and step records of every system."""
+    data = {}
+    for system in systems:
+        eps = rep.load_episodes(root, system)
+        curve = rep.load_curve(root, system)
+        steps = load_steps(root, system)
+        stats = rep.policy_stats(eps)
+        horizons = [rep.horizon_of(p) for p in eps.policy.unique() if rep.horizon_of(p) is not None]
+        data[system] = {"eps": eps, "curve": curve, "steps": steps, "stats": stats,
+                        "metrics": rep.system_metrics(eps, curve), "colors": horizon_colors(horizons)}
+    return data
+
+
+def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES) -> list[Path]:
+    """Write every figure in ``names`` to ``<root>/reports/figures/``; returns the written paths."""
+    root = Path(root)
+    style()
+    data = load_data(root)
+    out = root / "reports" / "figures"
+    makers = {
+        "test_costs": lambda: fig_test_costs(data),
+        "vf_improvement": lambda: fig_vf_improvement(data),
+        "training_curves": lambda: fig_training_curves(data),
+        "ca_episode": lambda: fig_ca_episode(cfg, data["collision_avoidance"],
+                                             load_test_episodes(root, "collision_avoidance")),
+        "solve_time": lambda: fig_solve_time({s: d["steps"] for s, d in data.items()}),
+        "rl_horizons": lambda: fig_rl_horizons(data),
+    }
+    written = []
+    for name in names:
+        written += save(makers[name](), out, name)
+    return written

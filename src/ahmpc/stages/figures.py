@@ -1,0 +1,33 @@
+"""Stage ``figures``: every figure of the study from the saved records, PNG and PDF.
+
+Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_curve.csv``,
+``data/eval/<system>/{fixed,rl}_steps.parquet`` and ``data/test_sets/collision_avoidance.json``;
+writes ``reports/figures/<name>.{png,pdf}`` for ``test_costs``, ``vf_improvement``,
+``training_curves``, ``ca_episode``, ``solve_time`` and ``rl_horizons``, and
+``reports/timings/figures.json``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ahmpc.stages.common import Timer, load, parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    from ahmpc.evaluation.figures import FIGURE_NAMES, make_figures
+
+    p = parser(__doc__)
+    p.add_argument("--only", nargs="+", choices=list(FIGURE_NAMES), default=list(FIGURE_NAMES),
+                   help="figures to draw (default: all)")
+    args = p.parse_args(argv)
+    cfg = load(args)
+    root = Path(args.root)
+    with Timer(root, "figures"):
+        paths = make_figures(cfg, root, args.only)
+    for path in paths:
+        print(f"[figures] wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,32 @@
+"""Stage ``report``: ``reports/metrics.json`` and the generated results page ``reports/results.md``.
+
+Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_curve.csv``,
+``reports/timings/*.json`` and, if present, ``reports/bench/mpc.json``; the page links the
+figures of the ``figures`` stage (``reports/figures/<name>.png``). No timing file of its own
+(it would be one of its own inputs).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ahmpc.stages.common import load, parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    from ahmpc.evaluation.report import write_report
+
+    p = parser(__doc__)
+    args = p.parse_args(argv)
+    cfg = load(args)
+    results, metrics = write_report(cfg, Path(args.root))
+    print(f"[report] wrote {results} and {metrics}")
+    for system, m in json.loads(metrics.read_text()).items():
+        print(f"[report] {system}: best fixed N={m['best_fixed_horizon']} ({m['best_fixed_cost']}), "
+              f"RL {m['rl_cost_mean']} ({m['rl_improvement_pct']} % better), "
+              f"convergence {m['convergence_steps']} steps")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""The analysis notebooks run headless against a tiny synthetic pipeline output.
+
+The data directory is hand-made in the formats the evaluation stages write (see
+``ahmpc.evaluation.rollout`` and ``ahmpc.stages.evaluate_*``): 2 fixed horizons and the RL
+policy with 2 seeds, 2 episodes each, with and without the value function, a few steps.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ahmpc.stages.notebooks import NOTEBOOKS_DIR, run_notebooks
+
+HORIZONS = (5, 20)
+SEEDS = (0, 1)
+EPISODES = 2
+LAMBDA_N = {"cart_pendulum": 3e-3, "collision_avoidance": 1e-3}
+
+
+def _steps(system: str, rng: np.random.Generator, labels: dict, n_steps: int, N_of_t) -> list[dict]:
+    rows = []
+    for t in range(n_steps):
+        N = int(N_of_t(t))
+        perf = float(rng.uniform(0.1, 2.0))
+        comp = LAMBDA_N[system] * N
+        row = {"t": t, "N": N, "stage_cost": perf, "cost_performance": perf, "cost_computation": comp,
+               "cost_constraint": 0.0, "cost_total": perf + comp, "violation": False, "goal_reached": False,
+               "solve_time_s": 1e-3 * (1 + 0.1 * N), "iterations": int(rng.integers(3, 10)), "success": True,
+               "fallback_used": False, "plan_reused": False}
+        if system == "cart_pendulum":
+            row.update(x0=rng.normal(0, 0.3), x1=rng.normal(0, 0.5), x2=rng.normal(0, 0.2),
+                       x3=rng.normal(0, 0.5), u0=rng.uniform(-5, 5), reference=0.5 if t < 3 else -0.5)
+        else:
+            row.update(x0=0.3 * t, x1=rng.normal(0, 0.2), x2=rng.normal(0, 0.1), u0=rng.uniform(0, 5),
+                       u1=rng.uniform(-4, 4), clearance=float(rng.uniform(-0.1, 3.0)),
+                       goal_distance=float(max(0.0, 5.0 - 0.3 * t)))
+        row.update(labels)
+        rows.append(row)
+    last = rows[-1]
+    if system == "cart_pendulum" and labels["policy"] == "N=5" and not labels["vf"] and labels["episode"] == 0:
+        last.update(violation=True, cost_constraint=10.0, cost_total=last["cost_total"] + 10.0)
+    if system == "collision_avoidance" and labels["episode"] == 1 and labels["policy"] != "N=5":
+        last.update(goal_reached=True)
+    return rows
+
+
+def _summary(steps: pd.DataFrame) -> dict:
+    return {"steps": len(steps), "performance": float(steps.cost_performance.sum()),
+            "computation": float(steps.cost_computation.sum()), "constraint": float(steps.cost_constraint.sum()),
+            "total": float(steps.cost_total.sum()), "violation": bool(steps.violation.any()),
+            "goal_reached": bool(steps.goal_reached.any()),
+            "solver_failures": int((~steps.success.astype(bool)).sum()), "fallback_used": int(steps.fallback_used.sum()),
+            "mean_solve_time_ms": float(1e3 * steps.solve_time_s.mean()), "mean_N": float(steps.N.mean())}
+
+
+def _vf(path: Path, rng: np.random.Generator, nz: int = 5) -> None:
+    A = rng.normal(size=(nz, nz))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"P": (A @ A.T).tolist(), "q": rng.normal(size=nz).tolist(), "c": 1.0}))
+
+
+def make_synthetic_root(root: Path, seed: int = 0) -> Path:
+    """Write a miniature ``data/`` + ``reports/`` tree as the evaluation stages would."""
+    rng = np.random.default_rng(seed)
+    for system in ("cart_pendulum", "collision_avoidance"):
+        for kind in ("fixed", "rl"):
+            step_rows, ep_rows = [], []
+            if kind == "fixed":
+                policies = [({"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}, (lambda t, N=N: N))
+                            for N in HORIZONS]
+            else:
+                policies = [({"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": s},
+                             (lambda t, s=s: 3 + 4 * s + 2 * t)) for s in SEEDS]
+            for labels, N_of_t in policies:
+                for vf in (True, False):
+                    for ep in range(EPISODES):
+                        lab = {**labels, "vf": vf, "episode": ep}
+                        rows = _steps(system, rng, lab, int(rng.integers(4, 8)), N_of_t)
+                        step_rows += rows
+                        ep_rows.append({**lab, **_summary(pd.DataFrame(rows))})
+            out = root / "data" / "eval" / system
+            out.mkdir(parents=True, exist_ok=True)
+            pd.DataFrame(step_rows).to_parquet(out / f"{kind}_steps.parquet")
+            (root / "reports" / "eval").mkdir(parents=True, exist_ok=True)
+            pd.DataFrame(ep_rows).to_csv(root / "reports" / "eval" / f"{system}_{kind}_episodes.csv", index=False)
+        for N in HORIZONS:
+            _vf(root / "data" / "fixed" / system / f"N{N}" / "value_function.json", rng)
+        for s in SEEDS:
+            _vf(root / "data" / "rl" / system / f"seed{s}" / "value_function.json", rng)
+    return root
+
+
+HEADINGS = {"vf_ablation": "Value-function ablation", "learned_horizon": "The learned horizon"}
+
+
+def test_notebooks_run_on_synthetic_data(tmp_path: Path) -> None:
+    root = make_synthetic_root(tmp_path / "root")
+    out = tmp_path / "html"
+    t0 = time.perf_counter()
+    written = run_notebooks(root, out, NOTEBOOKS_DIR)
+    assert time.perf_counter() - t0 < 60
+    assert sorted(p.stem for p in written) == sorted(HEADINGS)
+    for name, heading in HEADINGS.items():
+        html = (out / f"{name}.html").read_text()
+        assert heading in html
+        assert "data:image/png;base64" in html  # figures are embedded
+        assert "Traceback" not in html
+    # the notebooks never write into the pipeline's tree
+    assert not list(root.rglob("*.ipynb"))
+
+
+def test_failing_notebook_fails_the_stage(tmp_path: Path) -> None:
+    nb_dir = tmp_path / "nbs"
+    nb_dir.mkdir()
+    (nb_dir / "broken.py").write_text('# %% tags=["parameters"]\nROOT = "."\n\n# %%\nraise ValueError("boom in cell")\n')
+    with pytest.raises(RuntimeError, match="boom in cell"):
+        run_notebooks(tmp_path, tmp_path / "html", nb_dir)
+    assert not (tmp_path / "html" / "broken.html").exists()
