@@ -129,7 +129,7 @@ def order(labels) -> list[str]:
 
 
 print(f"{len(paired)} paired episodes")
-paired.head()
+paired[KEYS + ["total_novf", "total_vf", "diff", "violation_novf", "violation_vf"]].head(8)
 
 # %%
 rng = np.random.default_rng(BOOT_SEED)
@@ -322,20 +322,23 @@ else:
     u = una.assign(**{"goal reached without V": una.goal_reached_novf,
                       "steps saved by V": una.steps_novf - una.steps_vf})
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    if "min_clearance_novf" in u and u.min_clearance_novf.notna().any():
-        sns.scatterplot(data=u, x="min_clearance_novf", y="diff", hue="label", hue_order=order(u.label),
-                        style="goal reached without V", ax=axes[0], s=45)
-        axes[0].axvline(0, color="tab:red", lw=1, ls="--")
-        axes[0].axhline(0, color="0.3", lw=1)
-        axes[0].set(xlabel="min clearance to true obstacles without V (m)", ylabel="without V - with V",
-                    title="difference vs closest approach")
+    uf, ur = u[u.kind == "fixed"], u[u.kind == "rl"]
+    xs = [("min_clearance_novf", "min clearance to true obstacles without V (m)", "difference vs closest approach"),
+          ("steps saved by V", "episode steps: without V - with V", "difference vs episode length")]
+    for ax, (xcol, xlabel, title) in zip(axes, xs):
+        if xcol not in u or u[xcol].isna().all():
+            ax.set_visible(False)
+            continue
+        if not uf.empty:
+            sns.scatterplot(data=uf, x=xcol, y="diff", hue="N_fixed", palette="viridis", style="goal reached without V",
+                            ax=ax, s=45, legend=ax is axes[0])
+        if not ur.empty:
+            ax.scatter(ur[xcol], ur["diff"], marker="P", color="tab:red", s=40, alpha=0.8, label="RL (all seeds)")
+        ax.axhline(0, color="0.3", lw=1)
+        ax.axvline(0, color="tab:red" if xcol.startswith("min") else "0.3", lw=1, ls="--" if xcol.startswith("min") else "-")
+        ax.set(xlabel=xlabel, ylabel="without V - with V", title=title)
+    if axes[0].get_legend_handles_labels()[0]:
         axes[0].legend(fontsize=7, ncol=2)
-    sns.scatterplot(data=u, x="steps saved by V", y="diff", hue="label", hue_order=order(u.label), ax=axes[1],
-                    s=45, legend=False)
-    axes[1].axhline(0, color="0.3", lw=1)
-    axes[1].axvline(0, color="0.3", lw=1)
-    axes[1].set(xlabel="episode steps: without V - with V", ylabel="without V - with V",
-                title="difference vs episode length")
     fig.tight_layout()
     plt.show()
 
@@ -406,13 +409,23 @@ else:
     summary_P = summary_P.reset_index()
     summary_P["label"] = pd.Categorical(summary_P.label, order(summary_P.label))
     display(summary_P.sort_values(["system", "label"]).set_index(["system", "label"]))
-    g = sns.catplot(data=eigs.assign(eigenvalue=eigs.eigenvalue.clip(lower=1e-6)), x="label", y="eigenvalue",
-                    hue="rank", col="system", kind="point", order=order(eigs.label), sharey=False, height=3.8,
-                    aspect=1.5, palette="crest")
-    g.set(yscale="log")
-    g.set_axis_labels("policy", "eigenvalue of P (clipped at 1e-6)")
-    for ax in g.axes.flat:
+    labs = order(eigs.label)
+    e = eigs.assign(eigenvalue=eigs.eigenvalue.clip(lower=1e-6), rank=eigs["rank"].astype(str))
+    sys_eig = [s for s in SYSTEMS if (e.system == s).any()]
+    fig, axes = plt.subplots(1, len(sys_eig), figsize=(6.5 * len(sys_eig), 3.8), squeeze=False)
+    for ax, system in zip(axes[0], sys_eig):
+        es = e[e.system == system]
+        is_fixed = es.label.str.startswith("N=")
+        # lines along the fixed horizons only; RL seeds as separate points
+        sns.pointplot(data=es[is_fixed], x="label", y="eigenvalue", hue="rank", order=labs, palette="crest",
+                      ax=ax, markersize=5, errorbar=None)
+        if (~is_fixed).any():
+            sns.stripplot(data=es[~is_fixed], x="label", y="eigenvalue", hue="rank", order=labs, palette="crest",
+                          ax=ax, jitter=False, size=6, legend=False)
+        ax.set(yscale="log", title=TITLES[system], xlabel="policy", ylabel="eigenvalue of P (clipped at 1e-6)")
         ax.tick_params(axis="x", rotation=45)
+        ax.legend(title="rank", fontsize=7, ncol=5)
+    fig.tight_layout()
     plt.show()
 
 # %% [markdown]
@@ -477,6 +490,8 @@ if not eigs.empty:
         lines.append(f"Value functions, {TITLES[system]}: trace of P {tr.iloc[0]:.3g} at N={tr.index[0]} and "
                      f"{tr.iloc[-1]:.3g} at N={tr.index[-1]}.")
 lines.append("")
+n_eps = int(ablation.n.max()) if not ablation.empty else 0
 lines.append("Paper (Fig. 2): the value function helps most near the horizon where performance changes abruptly, "
-             "long horizons least. Compare with the fixed-horizon lines above; with 10 test episodes the CIs are wide.")
+             f"long horizons least. Compare with the fixed-horizon lines above; with {n_eps} test episodes per "
+             f"policy and {N_BOOT} bootstrap resamples, a CI that excludes zero is the evidence that counts.")
 display(Markdown("\n".join(lines)))

@@ -35,7 +35,7 @@ def _steps(system: str, rng: np.random.Generator, labels: dict, n_steps: int, N_
                "fallback_used": False, "plan_reused": False}
         if system == "cart_pendulum":
             row.update(x0=rng.normal(0, 0.3), x1=rng.normal(0, 0.5), x2=rng.normal(0, 0.2),
-                       x3=rng.normal(0, 0.5), u0=rng.uniform(-5, 5), reference=0.5 if t < 3 else -0.5)
+                       x3=rng.normal(0, 0.5), u0=rng.uniform(-5, 5), reference=0.5 if t < 3 else -0.5 if t < 40 else 0.2)
         else:
             row.update(x0=0.3 * t, x1=rng.normal(0, 0.2), x2=rng.normal(0, 0.1), u0=rng.uniform(0, 5),
                        u1=rng.uniform(-4, 4), clearance=float(rng.uniform(-0.1, 3.0)),
@@ -65,7 +65,8 @@ def _vf(path: Path, rng: np.random.Generator, nz: int = 5) -> None:
     path.write_text(json.dumps({"P": (A @ A.T).tolist(), "q": rng.normal(size=nz).tolist(), "c": 1.0}))
 
 
-def make_synthetic_root(root: Path, seed: int = 0) -> Path:
+def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEEDS, episodes: int = EPISODES,
+                        steps: tuple[int, int] = (4, 8)) -> Path:
     """Write a miniature ``data/`` + ``reports/`` tree as the evaluation stages would."""
     rng = np.random.default_rng(seed)
     for system in ("cart_pendulum", "collision_avoidance"):
@@ -73,15 +74,15 @@ def make_synthetic_root(root: Path, seed: int = 0) -> Path:
             step_rows, ep_rows = [], []
             if kind == "fixed":
                 policies = [({"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}, (lambda t, N=N: N))
-                            for N in HORIZONS]
+                            for N in horizons]
             else:
                 policies = [({"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": s},
-                             (lambda t, s=s: 3 + 4 * s + 2 * t)) for s in SEEDS]
+                             (lambda t, s=s: min(50, 3 + 4 * s + 2 * t))) for s in seeds]
             for labels, N_of_t in policies:
                 for vf in (True, False):
-                    for ep in range(EPISODES):
+                    for ep in range(episodes):
                         lab = {**labels, "vf": vf, "episode": ep}
-                        rows = _steps(system, rng, lab, int(rng.integers(4, 8)), N_of_t)
+                        rows = _steps(system, rng, lab, int(rng.integers(*steps)), N_of_t)
                         step_rows += rows
                         ep_rows.append({**lab, **_summary(pd.DataFrame(rows))})
             out = root / "data" / "eval" / system
@@ -89,9 +90,9 @@ def make_synthetic_root(root: Path, seed: int = 0) -> Path:
             pd.DataFrame(step_rows).to_parquet(out / f"{kind}_steps.parquet")
             (root / "reports" / "eval").mkdir(parents=True, exist_ok=True)
             pd.DataFrame(ep_rows).to_csv(root / "reports" / "eval" / f"{system}_{kind}_episodes.csv", index=False)
-        for N in HORIZONS:
+        for N in horizons:
             _vf(root / "data" / "fixed" / system / f"N{N}" / "value_function.json", rng)
-        for s in SEEDS:
+        for s in seeds:
             _vf(root / "data" / "rl" / system / f"seed{s}" / "value_function.json", rng)
     return root
 
@@ -109,7 +110,7 @@ def test_notebooks_run_on_synthetic_data(tmp_path: Path) -> None:
     for name, heading in HEADINGS.items():
         html = (out / f"{name}.html").read_text()
         assert heading in html
-        assert "data:image/png;base64" in html  # figures are embedded
+        assert html.count('src="data:image/png;base64') >= 3  # figures are embedded
         assert "Traceback" not in html
     # the notebooks never write into the pipeline's tree
     assert not list(root.rglob("*.ipynb"))

@@ -36,12 +36,14 @@ RL_COLOR = "#d62728"
 PART_COLORS = {"performance": "#4c72b0", "computation": "#dd8452", "constraint": "#8c8c8c"}
 CLIP_FACTOR = 3.0  # test_costs: y axis cut at this multiple of the cheapest policy
 FIGURE_NAMES = tuple(rep.FIGURES)
+FORMATS = ("png", "pdf")
+DPI = 150  # of the PNGs
 TITLES = rep.SYSTEM_TITLES
 
 
 def style() -> None:
     sns.set_theme(context="paper", style="whitegrid", font_scale=1.1)
-    plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": 150, "savefig.bbox": "tight",
+    plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": DPI, "savefig.bbox": "tight",
                          "axes.titleweight": "bold", "legend.frameon": True})
 
 
@@ -152,22 +154,27 @@ def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
         x = np.arange(len(policies))
         ax.bar(x, np.nan_to_num(vals), color=[policy_color(p, colors) for p in policies], width=0.75)
         per_seed = rep.vf_improvement_per_seed(eps)
+        label_at = vals.copy()
         if len(per_seed) > 1 and rep.RL in policies:
             i = policies.index(rep.RL)
-            ax.errorbar([i], [vals[i]], yerr=[per_seed.std(ddof=1)], fmt="none", ecolor="black", capsize=4)
+            sd = float(per_seed.std(ddof=1))
+            ax.errorbar([i], [vals[i]], yerr=[sd], fmt="none", ecolor="black", capsize=4)
             ax.scatter(np.full(len(per_seed), i), per_seed.to_numpy(), s=12, color="black", zorder=3,
-                       label="RL seeds")
+                       label="RL per seed (bar: ± 1 std)")
             ax.legend(loc="best", fontsize=8)
-        for xi, v in zip(x, vals):
+            extremes = np.r_[per_seed.to_numpy(dtype=float), vals[i] + sd, vals[i] - sd]
+            label_at[i] = np.nanmax(extremes) if vals[i] >= 0 else np.nanmin(extremes)
+        for xi, v, at in zip(x, vals, label_at):
             if np.isfinite(v):
-                ax.annotate(f"{v:.1f}", (xi, v), xytext=(0, 2 if v >= 0 else -2), textcoords="offset points",
-                            ha="center", va="bottom" if v >= 0 else "top", fontsize=7)
+                ax.annotate(f"{v:.1f} %", (xi, at), xytext=(0, 3 if v >= 0 else -3), textcoords="offset points",
+                            ha="center", va="bottom" if v >= 0 else "top", fontsize=8)
+        ax.margins(y=0.12)
         ax.axhline(0, color="black", lw=0.8)
         ax.set_xticks(x, policies, rotation=45 if len(policies) > 6 else 0)
         _highlight_rl_ticks(ax)
         ax.set_xlabel("horizon policy")
         ax.set_ylabel("improvement with value function (%)")
-        ax.set_title(f"{TITLES[system]}: total-cost improvement from the value function")
+        ax.set_title(f"{TITLES[system]}: value-function improvement")
     fig.tight_layout()
     return fig
 
@@ -228,7 +235,7 @@ def fig_ca_episode(cfg: Config, data: dict, test_episodes: list[dict]) -> plt.Fi
     plant = make_plant(cfg, "collision_avoidance")
     plant.reset(options={"episode": test_episodes[ep]})
     K = cfg.mpc.horizon_max
-    fig, ax = plt.subplots(figsize=(8.0, 6.0))
+    fig, ax = plt.subplots(figsize=(9.0, 6.5))
     path, goal = plant.path, plant.goal
     ax.plot(path[:, 0], path[:, 1], "--", color="tab:orange", lw=1.5, label="reference path", zorder=2)
     ax.plot(*goal, marker="*", ms=14, color="tab:orange", mec="black", ls="none", label="goal", zorder=5)
@@ -268,13 +275,23 @@ def fig_ca_episode(cfg: Config, data: dict, test_episodes: list[dict]) -> plt.Fi
                 Line2D([], [], marker="X", color="grey", ls="none", label="end: collision"),
                 Line2D([], [], marker="o", color="grey", ls="none", label="end: goal"),
                 Line2D([], [], marker="s", color="grey", ls="none", label="end: time-out")]
-    ax.legend(handles=handles, loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8)
     ax.set_aspect("equal")
-    ax.autoscale_view()
+    # frame everything, at least 0.45 times as tall as wide so the obstacles stay readable
+    pts = [path, goal[None], np.zeros((1, 2))] + [np.c_[d.x0, d.x1] for d in (sel,) if not sel.empty]
+    circ = np.concatenate([plant.obstacles, cone.reshape(-1, 3)])
+    lo = np.minimum(np.concatenate(pts).min(0), (circ[:, :2] - circ[:, 2:]).min(0)) - 0.5
+    hi = np.maximum(np.concatenate(pts).max(0), (circ[:, :2] + circ[:, 2:]).max(0)) + 0.5
+    span = hi - lo
+    if span[1] < 0.45 * span[0]:
+        mid = 0.5 * (lo[1] + hi[1])
+        lo[1], hi[1] = mid - 0.225 * span[0], mid + 0.225 * span[0]
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"Collision avoidance, test episode {ep} (largest cost difference RL vs {best}: "
-                 f"{abs(rl_cost - fx_cost):.3g})")
+    ax.set_title(f"Collision avoidance, test episode {ep}: the episode where RL and {best} differ most\n"
+                 f"(total cost {rl_cost:.3g} vs {fx_cost:.3g}; the MPC sees the projected obstacles)")
     fig.tight_layout()
     return fig
 
@@ -362,11 +379,11 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
 
 
 # ------------------------------------------------------------------------- driver
-def save(fig: plt.Figure, out_dir: Path, name: str) -> list[Path]:
+def save(fig: plt.Figure, out_dir: Path, name: str, formats=FORMATS, dpi: int = DPI) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / f"{name}.png", out_dir / f"{name}.pdf"]
+    paths = [out_dir / f"{name}.{fmt}" for fmt in formats]
     for p in paths:
-        fig.savefig(p)
+        fig.savefig(p, dpi=dpi)
     plt.close(fig)
     return paths
 
@@ -385,7 +402,7 @@ def load_data(root: Path, systems=SYSTEMS) -> dict[str, dict]:
     return data
 
 
-def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES) -> list[Path]:
+def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, dpi: int = DPI) -> list[Path]:
     """Write every figure in ``names`` to ``<root>/reports/figures/``; returns the written paths."""
     root = Path(root)
     style()
@@ -402,5 +419,5 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES) -> list[Path]:
     }
     written = []
     for name in names:
-        written += save(makers[name](), out, name)
+        written += save(makers[name](), out, name, formats, dpi)
     return written

@@ -362,7 +362,11 @@ def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[t
         jump = abrupt_change(policy_totals(st, False))
         where = f"; sharpest change of the cost without VF between N={jump[0]} and N={jump[1]} " \
                 f"({_fmt(jump[2])})" if jump else ""
-        return f"largest at N={peak} ({_pct(vf[peak])}){where}"
+        safe = [p for p in policy_order(st.xs(False, level="vf").index)
+                if horizon_of(p) is not None and int(st.loc[(p, False), "violations"]) == 0]
+        safe_txt = f"; shortest horizon without violations (no VF): {safe[0]}" if safe else \
+            "; every fixed horizon violates without VF"
+        return f"largest at N={peak} ({_pct(vf[peak])}){where}{safe_txt}"
 
     rows.append(("The value function helps most near the horizon where performance changes abruptly",
                  "cart-pendulum: horizons near the minimum that stabilises; collision avoidance: the shortest",

@@ -15,16 +15,19 @@ from ahmpc.stages.common import Timer, load, parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.evaluation.figures import FIGURE_NAMES, make_figures
+    from ahmpc.evaluation.figures import DPI, FIGURE_NAMES, FORMATS, make_figures
 
     p = parser(__doc__)
     p.add_argument("--only", nargs="+", choices=list(FIGURE_NAMES), default=list(FIGURE_NAMES),
                    help="figures to draw (default: all)")
+    p.add_argument("--formats", nargs="+", choices=["png", "pdf", "svg"], default=list(FORMATS),
+                   help="file formats (default: png pdf)")
+    p.add_argument("--dpi", type=int, default=DPI, help=f"resolution of the PNGs (default: {DPI})")
     args = p.parse_args(argv)
     cfg = load(args)
     root = Path(args.root)
     with Timer(root, "figures"):
-        paths = make_figures(cfg, root, args.only)
+        paths = make_figures(cfg, root, args.only, args.formats, args.dpi)
     for path in paths:
         print(f"[figures] wrote {path}")
 

@@ -1,0 +1,172 @@
+"""Report metrics on hand-made records with known numbers, and the figures stage on tiny data."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ahmpc.config import load_config
+from ahmpc.evaluation import report as rep
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+
+# mean total per (policy, vf): episodes of a fixed horizon, and per seed for RL
+FIXED = {  # N: (with vf [ep0, ep1], without vf [ep0, ep1])
+    5: ([10.0, 12.0], [20.0, 24.0]),   # 11 vs 22 -> +50 %
+    10: ([8.0, 10.0], [9.0, 11.0]),    # 9 vs 10 -> +10 %
+    20: ([9.0, 11.0], [10.0, 10.0]),   # 10 vs 10 -> 0 %
+}
+RL_TOTALS = {  # seed: (with vf, without vf)
+    0: ([7.0, 7.0], [8.0, 8.0]),       # seed means 7 / 8
+    1: ([8.0, 10.0], [9.0, 11.0]),     # seed means 9 / 10  -> RL 8 (std sqrt 2) vs 9 -> +11.1 %
+}
+CURVE_MEAN = {0: 100.0, 100: 50.0, 200: 20.0, 300: 10.4, 400: 9.6}  # final 10 -> converged at 300
+
+
+def _episode_rows(system: str) -> tuple[list[dict], list[dict]]:
+    def row(policy, kind, N, seed, vf, ep, total):
+        comp = 0.01 * (N if N > 0 else 12) * 50
+        violation = total >= 20.0
+        return {"policy": policy, "kind": kind, "N_fixed": N, "seed": seed, "vf": vf, "episode": ep, "steps": 50,
+                "performance": total - comp - (5.0 if violation else 0.0), "computation": comp,
+                "constraint": 5.0 if violation else 0.0, "total": total, "violation": violation,
+                "goal_reached": (not violation) and ep == 0, "solver_failures": 0, "fallback_used": 0,
+                "mean_solve_time_ms": 1.0 + 0.1 * (N if N > 0 else 12), "mean_N": float(N if N > 0 else 12)}
+
+    fixed = [row(f"N={N}", "fixed", N, -1, vf, ep, tot) for N, (w, wo) in FIXED.items()
+             for vf, vals in ((True, w), (False, wo)) for ep, tot in enumerate(vals)]
+    rl = [row("RL", "rl", -1, s, vf, ep, tot) for s, (w, wo) in RL_TOTALS.items()
+          for vf, vals in ((True, w), (False, wo)) for ep, tot in enumerate(vals)]
+    return fixed, rl
+
+
+def _curve() -> pd.DataFrame:
+    rows = [{"step": st, "seed": s, "total": m + (1.0 if s == 0 else -1.0) * 0.1 * m, "performance": m,
+             "computation": 0.1, "constraint": 0.0, "mean_N": 10.0, "violations": 0, "vf_fits": 1, "wall_s": 1.0}
+            for st, m in CURVE_MEAN.items() for s in (0, 1)]
+    return pd.DataFrame(rows)
+
+
+def _steps(system: str, episodes: list[dict]) -> pd.DataFrame:
+    rng = np.random.default_rng(0)
+    rows = []
+    for labels in ([{"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1} for N in FIXED]
+                   + [{"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": s} for s in RL_TOTALS]):
+        for vf in (True, False):
+            for ep in range(2):
+                for t in range(12):
+                    N = labels["N_fixed"] if labels["N_fixed"] > 0 else int(rng.integers(1, 30))
+                    r = {"t": t, "N": N, "stage_cost": 1.0, "cost_performance": 1.0, "cost_computation": 0.01 * N,
+                         "cost_constraint": 0.0, "cost_total": 1.0 + 0.01 * N, "violation": False,
+                         "goal_reached": False, "solve_time_s": 1e-3 * (0.5 + 0.1 * N) * rng.uniform(0.8, 1.2),
+                         "iterations": 5, "success": True, "fallback_used": False, "plan_reused": False,
+                         **labels, "vf": vf, "episode": ep}
+                    if system == "cart_pendulum":
+                        r.update(x0=0.01 * t, x1=0.0, x2=0.1 * np.sin(t), x3=0.0, u0=0.1,
+                                 reference=0.5 if t < 6 else -0.5)
+                    else:
+                        heading = episodes[ep]["heading"]
+                        r.update(x0=0.3 * t * np.cos(heading) + 0.1 * (N % 3), x1=0.3 * t * np.sin(heading),
+                                 x2=heading, u0=3.0, u1=0.0, clearance=2.0 - 0.1 * t, goal_distance=20.0 - 0.3 * t)
+                    rows.append(r)
+    return pd.DataFrame(rows)
+
+
+@pytest.fixture()
+def project(tmp_path: Path) -> Path:
+    from ahmpc.envs import make_plant
+    from ahmpc.evaluation.test_set import save_test_set
+
+    cfg = load_config(PARAMS)
+    (tmp_path / "reports" / "eval").mkdir(parents=True)
+    (tmp_path / "reports" / "rl").mkdir(parents=True)
+    (tmp_path / "reports" / "timings").mkdir(parents=True)
+    for system in ("cart_pendulum", "collision_avoidance"):
+        rng = np.random.default_rng(1)
+        plant = make_plant(cfg, system)
+        episodes = [plant.sample_episode(rng) for _ in range(2)]
+        save_test_set(episodes, tmp_path / "data" / "test_sets" / f"{system}.json", system, 1)
+        fixed, rl = _episode_rows(system)
+        pd.DataFrame(fixed).to_csv(tmp_path / "reports" / "eval" / f"{system}_fixed_episodes.csv", index=False)
+        pd.DataFrame(rl).to_csv(tmp_path / "reports" / "eval" / f"{system}_rl_episodes.csv", index=False)
+        _curve().to_csv(tmp_path / "reports" / "rl" / f"{system}_curve.csv", index=False)
+        steps = _steps(system, episodes)
+        out = tmp_path / "data" / "eval" / system
+        out.mkdir(parents=True)
+        steps[steps.kind == "fixed"].to_parquet(out / "fixed_steps.parquet")
+        steps[steps.kind == "rl"].to_parquet(out / "rl_steps.parquet")
+    for stage, wall in (("make_test_sets", 1.5), ("train_horizon_policy", 100.0)):
+        (tmp_path / "reports" / "timings" / f"{stage}.json").write_text(json.dumps({"stage": stage, "wall_s": wall}))
+    return tmp_path
+
+
+def test_convergence_step_on_made_up_curve():
+    assert rep.convergence_step(_curve()) == 300
+    # a curve that keeps moving at the end has not converged
+    moving = pd.DataFrame({"step": [0, 1, 2], "seed": 0, "total": [10.0, 5.0, 1.0]})
+    assert rep.convergence_step(moving) is None
+    flat = pd.DataFrame({"step": [0, 10, 20], "seed": 0, "total": [1.0, 1.0, 1.0]})
+    assert rep.convergence_step(flat) == 0
+    # a late excursion out of the band moves the convergence step past it
+    late = pd.DataFrame({"step": [0, 1, 2, 3, 4], "seed": 0, "total": [10.0, 10.2, 13.0, 10.0, 10.0]})
+    assert rep.convergence_step(late) == 3
+
+
+def test_metrics_match_hand_computation(project: Path):
+    rep.write_report(load_config(PARAMS), project)
+    metrics = json.loads((project / "reports" / "metrics.json").read_text())
+    for system in ("cart_pendulum", "collision_avoidance"):
+        m = metrics[system]
+        assert m["best_fixed_horizon"] == 10 and m["best_fixed_cost"] == pytest.approx(9.0)
+        assert m["second_best_fixed_horizon"] == 20 and m["second_best_fixed_cost"] == pytest.approx(10.0)
+        assert m["rl_cost_mean"] == pytest.approx(8.0)
+        assert m["rl_cost_std"] == pytest.approx(math.sqrt(2.0))
+        assert m["rl_improvement_pct"] == pytest.approx(100.0 / 9.0)
+        assert m["rl_improvement_over_second_pct"] == pytest.approx(20.0)
+        assert m["rl_cost_mean_novf"] == pytest.approx(9.0)
+        assert m["vf_improvement_pct"] == pytest.approx({"5": 50.0, "10": 10.0, "20": 0.0, "RL": 100.0 / 9.0})
+        assert m["convergence_steps"] == 300
+        assert m["rl_mean_horizon"] == pytest.approx(12.0)
+        assert m["rl_beats_all_fixed"] is True
+        assert m["violations"] == {"N=5": 0, "N=10": 0, "N=20": 0, "RL": 0}
+        assert m["violations_novf"] == {"N=5": 2, "N=10": 0, "N=20": 0, "RL": 0}
+        assert m["goals_reached"]["RL"] == 2 and m["episodes"]["RL"] == 4
+        # short horizons (5, 10) vs long (20)
+        assert m["vf_improvement_short_mean_pct"] == pytest.approx(30.0)
+        assert m["vf_improvement_long_mean_pct"] == pytest.approx(0.0)
+    text = (project / "reports" / "results.md").read_text()
+    assert text.startswith("# Results") and "generated" in text
+    assert "figures/test_costs.png" in text and "| paper finding | paper | ours |" in text
+    assert "101.5" in text  # total wall time of the stages
+
+
+def test_metrics_json_is_plain(project: Path):
+    # a policy without its no-VF counterpart gives NaN improvements -> null, never NaN
+    path = project / "reports" / "eval" / "cart_pendulum_fixed_episodes.csv"
+    df = pd.read_csv(path)
+    df[~((df.policy == "N=20") & ~df.vf)].to_csv(path, index=False)
+    rep.write_report(load_config(PARAMS), project)
+    raw = (project / "reports" / "metrics.json").read_text()
+    assert "NaN" not in raw
+    assert json.loads(raw)["cart_pendulum"]["vf_improvement_pct"]["20"] is None
+
+
+def test_missing_file_names_the_stage(tmp_path: Path):
+    with pytest.raises(FileNotFoundError, match="evaluate_fixed_horizons"):
+        rep.load_episodes(tmp_path, "cart_pendulum")
+
+
+def test_figures_stage_writes_pngs(project: Path):
+    from ahmpc.evaluation.figures import FIGURE_NAMES
+    from ahmpc.stages.figures import main
+
+    main(["--params", str(PARAMS), "--root", str(project), "--formats", "png", "--dpi", "50"])  # fast
+    for name in FIGURE_NAMES:
+        png = project / "reports" / "figures" / f"{name}.png"
+        assert png.is_file() and png.stat().st_size > 5_000, name
+    assert (project / "reports" / "timings" / "figures.json").is_file()
