@@ -89,7 +89,7 @@ horizon_policy:
 
 sac:
   seeds: [0, 1, 2]
-  total_steps: 30000
+  total_steps: 20000     # paper scale is 30000; 20000 fits this session (see README)
   eval_every: 2000      # steps between test-set evaluations (training curve)
   learning_rate: 3.0e-4
   batch_size: 256
