@@ -73,6 +73,23 @@ def label(row) -> str:
     return f"RL s{int(row.seed)}" if row.kind == "rl" else f"N={int(row.N_fixed)}"
 
 
+def maybe_symlog(ax, values, axis: str = "y") -> None:
+    """Switch an axis to symlog when a few values are > 100x the typical small one (they would flatten the rest).
+
+    Linear range: lower quartile (few values: minimum) of the non-zero |values|, at least 1e-3 of the largest.
+    """
+    a = np.abs(np.asarray(values, dtype=float).ravel())
+    a = a[np.isfinite(a) & (a > 0)]
+    if not a.size:
+        return
+    low = float(np.quantile(a, 0.25)) if a.size >= 8 else float(a.min())
+    scale = max(low, 1e-3 * float(a.max()))
+    if a.max() > 100 * scale:
+        (ax.set_yscale if axis == "y" else ax.set_xscale)("symlog", linthresh=scale)
+        ax.relim()
+        ax.autoscale_view()
+
+
 episodes, steps = [], []
 for system in SYSTEMS:
     for kind in ("fixed", "rl"):
@@ -173,7 +190,8 @@ ablation
 # %% [markdown]
 # The figure shows every paired episode (dots) and the mean difference with its bootstrap 95 %
 # interval (black) per policy; above zero the value function lowered the total cost. The lower
-# row is the same relative to the mean cost without the value function.
+# row is the same relative to the mean cost without the value function. (Here and below, when a
+# few values are more than 100 times the typical small one, the axis switches to symlog.)
 
 # %%
 systems_present = [s for s in SYSTEMS if s in set(paired.system)]
@@ -190,12 +208,14 @@ if systems_present:
         ax.errorbar(x, ab.mean_diff, yerr=[ab.mean_diff - ab.lo, ab.hi - ab.mean_diff], fmt="o", color="k",
                     capsize=4, ms=6, label="mean, 95 % CI")
         ax.axhline(0, color="0.3", lw=1)
+        maybe_symlog(ax, pts["diff"])
         ax.set(title=TITLES[system], xlabel="", ylabel="total cost: without V - with V")
         if j == 0:
             ax.legend(loc="best", fontsize=8)
         ax = axes[1, j]
         ax.errorbar(x, ab.pct, yerr=[ab.pct - ab.pct_lo, ab.pct_hi - ab.pct], fmt="o", color="tab:purple", capsize=4)
         ax.axhline(0, color="0.3", lw=1)
+        maybe_symlog(ax, ab[["pct", "pct_lo", "pct_hi"]].to_numpy(float))
         ax.set_xticks(x, labs)
         ax.set(xlabel="policy", ylabel="improvement, % of cost without V")
         for a in axes[:, j]:
@@ -285,6 +305,7 @@ else:
     sns.stripplot(data=c, x="label", y="diff", hue="violated without V", order=order(c.label), ax=axes[0],
                   dodge=False, jitter=0.2, alpha=0.7, palette={True: "tab:red", False: "tab:blue"})
     axes[0].axhline(0, color="0.3", lw=1)
+    maybe_symlog(axes[0], c["diff"])
     axes[0].set(xlabel="policy", ylabel="without V - with V", title="paired difference by violation (without V)")
     axes[0].tick_params(axis="x", rotation=45)
     if "abs_beta0" in c and c.abs_beta0.notna().any():
@@ -292,6 +313,7 @@ else:
         sns.scatterplot(data=fixed, x="abs_beta0", y="diff", hue="N_fixed", style="violated without V",
                         palette="viridis", ax=axes[1], s=45)
         axes[1].axhline(0, color="0.3", lw=1)
+        maybe_symlog(axes[1], fixed["diff"])
         axes[1].set(xlabel=r"initial $|\beta_0|$ (rad)", ylabel="without V - with V",
                     title="fixed horizons: difference vs initial pole angle")
     fig.tight_layout()
@@ -335,6 +357,7 @@ else:
         if not ur.empty:
             ax.scatter(ur[xcol], ur["diff"], marker="P", color="tab:red", s=40, alpha=0.8, label="RL (all seeds)")
         ax.axhline(0, color="0.3", lw=1)
+        maybe_symlog(ax, u["diff"])
         ax.axvline(0, color="tab:red" if xcol.startswith("min") else "0.3", lw=1, ls="--" if xcol.startswith("min") else "-")
         ax.set(xlabel=xlabel, ylabel="without V - with V", title=title)
     if axes[0].get_legend_handles_labels()[0]:
@@ -368,6 +391,7 @@ else:
             n0, n1 = int(f.N_fixed.iloc[k]), int(f.N_fixed.iloc[k + 1])
             abrupt[system] = (n0, n1, float(drops[k]))
             ax.axvspan(n0, n1, color="tab:orange", alpha=0.15, label="largest change without V")
+        maybe_symlog(ax, f[["mean_novf", "mean_vf"]].to_numpy(float))
         ax.set(title=TITLES[system], xlabel="fixed horizon N", ylabel="mean total cost")
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -410,21 +434,24 @@ else:
     summary_P["label"] = pd.Categorical(summary_P.label, order(summary_P.label))
     display(summary_P.sort_values(["system", "label"]).set_index(["system", "label"]))
     labs = order(eigs.label)
-    e = eigs.assign(eigenvalue=eigs.eigenvalue.clip(lower=1e-6), rank=eigs["rank"].astype(str))
+    pos = {l: i for i, l in enumerate(labs)}
+    e = eigs.assign(eigenvalue=eigs.eigenvalue.clip(lower=1e-6), x=eigs.label.map(pos))
     sys_eig = [s for s in SYSTEMS if (e.system == s).any()]
+    ranks = sorted(e["rank"].unique())
+    colors = dict(zip(ranks, sns.color_palette("crest", len(ranks))))
     fig, axes = plt.subplots(1, len(sys_eig), figsize=(6.5 * len(sys_eig), 3.8), squeeze=False)
     for ax, system in zip(axes[0], sys_eig):
         es = e[e.system == system]
-        is_fixed = es.label.str.startswith("N=")
-        # lines along the fixed horizons only; RL seeds as separate points
-        sns.pointplot(data=es[is_fixed], x="label", y="eigenvalue", hue="rank", order=labs, palette="crest",
-                      ax=ax, markersize=5, errorbar=None)
-        if (~is_fixed).any():
-            sns.stripplot(data=es[~is_fixed], x="label", y="eigenvalue", hue="rank", order=labs, palette="crest",
-                          ax=ax, jitter=False, size=6, legend=False)
-        ax.set(yscale="log", title=TITLES[system], xlabel="policy", ylabel="eigenvalue of P (clipped at 1e-6)")
-        ax.tick_params(axis="x", rotation=45)
-        ax.legend(title="rank", fontsize=7, ncol=5)
+        for k in ranks:
+            ek = es[es["rank"] == k]
+            fixed = ek[ek.label.str.startswith("N=")]
+            ax.plot(fixed.x, fixed.eigenvalue, "o-", color=colors[k], ms=4, label=f"{k}")  # along the horizons
+            rl_k = ek[~ek.label.str.startswith("N=")]
+            ax.plot(rl_k.x, rl_k.eigenvalue, "o", color=colors[k], ms=5)  # RL seeds: points only
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(labs)), labs, rotation=45)
+        ax.set(title=TITLES[system], xlabel="policy", ylabel="eigenvalue of P (clipped at 1e-6)")
+        ax.legend(title="eigenvalue rank", fontsize=7, ncol=len(ranks))
     fig.tight_layout()
     plt.show()
 
@@ -450,7 +477,7 @@ for system in systems_present:
         worst = f.loc[f.pct.fillna(f.mean_diff).idxmin()]
         n_pos = int(((f.lo > 0)).sum())
         n_neg = int(((f.hi < 0)).sum())
-        lines.append(f"- Fixed horizons: the value function helps most at {fmt_row(best)}; least at {fmt_row(worst)}. "
+        lines.append(f"- Fixed horizons: the relative improvement is largest at {fmt_row(best)}; smallest at {fmt_row(worst)}. "
                      f"Its CI lies above zero for {n_pos} of {len(f)} horizons and below zero for {n_neg}.")
         long_ = f[f.N_fixed == f.N_fixed.max()].iloc[0]
         lines.append(f"- Longest horizon {fmt_row(long_)}.")

@@ -8,7 +8,6 @@ policy with 2 seeds, 2 episodes each, with and without the value function, a few
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -103,9 +102,9 @@ HEADINGS = {"vf_ablation": "Value-function ablation", "learned_horizon": "The le
 def test_notebooks_run_on_synthetic_data(tmp_path: Path) -> None:
     root = make_synthetic_root(tmp_path / "root")
     out = tmp_path / "html"
-    t0 = time.perf_counter()
+    # about 30 s on this machine with both cores busy at normal priority; no wall-clock assertion,
+    # since that only measures the contention (each cell has the stage's timeout)
     written = run_notebooks(root, out, NOTEBOOKS_DIR)
-    assert time.perf_counter() - t0 < 60
     assert sorted(p.stem for p in written) == sorted(HEADINGS)
     for name, heading in HEADINGS.items():
         html = (out / f"{name}.html").read_text()
