@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -77,8 +78,20 @@ def _steps(system: str, episodes: list[dict]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+@pytest.fixture(scope="module")
+def _synthetic(tmp_path_factory) -> Path:
+    return build_project(tmp_path_factory.mktemp("synthetic"))
+
+
 @pytest.fixture()
-def project(tmp_path: Path) -> Path:
+def project(_synthetic: Path, tmp_path: Path) -> Path:
+    """A fresh copy of the synthetic project (tests may change it)."""
+    shutil.copytree(_synthetic, tmp_path / "project")
+    return tmp_path / "project"
+
+
+def build_project(tmp_path: Path) -> Path:
+    """Hand-made records of both systems under ``tmp_path`` (the layout the pipeline writes)."""
     from ahmpc.envs import make_plant
     from ahmpc.evaluation.test_set import save_test_set
 
@@ -135,10 +148,13 @@ def test_metrics_match_hand_computation(project: Path):
         assert m["rl_beats_all_fixed"] is True
         assert m["violations"] == {"N=5": 0, "N=10": 0, "N=20": 0, "RL": 0}
         assert m["violations_novf"] == {"N=5": 2, "N=10": 0, "N=20": 0, "RL": 0}
-        assert m["goals_reached"]["RL"] == 2 and m["episodes"]["RL"] == 4
+        assert m["episodes"]["RL"] == 4
         # short horizons (5, 10) vs long (20)
         assert m["vf_improvement_short_mean_pct"] == pytest.approx(30.0)
         assert m["vf_improvement_long_mean_pct"] == pytest.approx(0.0)
+    assert metrics["collision_avoidance"]["goals_reached"] == {"N=5": 1, "N=10": 1, "N=20": 1, "RL": 2}
+    assert metrics["collision_avoidance"]["timeouts_novf"]["N=5"] == 0  # both episodes ended in a violation
+    assert "goals_reached" not in metrics["cart_pendulum"]
     text = (project / "reports" / "results.md").read_text()
     assert text.startswith("# Results") and "generated" in text
     assert "figures/test_costs.png" in text and "| paper finding | paper | ours |" in text

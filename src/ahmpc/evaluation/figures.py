@@ -34,7 +34,9 @@ from ahmpc.evaluation import report as rep  # noqa: E402
 
 RL_COLOR = "#d62728"
 PART_COLORS = {"performance": "#4c72b0", "computation": "#dd8452", "constraint": "#8c8c8c"}
-CLIP_FACTOR = 3.0  # test_costs: y axis cut at this multiple of the cheapest policy
+CLIP_FACTOR = 4.0  # test_costs: y axis cut at this multiple of the cheapest policy
+MIN_FIT_SOLVES = 5  # solve_time: horizons with fewer solves are shown but not fitted
+VF_CLIP = 100.0  # vf_improvement: y axis cut at -100 % (the value function doubled the cost)
 FIGURE_NAMES = tuple(rep.FIGURES)
 FORMATS = ("png", "pdf")
 DPI = 150  # of the PNGs
@@ -137,8 +139,8 @@ def fig_test_costs(data: dict[str, dict], clip_factor: float = CLIP_FACTOR) -> p
                      + (f"\n(axis cut at {clip_factor:g}× the cheapest policy)" if clipped else ""))
     handles = [Patch(color=c, label=p) for p, c in PART_COLORS.items()]
     handles.append(Line2D([], [], color="black", marker="_", ls="none", markersize=10, label="RL: ± 1 std over seeds"))
-    axes[0][-1].legend(handles=handles, loc="upper right", fontsize=8)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, bbox_to_anchor=(0.5, 0.0))
     return fig
 
 
@@ -154,7 +156,7 @@ def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
         x = np.arange(len(policies))
         ax.bar(x, np.nan_to_num(vals), color=[policy_color(p, colors) for p in policies], width=0.75)
         per_seed = rep.vf_improvement_per_seed(eps)
-        label_at = vals.copy()
+        label_at, extremes = vals.copy(), vals.copy()
         if len(per_seed) > 1 and rep.RL in policies:
             i = policies.index(rep.RL)
             sd = float(per_seed.std(ddof=1))
@@ -162,19 +164,36 @@ def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
             ax.scatter(np.full(len(per_seed), i), per_seed.to_numpy(), s=12, color="black", zorder=3,
                        label="RL per seed (bar: ± 1 std)")
             ax.legend(loc="best", fontsize=8)
-            extremes = np.r_[per_seed.to_numpy(dtype=float), vals[i] + sd, vals[i] - sd]
-            label_at[i] = np.nanmax(extremes) if vals[i] >= 0 else np.nanmin(extremes)
+            rl_ext = np.r_[per_seed.to_numpy(dtype=float), vals[i] + sd, vals[i] - sd]
+            label_at[i] = np.nanmax(rl_ext) if vals[i] >= 0 else np.nanmin(rl_ext)
+            # error bars may be cut (at most 100 % better is possible with non-negative costs), bars never
+            extremes = np.r_[extremes, np.clip(rl_ext, None, max(100.0, float(np.nanmax(np.r_[vals, -np.inf]))))]
+        finite = extremes[np.isfinite(extremes)]
+        lo = float(min(finite.min(), 0.0)) if finite.size else -1.0
+        hi = float(max(finite.max(), 0.0)) if finite.size else 1.0
+        clipped = lo < -VF_CLIP
+        lo = max(lo, -VF_CLIP)
         for xi, v, at in zip(x, vals, label_at):
-            if np.isfinite(v):
+            if not np.isfinite(v):
+                ax.annotate("n/a", (xi, 0), xytext=(0, 3), textcoords="offset points", ha="center", fontsize=8)
+            elif v < -VF_CLIP:
+                ax.annotate(f"{v:.3g} %", (xi, lo), xytext=(0, 4), textcoords="offset points", ha="center",
+                            va="bottom", fontsize=8, color="white", fontweight="bold",
+                            bbox=dict(boxstyle="round,pad=0.15", fc="black", alpha=0.6, lw=0))
+            else:
+                at = max(at, lo)
                 ax.annotate(f"{v:.1f} %", (xi, at), xytext=(0, 3 if v >= 0 else -3), textcoords="offset points",
                             ha="center", va="bottom" if v >= 0 else "top", fontsize=8)
-        ax.margins(y=0.12)
+        pad = 0.12 * (hi - lo if hi > lo else 1.0)
+        ax.set_ylim(lo - (0 if clipped else pad), hi + pad)
         ax.axhline(0, color="black", lw=0.8)
         ax.set_xticks(x, policies, rotation=45 if len(policies) > 6 else 0)
         _highlight_rl_ticks(ax)
         ax.set_xlabel("horizon policy")
         ax.set_ylabel("improvement with value function (%)")
-        ax.set_title(f"{TITLES[system]}: value-function improvement")
+        ax.set_title(f"{TITLES[system]}: value-function improvement"
+                     + (f"\n(axis cut at {-VF_CLIP:g} %: the value function more than doubled the cost)"
+                        if clipped else ""))
     fig.tight_layout()
     return fig
 
@@ -187,9 +206,14 @@ def fig_training_curves(data: dict[str, dict]) -> plt.Figure:
         curve, m, colors = data[system]["curve"], data[system]["metrics"], data[system]["colors"]
         g = curve.groupby("step")["total"]
         mean, std = g.mean(), g.std(ddof=1).fillna(0.0)
+        levels = np.r_[mean.to_numpy(dtype=float), m["best_fixed_cost"] if m["best_fixed_cost"] is not None else np.nan]
+        levels = levels[np.isfinite(levels)]
+        log = bool(levels.size and levels.min() > 0 and levels.max() / levels.min() > 20)
+        floor = 0.5 * levels.min() if log else (0.0 if levels.size and levels.min() >= 0 else -np.inf)
         n_seeds = curve.seed.nunique()
         ax.plot(mean.index, mean.to_numpy(), color=RL_COLOR, lw=2, label=f"RL, mean of {n_seeds} seeds")
-        ax.fill_between(mean.index, (mean - std).to_numpy(), (mean + std).to_numpy(), color=RL_COLOR, alpha=0.2,
+        ax.fill_between(mean.index, np.maximum((mean - std).to_numpy(), floor), (mean + std).to_numpy(),
+                        color=RL_COLOR, alpha=0.2,
                         lw=0, label="± 1 std over seeds")
         for _, d in curve.groupby("seed"):
             ax.plot(d.step, d.total, color=RL_COLOR, lw=0.6, alpha=0.35)
@@ -200,12 +224,12 @@ def fig_training_curves(data: dict[str, dict]) -> plt.Figure:
         if m["convergence_steps"] is not None:
             ax.axvline(m["convergence_steps"], color="black", ls=":", lw=1,
                        label=f"converged ({100 * m['convergence_tolerance']:.0f} % band): {m['convergence_steps']:,}")
-        vals = np.concatenate([(mean - std).to_numpy(), (mean + std).to_numpy(), [m["best_fixed_cost"] or np.nan]])
-        vals = vals[np.isfinite(vals)]
-        if vals.size and vals.min() > 0 and vals.max() / vals.min() > 20:
+        if log:
             ax.set_yscale("log")
+        elif np.isfinite(floor):
+            ax.set_ylim(bottom=floor)
         ax.set_xlabel("training step (environment steps)")
-        ax.set_ylabel("test-set mean episode cost (–)")
+        ax.set_ylabel("test-set mean episode cost (–)" + (", log scale" if log else ""))
         ax.set_title(f"{TITLES[system]}: test cost during training")
         ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
@@ -303,27 +327,52 @@ def solve_time_stats(steps: pd.DataFrame) -> pd.DataFrame:
                          "count": ms.size()}).sort_index()
 
 
+def solve_time_fit(stats: pd.DataFrame, min_count: int = MIN_FIT_SOLVES) -> tuple[float, float] | None:
+    """Least-squares line ``median_ms = slope * N + intercept`` through the per-N medians.
+
+    Only horizons with at least ``min_count`` solves; every such N has the same weight, so the
+    many steps of a fixed horizon do not drown the sparse horizons the RL policy picks.
+    """
+    s = stats[stats["count"] >= min_count]
+    if len(s) < 2:
+        s = stats
+    if len(s) < 2:
+        return None
+    slope, icpt = np.polyfit(s.index.to_numpy(dtype=float), s["median"].to_numpy(dtype=float), 1)
+    return float(slope), float(icpt)
+
+
 def fig_solve_time(steps_by_system: dict[str, pd.DataFrame]) -> plt.Figure:
     """Measured solve time against N (median, IQR) with a least-squares line through the medians."""
     systems = list(steps_by_system)
-    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
+    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.2), squeeze=False)
     for ax, system in zip(axes[0], systems):
-        s = solve_time_stats(steps_by_system[system])
-        N = s.index.to_numpy(dtype=float)
-        sizes = 12 + 40 * np.sqrt(s["count"] / s["count"].max())
-        ax.errorbar(N, s["median"], yerr=[s["median"] - s["q25"], s["q75"] - s["median"]], fmt="none",
-                    ecolor="grey", lw=1, capsize=2, zorder=2)
-        ax.scatter(N, s["median"], s=sizes, color="#4c72b0", zorder=3, label="median per N (bar: IQR; size: steps)")
-        if len(N) >= 2:
-            slope, icpt = np.polyfit(N, s["median"].to_numpy(dtype=float), 1)
-            grid = np.linspace(0, N.max(), 50)
-            ax.plot(grid, icpt + slope * grid, color=RL_COLOR, lw=1.5,
-                    label=f"least squares: {slope:.3f} ms/step · N + {icpt:.2f} ms")
-        ax.set_xlim(0, max(N.max(), 1) + 2)
+        steps = steps_by_system[system]
+        pooled = solve_time_stats(steps)
+        top = pooled["count"].max()
+        for kind, color, marker, label in (("fixed", "#4c72b0", "o", "fixed-horizon runs"),
+                                           ("rl", RL_COLOR, "D", "RL runs")):
+            s = solve_time_stats(steps[steps.kind == kind]) if "kind" in steps else pd.DataFrame()
+            if s.empty:
+                continue
+            N = s.index.to_numpy(dtype=float)
+            ax.errorbar(N, s["median"], yerr=[s["median"] - s["q25"], s["q75"] - s["median"]], fmt="none",
+                        ecolor=color, alpha=0.5, lw=1, capsize=2, zorder=2)
+            ax.scatter(N, s["median"], s=10 + 50 * np.sqrt(s["count"] / top), color=color, marker=marker,
+                       zorder=3, label=f"{label}: median per N (bar: IQR)")
+        fit = solve_time_fit(pooled)
+        n_hi = float(pooled.index.max()) if len(pooled) else 1.0
+        if fit is not None:
+            slope, icpt = fit
+            grid = np.linspace(0, n_hi, 50)
+            ax.plot(grid, icpt + slope * grid, color="black", lw=1.3, ls="--",
+                    label=f"least squares on medians: {slope:.3f} ms · N {'+' if icpt >= 0 else '−'} "
+                          f"{abs(icpt):.2f} ms")
+        ax.set_xlim(0, n_hi + 2)
         ax.set_ylim(bottom=0)
         ax.set_xlabel("prediction horizon N (steps)")
         ax.set_ylabel("MPC solve time (ms)")
-        ax.set_title(f"{TITLES[system]}: measured solve time ({int(s['count'].sum()):,} solves)")
+        ax.set_title(f"{TITLES[system]}: measured solve time ({int(pooled['count'].sum()):,} solves)")
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig
@@ -339,8 +388,10 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
         rl = steps[(steps.policy == rep.RL) & (steps.seed == seed) & steps.vf]
         eps_lists[system] = (seed, rl, sorted(rl.episode.unique())[:n_episodes])
     ncol = max(len(v[2]) for v in eps_lists.values())
-    fig, axes = plt.subplots(2 * len(systems), ncol, figsize=(4.2 * ncol, 2.4 * 2 * len(systems)), squeeze=False,
-                             sharex="col", gridspec_kw={"height_ratios": [1, 1] * len(systems)})
+    fig, axes = plt.subplots(2 * len(systems), ncol, figsize=(4.2 * ncol, 2.4 * 2 * len(systems)), squeeze=False)
+    for si in range(len(systems)):  # share time within a system's pair of rows only
+        for ci in range(ncol):
+            axes[2 * si + 1, ci].sharex(axes[2 * si, ci])
     n_max = max(int(data[s]["steps"].N.max()) for s in systems)
     for si, system in enumerate(systems):
         seed, rl, episodes = eps_lists[system]
@@ -398,7 +449,7 @@ def load_data(root: Path, systems=SYSTEMS) -> dict[str, dict]:
         stats = rep.policy_stats(eps)
         horizons = [rep.horizon_of(p) for p in eps.policy.unique() if rep.horizon_of(p) is not None]
         data[system] = {"eps": eps, "curve": curve, "steps": steps, "stats": stats,
-                        "metrics": rep.system_metrics(eps, curve), "colors": horizon_colors(horizons)}
+                        "metrics": rep.system_metrics(eps, curve, goals=system == "collision_avoidance"), "colors": horizon_colors(horizons)}
     return data
 
 

@@ -207,8 +207,13 @@ def short_long_split(horizons: list[int]) -> tuple[list[int], list[int]]:
 
 
 # -------------------------------------------------------------------------- metrics
-def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGENCE_TOL) -> dict[str, Any]:
-    """Every number of ``metrics.json`` for one system (plain Python, NaN kept; see :func:`clean`)."""
+def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGENCE_TOL,
+                   goals: bool = True) -> dict[str, Any]:
+    """Every number of ``metrics.json`` for one system (plain Python, NaN kept; see :func:`clean`).
+
+    ``goals``: also count goals reached and time-outs per policy (collision avoidance only: the
+    cart-pendulum has no goal, every episode without a violation runs to its time limit).
+    """
     stats = policy_stats(eps)
     ranked = ranked_fixed(stats, True)
     best, second = (ranked + [(None, math.nan)] * 2)[:2]
@@ -238,8 +243,9 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
         "fixed_costs_novf": {str(horizon_of(p)): c for p, c in ranked_fixed(stats, False)},
         "final_training_cost": _final_curve_cost(curve),
     }
-    for key, col in (("violations", "violations"), ("goals_reached", "goals"), ("timeouts", "timeouts"),
-                     ("episodes", "episodes")):
+    counts = [("violations", "violations"), ("episodes", "episodes")]
+    counts += [("goals_reached", "goals"), ("timeouts", "timeouts")] if goals else []
+    for key, col in counts:
         for vf_flag, suffix in ((True, ""), (False, "_novf")):
             sub = stats.xs(vf_flag, level="vf") if vf_flag in stats.index.get_level_values("vf") else None
             out[key + suffix] = {} if sub is None else {p: int(sub.loc[p, col]) for p in policy_order(sub.index)}
@@ -474,8 +480,9 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                 f"- RL without VF: {_fmt(m['rl_cost_mean_novf'])}; VF improvement per policy: "
                 + ", ".join(f"{('N=' + k) if k != RL else k} {_pct(v)}" for k, v in m["vf_improvement_pct"].items())
                 + ".",
-                f"- Convergence of training: {m['convergence_steps'] if m['convergence_steps'] is not None else 'not converged'}"
-                f" steps (final test cost {_fmt(m['final_training_cost'])}).", ""]
+                "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
+                                                 else "not converged")
+                + f" (final test cost {_fmt(m['final_training_cost'])}, mean of the last two evaluations).", ""]
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
             timings_table(load_timings(root)), ""]
     bench = bench_table(root / "reports" / "bench" / "mpc.json")
@@ -499,7 +506,7 @@ def compute(root: Path, systems=SYSTEMS) -> tuple[dict[str, dict], dict[str, pd.
         eps = load_episodes(root, system)
         curve = load_curve(root, system)
         stats[system] = policy_stats(eps)
-        metrics[system] = system_metrics(eps, curve)
+        metrics[system] = system_metrics(eps, curve, goals=system == "collision_avoidance")
     return metrics, stats
 
 
