@@ -131,3 +131,92 @@ stages:
           cache: false
       - reports/timings/evaluate_horizon_policy.json:
           cache: false
+
+  notebooks:
+    # executes the analysis notebooks headlessly; they read pipeline outputs only
+    cmd: python -m ahmpc.stages.notebooks
+    deps:
+      - src/ahmpc/stages/notebooks.py
+      - src/ahmpc/value_function.py
+      - notebooks/vf_ablation.py
+      - notebooks/learned_horizon.py
+      - reports/eval/cart_pendulum_fixed_episodes.csv
+      - reports/eval/cart_pendulum_rl_episodes.csv
+      - reports/eval/collision_avoidance_fixed_episodes.csv
+      - reports/eval/collision_avoidance_rl_episodes.csv
+      - data/eval/cart_pendulum/fixed_steps.parquet
+      - data/eval/cart_pendulum/rl_steps.parquet
+      - data/eval/collision_avoidance/fixed_steps.parquet
+      - data/eval/collision_avoidance/rl_steps.parquet
+      - data/fixed/cart_pendulum
+      - data/fixed/collision_avoidance
+      - data/rl/cart_pendulum
+      - data/rl/collision_avoidance
+    params:
+      - cart_pendulum.reference_period
+      - mpc.horizon_max
+    outs:
+      - reports/notebooks:
+          cache: false
+      - reports/timings/notebooks.json:
+          cache: false
+
+  figures:
+    cmd: python -m ahmpc.stages.figures
+    deps:
+      - src/ahmpc/stages/figures.py
+      - src/ahmpc/evaluation/figures.py
+      - src/ahmpc/evaluation/report.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/envs
+      - src/ahmpc/systems
+      - reports/eval/cart_pendulum_fixed_episodes.csv
+      - reports/eval/cart_pendulum_rl_episodes.csv
+      - reports/eval/collision_avoidance_fixed_episodes.csv
+      - reports/eval/collision_avoidance_rl_episodes.csv
+      - reports/rl/cart_pendulum_curve.csv
+      - reports/rl/collision_avoidance_curve.csv
+      - data/eval/cart_pendulum/fixed_steps.parquet
+      - data/eval/cart_pendulum/rl_steps.parquet
+      - data/eval/collision_avoidance/fixed_steps.parquet
+      - data/eval/collision_avoidance/rl_steps.parquet
+      - data/test_sets/collision_avoidance.json
+    params:
+      - collision_avoidance
+      - mpc.horizon_max
+    outs:
+      - reports/figures:
+          cache: false
+      - reports/timings/figures.json:
+          cache: false
+
+  report:
+    cmd: python -m ahmpc.stages.report
+    deps:
+      - src/ahmpc/stages/report.py
+      - src/ahmpc/evaluation/report.py
+      - reports/eval/cart_pendulum_fixed_episodes.csv
+      - reports/eval/cart_pendulum_rl_episodes.csv
+      - reports/eval/collision_avoidance_fixed_episodes.csv
+      - reports/eval/collision_avoidance_rl_episodes.csv
+      - reports/rl/cart_pendulum_curve.csv
+      - reports/rl/collision_avoidance_curve.csv
+      - reports/timings/make_test_sets.json
+      - reports/timings/collect_fixed_horizon_cart_pendulum.json
+      - reports/timings/collect_fixed_horizon_collision_avoidance.json
+      - reports/timings/evaluate_fixed_horizons_cart_pendulum.json
+      - reports/timings/evaluate_fixed_horizons_collision_avoidance.json
+      - reports/timings/train_horizon_policy.json
+      - reports/timings/evaluate_horizon_policy.json
+      - reports/timings/notebooks.json
+      - reports/timings/figures.json
+      - reports/bench/mpc.json
+    params:
+      - horizon_policy.cart_pendulum.lambda_N
+      - horizon_policy.collision_avoidance.lambda_N
+    outs:
+      - reports/results.md:
+          cache: false
+    metrics:
+      - reports/metrics.json:
+          cache: false
