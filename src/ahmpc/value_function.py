@@ -318,7 +318,9 @@ def _solve(fp: _FitProblem, solver: str) -> tuple[np.ndarray, np.ndarray, float]
     errors: list[str] = []
     for name in candidates:
         try:
-            fp.problem.solve(solver=name)
+            # warm_start=False: the cached problem must not carry solver state from an
+            # earlier fit, or a fit's result would depend on what ran before it in the process
+            fp.problem.solve(solver=name, warm_start=False)
         except cp.error.SolverError as e:  # also raised for a solver that is not installed
             errors.append(f"{name}: {e}")
             continue

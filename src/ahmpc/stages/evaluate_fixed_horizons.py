@@ -36,7 +36,6 @@ def main(argv: list[str] | None = None) -> None:
     root = Path(args.root)
     episodes = load_test_set(test_set_path(root, args.system), args.system)
     rec = root / "data" / "recordings" / args.system / "fixed"
-    shutil.rmtree(rec, ignore_errors=True)
     jobs = []
     for N in sorted(cfg.collect.horizons, reverse=True):
         vf_path = root / "data" / "fixed" / args.system / f"N{N}" / "value_function.json"
@@ -45,6 +44,7 @@ def main(argv: list[str] | None = None) -> None:
         for use_vf in (True, False):
             jobs.append((cfg, args.system, N, use_vf, str(vf_path), episodes,
                          str(rec) if cfg.evaluation.record_rerun else None))
+    shutil.rmtree(rec, ignore_errors=True)  # only once every input is known to exist
     with Timer(root, f"evaluate_fixed_horizons_{args.system}"):
         results = run_pool(_job, jobs, cfg.collect.workers, f"evaluate {args.system}")
         steps = pd.concat([r[0] for r in results], ignore_index=True)

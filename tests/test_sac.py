@@ -1,0 +1,193 @@
+"""SAC horizon policy (SPEC 4): a short training run end to end, reproducibility, and SAC
+learning the horizon on a synthetic problem whose cost depends on N only."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from ahmpc.agents import SACHorizon
+from ahmpc.config import load_config
+from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import action_to_horizon, horizon_to_action
+from ahmpc.evaluation.test_set import draw_test_set
+from ahmpc.train import make_sac, train_horizon_policy
+from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
+              pytest.mark.filterwarnings("ignore:Solution may be inaccurate:UserWarning"),
+              pytest.mark.filterwarnings("ignore:value function fit:RuntimeWarning")]
+TOTAL_STEPS = 150
+H_MAX = 10  # a small horizon range keeps the number of NLPs to build (one per horizon) small
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(PARAMS)
+
+
+@pytest.fixture(scope="module")
+def tiny(cfg):
+    """Study settings with tiny budgets: learning starts at 50, the value function refits every
+    50 steps (so the joint learning really happens), one test episode, no intermediate eval."""
+    return dataclasses.replace(
+        cfg,
+        mpc=dataclasses.replace(cfg.mpc, horizon_max=H_MAX),
+        sac=dataclasses.replace(cfg.sac, learning_starts=50, eval_every=10**6),
+        value_function=dataclasses.replace(cfg.value_function, refit_every=50, min_samples=50),
+        test=dataclasses.replace(cfg.test, episodes=1),
+    )
+
+
+def _clear_fit_cache():
+    """Start value-function fits as in a fresh process (drops the cached cvxpy problems)."""
+    import ahmpc.value_function as vf
+
+    vf._PROBLEMS.clear()
+
+
+@pytest.fixture(scope="module")
+def two_runs(tiny, tmp_path_factory):
+    torch.set_num_threads(1)
+    episodes = draw_test_set(tiny, "cart_pendulum")
+    assert len(episodes) == 1
+    out = []
+    for name in ("a", "b"):  # in one process: the second run must not depend on the first
+        d = tmp_path_factory.mktemp(f"sac_{name}")
+        summary = train_horizon_policy(tiny, "cart_pendulum", 0, episodes, d, total_steps=TOTAL_STEPS, progress=False)
+        out.append((d, summary))
+    return out
+
+
+def test_training_runs_end_to_end(tiny, two_runs):
+    from stable_baselines3 import SAC
+
+    d, summary = two_runs[0]
+    for name in ("model.zip", "value_function.json", "curve.csv"):
+        assert (d / name).is_file(), name
+    assert summary["steps"] == TOTAL_STEPS and summary["vf_fits"] == 3  # at 50, 100, 150 transitions
+    curve = pd.read_csv(d / "curve.csv")
+    assert curve.step.tolist() == [0, TOTAL_STEPS]  # before training and at the end
+    assert curve.vf_fits.tolist() == [0, 3]
+    assert np.isfinite(curve.total).all() and (curve.total > 0).all()
+    assert ((curve.mean_N >= 1) & (curve.mean_N <= H_MAX)).all()
+    assert summary["final_test_total"] == pytest.approx(curve.total.iloc[-1])
+    vf = QuadraticValueFunction.load(d / "value_function.json")
+    assert np.any(vf.theta != 0)  # jointly learned, not the initial zero function
+    model = SAC.load(d / "model.zip", device="cpu")
+    assert model.num_timesteps == TOTAL_STEPS
+    env = make_horizon_env(tiny, "cart_pendulum")
+    obs, _ = env.reset(seed=0)
+    N = SACHorizon(model, H_MAX).horizon(obs)
+    assert 1 <= N <= H_MAX
+
+
+def test_training_is_reproducible(two_runs):
+    (da, sa), (db, sb) = two_runs
+    ca, cb = pd.read_csv(da / "curve.csv"), pd.read_csv(db / "curve.csv")
+    pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
+    assert sa["final_test_total"] == sb["final_test_total"]
+    assert json.loads((da / "value_function.json").read_text()) == json.loads((db / "value_function.json").read_text())
+    from stable_baselines3 import SAC
+
+    ma, mb = SAC.load(da / "model.zip", device="cpu"), SAC.load(db / "model.zip", device="cpu")
+    pa, pb = ma.policy.actor.state_dict(), mb.policy.actor.state_dict()
+    assert pa.keys() == pb.keys()
+    for k in pa:
+        assert torch.equal(pa[k], pb[k]), k
+    for (k, a), b in zip(ma.policy.critic.state_dict().items(), mb.policy.critic.state_dict().values()):
+        assert torch.equal(a, b), k
+
+
+def test_value_function_fit_does_not_depend_on_earlier_fits(cfg):
+    env = make_horizon_env(cfg, "cart_pendulum")
+    rng = np.random.default_rng(0)
+    vcfg = dataclasses.replace(cfg.value_function, refit_every=10**6, min_samples=1)
+    data = []
+    env.reset(seed=3)
+    for k in range(120):
+        _, _, te, tr, info = env.step_horizon(int(rng.integers(1, 8)))
+        data.append((info["z"], info["stage_cost"], info["z_next"], te, te or tr))
+        if te or tr:
+            env.reset(seed=100 + k)
+
+    def fit(n):
+        learner = ValueFunctionLearner(env.plant.model.nz, vcfg, cfg.mpc.gamma)
+        for row in data[:n]:
+            learner.add(*row)
+        return learner.fit().theta
+
+    _clear_fit_cache()  # as in a fresh process
+    first = fit(50)
+    second = fit(50)  # the same fit right after
+    fit(120)  # another fit in between
+    third = fit(50)
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(first, third)
+
+
+# ------------------------------------------------------------------ synthetic problem
+
+TARGET = 17
+
+
+class HorizonBandit(gym.Env):
+    """One-step episodes, constant observation; the cost depends on the horizon only:
+    ``R = ((N - TARGET) / 10)^2`` with ``N = action_to_horizon(a, 50)``."""
+
+    def __init__(self, target: int = TARGET, reward_scale: float = 0.6):
+        self.target, self.reward_scale = target, reward_scale
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(3, dtype=np.float32), {}
+
+    def step(self, action):
+        N = action_to_horizon(action, 50)
+        cost = ((N - self.target) / 10.0) ** 2
+        return np.zeros(3, dtype=np.float32), -self.reward_scale * cost, True, False, {"N": N}
+
+
+def _greedy_N(model) -> int:
+    return SACHorizon(model, 50).horizon(np.zeros(3, dtype=np.float32))
+
+
+def _train_bandit(cfg, target: int, steps: int, seed: int) -> tuple[int, int]:
+    torch.set_num_threads(1)
+    c = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, learning_starts=100))
+    model = make_sac(c, HorizonBandit(target), seed, "cart_pendulum")
+    before = _greedy_N(model)
+    model.learn(total_timesteps=steps)
+    return before, _greedy_N(model)
+
+
+def test_bandit_env_is_a_valid_env():
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(HorizonBandit(), skip_render_check=True)
+    _, r, term, _, info = HorizonBandit().step(np.array([horizon_to_action(TARGET, 50)], dtype=np.float32))
+    assert info["N"] == TARGET and r == 0.0 and term
+
+
+def test_sac_learns_the_best_horizon(cfg):
+    """With the study's SAC settings, 600 steps suffice (it converges near 500)."""
+    before, after = _train_bandit(cfg, TARGET, 600, seed=0)
+    assert abs(before - TARGET) > 2, "the untrained policy should not already pick the target"
+    assert abs(after - TARGET) <= 2, f"learned N={after}, expected {TARGET} +- 2"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("target, seed", [(17, 1), (17, 2), (6, 0), (40, 0)])
+def test_sac_learns_the_best_horizon_longer(cfg, target, seed):
+    before, after = _train_bandit(cfg, target, 2000, seed)
+    assert abs(after - target) <= 2, f"learned N={after}, expected {target} +- 2 (untrained: {before})"
