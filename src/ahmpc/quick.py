@@ -20,7 +20,8 @@ import yaml
 
 from ahmpc.config import config_from_dict
 
-COPY = ["src", "notebooks", "dvc.yaml", "params.yaml", "params_quick.yaml", "pyproject.toml", "Makefile"]
+COPY = ["src", "notebooks", "dvc.yaml", "params.yaml", "params_quick.yaml", "pyproject.toml", "Makefile",
+        "reports/bench"]  # the benchmark is an input of the report stage, not a stage output
 
 
 def merge(base: dict, override: dict, key: str = "") -> dict:
@@ -40,8 +41,10 @@ def prepare(project: Path, target: Path) -> Path:
     for name in COPY:
         src = project / name
         if src.is_dir():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copytree(src, target / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info", ".ipynb_checkpoints"))
         elif src.is_file():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, target / name)
     params = yaml.safe_load((project / "params.yaml").read_text())
     quick = yaml.safe_load((project / "params_quick.yaml").read_text())
