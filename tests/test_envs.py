@@ -323,5 +323,5 @@ def test_horizon_action_mapping_in_the_env(cfg, mpcs):
         _, reward, _, _, info = env.step(np.array([a], dtype=np.float32))
         assert info["N"] == N
         assert reward == pytest.approx(-cfg.horizon_policy.cart_pendulum.reward_scale * info["cost_total"])
-    with pytest.raises(ValueError, match="horizon must be in"):
+    with pytest.raises(ValueError, match=r"horizon N must be an integer in \[1, 50\]"):
         env.step_horizon(0)

@@ -176,7 +176,7 @@ def test_step_maps_the_action_and_rejects_bad_horizons(cfg, cp_mpc):
     _, _, _, _, info = env.step(np.array([horizon_to_action(7, N_MAX)], dtype=np.float32))
     assert info["N"] == 7 and env.last_record.N == 7 and env.last_record.x_pred.shape == (8, 4)
     for bad in (0, N_MAX + 1):
-        with pytest.raises(ValueError, match="horizon must be in"):
+        with pytest.raises(ValueError, match="horizon N must be an integer in"):
             env.step_horizon(bad)
 
 

@@ -52,8 +52,8 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     steps = cfg.collect.steps if steps is None else steps
     t0 = time.perf_counter()
     ss = seed_sequence(cfg.collect.seed, "collect", system, N)
-    learner = ValueFunctionLearner(make_horizon_env(cfg, system).plant.model.nz, cfg.value_function, cfg.mpc.gamma)
-    env = make_horizon_env(cfg, system, learner=learner)
+    env = make_horizon_env(cfg, system)
+    learner = env.learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma)
     seeds = iter(episode_seeds(ss, steps + 1))  # at most one episode per step
     extra = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}
     episode, violations, goals = 0, 0, 0

@@ -103,10 +103,12 @@ class HorizonEnv(gym.Env):
         return self.step_horizon(action_to_horizon(action, self.horizon_max))
 
     def step_horizon(self, N: int):
-        """One closed-loop step with horizon ``N`` (what every horizon policy calls)."""
-        if not 1 <= N <= self.horizon_max:
-            raise ValueError(f"horizon must be in [1, {self.horizon_max}], got {N}")
+        """One closed-loop step with horizon ``N`` (what every horizon policy calls).
+
+        An out-of-range ``N`` raises ``ValueError`` from :meth:`MPC.ocp`.
+        """
         plant = self.plant
+        self.mpc.ocp(N)  # validates N before any parameter is computed
         P_stage = plant.mpc_parameters(N)
         record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
         self.last_record = record

@@ -90,20 +90,23 @@ class PlantEnv(gym.Env):
     def step(self, action):
         u = np.clip(np.asarray(action, dtype=float).reshape(self.model.nu), self.model.u_lb, self.model.u_ub)
         x, t = self.x, self.t
-        label = self.stage_cost(x, u, t)  # l(x_t, u_t, p_t): the value-function label
+        m = self.model
+        p_t = self.stage_parameters(t, 1)[0]
+        label = float(m.stage_cost(x, u, p_t))  # l(x_t, u_t, p_t): the value-function label
         x_next = np.asarray(self._F(x, u)).ravel()
         violation, goal = self.events(x_next)
         self.x, self.t = x_next, t + 1
         self.trajectory.append(x_next.copy())
         terminated = violation or goal
         truncated = (not terminated) and self.t >= self.max_steps
+        p_next = self.stage_parameters(self.t, 1)[0]
         info = {
             "x": x, "u": u, "x_next": x_next, "t": t,
             "stage_cost": label,
             # the horizon policy's performance cost R_P(s'): stage cost after the step
-            "stage_cost_next": self.stage_cost(x_next, u, self.t),
+            "stage_cost_next": float(m.stage_cost(x_next, u, p_next)),
             "violation": violation, "goal_reached": goal,
-            "z": self.z(x, t), "z_next": self.z(x_next, self.t),
+            "z": np.asarray(m.z(x, p_t)).ravel(), "z_next": np.asarray(m.z(x_next, p_next)).ravel(),
         }
         info.update(self.cost_parts(x, u, t))
         info.update(self.diagnostics(x_next))

@@ -97,7 +97,6 @@ class MPC:
         self.gamma = gamma
         self.horizon_max = horizon_max
         self._ocps: dict[int, OCP] = {}
-        self.n_theta = None
 
     # ------------------------------------------------------------------ building
     def ocp(self, N: int) -> OCP:
@@ -110,7 +109,6 @@ class MPC:
             ocp.solvers["primary"] = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, solver_options(self.cfg.solver, self.cfg, ocp))
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
             self._ocps[N] = ocp
-            self.n_theta = ocp.n_theta
         return self._ocps[N]
 
     def fallback_solver(self, ocp: OCP) -> ca.Function | None:

@@ -30,9 +30,7 @@ def _job(cfg: Config, system: str, N: int, out: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = parser(__doc__)
-    p.add_argument("--system", required=True, choices=["cart_pendulum", "collision_avoidance"])
-    args = p.parse_args(argv)
+    args = parser(__doc__, systems="one").parse_args(argv)
     cfg = load(args)
     root = Path(args.root)
     out = root / "data" / "fixed" / args.system

@@ -24,10 +24,17 @@ def pin_threads() -> None:
         sys.modules["torch"].set_num_threads(1)
 
 
-def parser(description: str) -> argparse.ArgumentParser:
+def parser(description: str, systems: str | None = None) -> argparse.ArgumentParser:
+    """Common stage arguments; ``systems="one"`` adds ``--system``, ``"many"`` adds ``--systems``."""
+    from ahmpc.config import SYSTEMS
+
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--params", default="params.yaml", help="params file (default: params.yaml)")
     p.add_argument("--root", default=".", help="project root holding data/ and reports/")
+    if systems == "one":
+        p.add_argument("--system", required=True, choices=list(SYSTEMS))
+    elif systems == "many":
+        p.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=list(SYSTEMS))
     return p
 
 

@@ -29,9 +29,7 @@ def _job(cfg: Config, system: str, N: int, use_vf: bool, vf_path: str, episodes:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = parser(__doc__)
-    p.add_argument("--system", required=True, choices=["cart_pendulum", "collision_avoidance"])
-    args = p.parse_args(argv)
+    args = parser(__doc__, systems="one").parse_args(argv)
     cfg = load(args)
     root = Path(args.root)
     episodes = load_test_set(test_set_path(root, args.system), args.system)

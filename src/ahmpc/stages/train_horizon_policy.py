@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ahmpc.config import SYSTEMS, Config
+from ahmpc.config import Config
 from ahmpc.evaluation.test_set import load_test_set, test_set_path
 from ahmpc.stages.common import Timer, load, parser, pin_threads, run_pool, write_json, write_provenance
 
@@ -31,9 +31,7 @@ def _job(cfg: Config, system: str, seed: int, episodes: list, out: str) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = parser(__doc__)
-    p.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=list(SYSTEMS))
-    args = p.parse_args(argv)
+    args = parser(__doc__, systems="many").parse_args(argv)
     cfg = load(args)
     root = Path(args.root)
     jobs = []
