@@ -164,3 +164,25 @@ def test_make_model_matches_the_system_modules(cfg):
     np.testing.assert_array_equal(_num(m.f(x, u)), _num(cart_pendulum.dynamics(cfg.cart_pendulum)(x, u)))
     with pytest.raises(ValueError, match="unknown system"):
         make_model(cfg, "quadrotor")
+
+
+def test_unicycle_value_function_features(cfg):
+    """``goal`` features are ``[x, goal]`` (SPEC 3); ``reference`` ones are relative to the
+    step's reference point, so translating position, reference and goal together leaves
+    them unchanged while the heading passes through."""
+    from dataclasses import replace
+
+    x = np.array([1.0, -2.0, 0.3])
+    tau, goal = np.array([0.5, -1.0]), np.array([6.0, 4.0])
+    obstacles = np.zeros((1, cfg.collision_avoidance.n_obstacles, 3))
+    p = collision_avoidance.pack_stage_parameters(tau[None], goal, obstacles)[0]
+    z_goal = _num(collision_avoidance.model(replace(cfg.collision_avoidance, vf_features="goal")).z(x, p))
+    np.testing.assert_allclose(z_goal, [1.0, -2.0, 0.3, 6.0, 4.0])
+
+    model = collision_avoidance.model(replace(cfg.collision_avoidance, vf_features="reference"))
+    z = _num(model.z(x, p))
+    np.testing.assert_allclose(z, [0.5, -1.0, 0.3, 5.5, 5.0])
+    shift = np.array([3.0, -7.0])
+    p_shifted = collision_avoidance.pack_stage_parameters((tau + shift)[None], goal + shift, obstacles)[0]
+    x_shifted = np.concatenate([x[:2] + shift, x[2:]])
+    np.testing.assert_allclose(_num(model.z(x_shifted, p_shifted)), z, atol=1e-12)

@@ -303,7 +303,8 @@ def test_warm_start_across_horizon_changes(cfg, cp_mpc, uni_mpc, system):
         cold, _ = mpc.solve(N, p.x, u_prev, P_stage)
         assert rec.success and cold.success, (rec.status, cold.status)
         assert not rec.fallback_used
-        assert rec.cost == pytest.approx(cold.cost, rel=1e-5, abs=1e-8)
+        # both stop at the KKT tolerance tol, so the optimal costs agree to a few tol
+        assert rec.cost == pytest.approx(cold.cost, rel=1e-5, abs=10 * mpc.cfg.tol)
         if warm is not None:
             assert rec.plan_reused is False
         warm = new_warm

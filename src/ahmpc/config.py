@@ -98,6 +98,7 @@ class CollisionAvoidanceConfig:
     bias_r_max: float  # m
     bias_distance_scale: float  # m
     bias_mode: Literal["episode", "step"]
+    vf_features: Literal["goal", "reference"]
     soft_radius_factor: float
     slack_weight: float
 

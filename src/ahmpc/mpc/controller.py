@@ -67,8 +67,7 @@ def _shift_w(old: np.ndarray, o: OCP, n: OCP, shift: int, fill: np.ndarray) -> n
 def _shift_g(old: np.ndarray, o: OCP, n: OCP, shift: int) -> np.ndarray:
     """Same as :func:`_shift_w` for constraint-shaped vectors (multipliers)."""
     new = np.zeros(n.ng)
-    nx = o.model.nx
-    new[:nx] = old[:nx]
+    new[n.idx_init] = old[o.idx_init]
     kg = np.minimum(np.arange(n.N) + shift, o.N - 1)
     new[n.idx_gap] = old[o.idx_gap[kg]]
     if n.idx_path.shape[1]:

@@ -1,11 +1,11 @@
 """The OCP of paper eq. (1) for one horizon ``N``, built once as a CasADi ``nlpsol``.
 
-Decision variables in stage-wise order (what fatrop's structure detection needs):
+Decision variables in stage-wise order (what fatrop needs):
 ``[x_0, u_0, x_1, u_1, s_1, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N, s_N]`` where ``s_k`` are
 the soft-constraint slacks (absent when the system has none). Constraints, also
-stage-wise: ``x_0 - xbar = 0``, then for ``k = 0..N-1`` the gap
-``x_{k+1} - F(x_k, u_k) = 0`` followed by the path constraints of step ``k+1``
-(hard obstacle constraints and softened ones).
+stage-wise: for ``k = 0..N`` the gap ``x_{k+1} - F(x_k, u_k) = 0`` (``k < N``) followed
+by the path constraints of step ``k``: ``x_0 - xbar = 0`` at ``k = 0``, the hard obstacle
+constraints and the softened ones (with their slacks ``s_k``) for ``k >= 1``.
 
 NLP parameters: ``[xbar, u_prev, p_0..p_N, theta]`` with ``theta`` the flat weights of
 the quadratic terminal cost ``V(z) = z'Pz + q'z + c``. Setting ``theta = 0`` removes
@@ -37,6 +37,7 @@ class OCP:
     idx_u: np.ndarray  # (N, nu)
     idx_s: np.ndarray  # (N+1, n_soft); row 0 unused (-1)
     idx_gap: np.ndarray  # (N, nx) constraint rows of gap k (x_{k+1} - F(x_k, u_k))
+    idx_init: np.ndarray  # (nx,) constraint rows of x_0 - xbar
     idx_path: np.ndarray  # (N+1, n_hard + n_soft); row 0 unused (-1)
     lbw: np.ndarray
     ubw: np.ndarray
@@ -92,30 +93,46 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
         ng += n
         return idx
 
-    J = 0
+    # Variables stage by stage: [x_k, u_k, s_k]; constraints stage by stage: the gap
+    # x_{k+1} - F(x_k, u_k), then the path constraints of step k (the initial-state
+    # equality at k = 0, obstacle constraints after). This is fatrop's stage-wise order.
+    xs, us, ss = [], [], []
     inf = np.full(nx, np.inf)
-    # x_0 is fixed by an equality constraint, so its bounds are left free (a measured
-    # state on the boundary must not make the NLP infeasible).
-    x, idx_x[0] = add_var("x_0", nx, -inf, inf)
-    add_con(x - xbar, np.zeros(nx), np.zeros(nx))
+    for k in range(N + 1):
+        # x_0 is fixed by an equality constraint, so its bounds are left free (a measured
+        # state on the boundary must not make the NLP infeasible).
+        xk, idx_x[k] = add_var(f"x_{k}", nx, -inf if k == 0 else model.x_lb, inf if k == 0 else model.x_ub)
+        xs.append(xk)
+        if k < N:
+            uk, idx_u[k] = add_var(f"u_{k}", nu, model.u_lb, model.u_ub)
+            us.append(uk)
+        if k and ns:
+            sk, idx_s[k] = add_var(f"s_{k}", ns, np.zeros(ns), np.full(ns, np.inf))
+            ss.append(sk)
+        else:
+            ss.append(None)
+
+    J = 0
     u_last = u_prev
-    for k in range(N):
-        u, idx_u[k] = add_var(f"u_{k}", nu, model.u_lb, model.u_ub)
-        du = u - u_last
-        J += gamma**k * (model.stage_cost(x, u, Pk[:, k]) + input_change_weight * ca.dot(du, du))
-        x_next, idx_x[k + 1] = add_var(f"x_{k + 1}", nx, model.x_lb, model.x_ub)
-        if ns:
-            s, idx_s[k + 1] = add_var(f"s_{k + 1}", ns, np.zeros(ns), np.full(ns, np.inf))
-        idx_gap[k] = add_con(x_next - F(x, u), np.zeros(nx), np.zeros(nx))
+    for k in range(N + 1):
+        x = xs[k]
+        if k < N:
+            u = us[k]
+            du = u - u_last
+            J += gamma**k * (model.stage_cost(x, u, Pk[:, k]) + input_change_weight * ca.dot(du, du))
+            idx_gap[k] = add_con(xs[k + 1] - F(x, u), np.zeros(nx), np.zeros(nx))
+            u_last = u
+        if k == 0:
+            idx_init = add_con(x - xbar, np.zeros(nx), np.zeros(nx))
+            continue
         path = []
         if nh:
-            path.append(model.hard(x_next, Pk[:, k + 1]))
+            path.append(model.hard(x, Pk[:, k]))
         if ns:
-            path.append(model.soft(x_next, Pk[:, k + 1]) + s)
-            J += gamma ** (k + 1) * model.slack_weight * ca.sum1(s)
+            path.append(model.soft(x, Pk[:, k]) + ss[k])
+            J += gamma**k * model.slack_weight * ca.sum1(ss[k])
         if path:
-            idx_path[k + 1] = add_con(ca.vertcat(*path), np.zeros(nh + ns), np.full(nh + ns, np.inf))
-        x, u_last = x_next, u
+            idx_path[k] = add_con(ca.vertcat(*path), np.zeros(nh + ns), np.full(nh + ns, np.inf))
     z = model.z(x, Pk[:, N])
     P = ca.reshape(theta[: nz * nz], nz, nz).T  # theta holds P row-major
     q = theta[nz * nz: nz * nz + nz]
@@ -127,7 +144,7 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
     nlp = {"x": wv, "p": pv, "f": J, "g": ca.vertcat(*g)}
     ocp = OCP(
         N=N, model=model, nw=nw, ng=ng, n_theta=n_theta,
-        idx_x=idx_x, idx_u=idx_u, idx_s=idx_s, idx_gap=idx_gap, idx_path=idx_path,
+        idx_x=idx_x, idx_u=idx_u, idx_s=idx_s, idx_gap=idx_gap, idx_init=idx_init, idx_path=idx_path,
         lbw=np.concatenate(lbw), ubw=np.concatenate(ubw),
         lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
     )

@@ -48,7 +48,11 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         soft.append(ca.sqrt(d2 + 1e-9) - cfg.soft_radius_factor * o[2])
     hard_f = ca.Function("hard", [x, p], [ca.vertcat(*hard) if hard else ca.SX(0, 1)], ["x", "p"], ["h"])
     soft_f = ca.Function("soft", [x, p], [ca.vertcat(*soft) if soft else ca.SX(0, 1)], ["x", "p"], ["h"])
-    z = ca.Function("z_unicycle", [x, p], [ca.vertcat(x, p[2:4])], ["x", "p"], ["z"])
+    if cfg.vf_features == "goal":  # SPEC 3: z = [x, goal]
+        z_expr = ca.vertcat(x, p[2:4])
+    else:  # "reference": position and goal relative to the reference point tau of the step
+        z_expr = ca.vertcat(pos - p[0:2], x[2], p[2:4] - p[0:2])
+    z = ca.Function("z_unicycle", [x, p], [z_expr], ["x", "p"], ["z"])
     big = np.inf
     return SystemModel(
         name="collision_avoidance",
