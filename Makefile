@@ -7,7 +7,7 @@ export OPENBLAS_NUM_THREADS := 1
 # dvc stage commands call `python`: the project's venv
 export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
-.PHONY: install study test bench quick clean-quick
+.PHONY: install study test bench bench-jit quick clean-quick
 
 .venv/bin/python:
 	python3.11 -m venv .venv || python3 -m venv .venv
@@ -28,6 +28,10 @@ test: install
 
 bench: install
 	$(PY) -m ahmpc.bench
+
+# The same with compiled NLP functions (gcc; the first run compiles and caches 2 x 50 NLPs).
+bench-jit: install
+	$(PY) -m ahmpc.bench --jit
 
 # Every stage with tiny budgets, in a scratch copy; committed results are untouched.
 quick: install

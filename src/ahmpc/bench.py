@@ -21,6 +21,9 @@ Output: a table on stdout and a JSON file::
 
 ``N`` is null in the switching rows; ``solver_median_ms`` is the solver's own wall time
 (``t_wall_total``), the rest of ``median_ms`` is the Python/CasADi overhead of the call.
+``profile_ms`` splits the solver's time (medians, solves by the primary solver): the NLP
+functions CasADi evaluates (``nlp_hess_l``, ``nlp_jac_g``, ...) and ``solver_internal``,
+the solver's own work (factorisations, line search).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -79,6 +83,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
     ``horizon=None`` redraws ``N ~ U{1..N_max}`` from ``rng`` every step.
     """
     times, solver_times, iters, success, fallback = [], [], [], [], []
+    parts: dict[str, list[float]] = {k: [] for k in PROFILE_KEYS}
     violations = goals = steps = 0
     for ep in range(episodes):
         env.reset(seed=seed + ep)
@@ -93,13 +98,30 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
                 iters.append(info["iterations"])
                 success.append(info["success"])
                 fallback.append(info["fallback_used"])
+                if not info["fallback_used"]:  # the primary solver's own timing breakdown
+                    stats = env.mpc.ocp(env.last_record.N).solvers["primary"].stats()
+                    for k in PROFILE_KEYS:
+                        parts[k].append(float(stats.get(f"t_wall_{k}", np.nan)))
             first = False
             if terminated or truncated:
                 violations += bool(info["violation"])
                 goals += bool(info["goal_reached"])
                 break
     return {"times": np.array(times), "solver_times": np.array(solver_times), "iterations": np.array(iters), "success": np.array(success, bool),
-            "fallback": np.array(fallback, bool), "violations": violations, "goals": goals, "steps": steps}
+            "fallback": np.array(fallback, bool), "violations": violations, "goals": goals, "steps": steps,
+            "parts": {k: np.array(v) for k, v in parts.items()}}
+
+
+PROFILE_KEYS = ("total", "nlp_hess_l", "nlp_jac_g", "nlp_grad_f", "nlp_f", "nlp_g")
+
+
+def _profile(parts: dict[str, np.ndarray]) -> dict[str, float] | None:
+    if not parts["total"].size:
+        return None
+    functions = sum(parts[k] for k in PROFILE_KEYS[1:])
+    out = {k: float(np.nanmedian(1e3 * parts[k])) for k in PROFILE_KEYS[1:]}
+    out["solver_internal"] = float(np.nanmedian(1e3 * (parts["total"] - functions)))
+    return out
 
 
 def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str, Any]) -> dict[str, Any]:
@@ -116,6 +138,9 @@ def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str,
         # the solver's own t_wall_total: the rest of median_ms is packing, shifting and CasADi call overhead
         "solver_median_ms": float(np.median(1e3 * s["solver_times"])) if n else None,
         "iterations_median": float(np.median(s["iterations"])) if n else None,
+        # where the solver's time goes (medians over solves, ms): the NLP functions CasADi
+        # evaluates, and the solver's own linear algebra (t_wall_total minus those)
+        "profile_ms": _profile(s["parts"]),
         "success_rate": float(np.mean(s["success"])) if n else None,
         "fallback_rate": float(np.mean(s["fallback"])) if n else None,
         "episodes": episodes,
@@ -149,7 +174,8 @@ def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
         "settings": {"episodes": episodes, "seed": seed, "horizons": list(horizons),
                      "switching": f"N ~ U{{1..{cfg.mpc.horizon_max}}} every step",
                      "timed": "SolveRecord.solve_time_s (whole MPC call); NLP builds and each episode's first solve excluded",
-                     "solvers": {s: {"solver": getattr(cfg.mpc, s).solver, "fallback": getattr(cfg.mpc, s).fallback}
+                     "solvers": {s: {"solver": getattr(cfg.mpc, s).solver, "fallback": getattr(cfg.mpc, s).fallback,
+                                     "jit": getattr(cfg.mpc, s).jit}
                                  for s in systems}},
         "build_s": build_s,
         "torch_imported": "torch" in sys.modules,
@@ -158,7 +184,7 @@ def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
 
 
 HEADER = (f"{'system':<20} {'mode':<9} {'N':>3} {'solves':>6} {'median ms':>9} {'p90 ms':>7} {'solver ms':>9} "
-          f"{'iter':>5} {'success':>7} {'viol':>4}")
+          f"{'hess ms':>7} {'jac ms':>6} {'intern ms':>9} {'iter':>5} {'success':>7} {'viol':>4}")
 
 
 def _format_row(r: dict[str, Any]) -> str:
@@ -168,7 +194,10 @@ def _format_row(r: dict[str, Any]) -> str:
     sol = "nan" if r["solver_median_ms"] is None else f"{r['solver_median_ms']:.2f}"
     it = "nan" if r["iterations_median"] is None else f"{r['iterations_median']:.0f}"
     ok = "nan" if r["success_rate"] is None else f"{r['success_rate']:.3f}"
-    return f"{r['system']:<20} {r['mode']:<9} {N:>3} {r['solves']:>6} {med:>9} {p90:>7} {sol:>9} {it:>5} {ok:>7} {r['violations']:>4}"
+    prof = r["profile_ms"] or {}
+    hess, jac, internal = (f"{prof[k]:.2f}" if k in prof else "nan" for k in ("nlp_hess_l", "nlp_jac_g", "solver_internal"))
+    return (f"{r['system']:<20} {r['mode']:<9} {N:>3} {r['solves']:>6} {med:>9} {p90:>7} {sol:>9} "
+            f"{hess:>7} {jac:>6} {internal:>9} {it:>5} {ok:>7} {r['violations']:>4}")
 
 
 def table(result: dict[str, Any]) -> str:
@@ -181,10 +210,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per system and horizon")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
+    ap.add_argument("--jit", action="store_true",
+                    help="compiled NLP functions on both systems (mpc.<system>.jit = true); default output "
+                         "reports/bench/mpc_jit.json; build_s then includes compiling uncached horizons")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
     cfg = load_config(args.params)
+    if args.jit:
+        cfg = replace(cfg, mpc=replace(cfg.mpc, **{s: replace(getattr(cfg.mpc, s), jit=True) for s in SYSTEMS}))
+        if args.out == Path("reports/bench/mpc.json"):
+            args.out = Path("reports/bench/mpc_jit.json")
     t0 = time.perf_counter()
     result = run(cfg, episodes=args.episodes, seed=args.seed, log=lambda s: print(s, flush=True))
     result["total_s"] = time.perf_counter() - t0

@@ -128,6 +128,7 @@ class SolverConfig:
     input_change_weight: float  # [D], scalar times identity
     max_iter: int
     tol: float
+    jit: bool  # compile the NLP functions to C (gcc, cached on disk: ahmpc.mpc.compiled)
 
     def validate(self, key: str) -> None:
         check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)

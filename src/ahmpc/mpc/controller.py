@@ -9,6 +9,7 @@ import casadi as ca
 import numpy as np
 
 from ahmpc.config import SolverConfig
+from ahmpc.mpc.compiled import compiled_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
 from ahmpc.systems.base import SystemModel
 
@@ -105,8 +106,12 @@ class MPC:
         N = int(N)
         if N not in self._ocps:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
-            ocp.solvers["primary"] = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, solver_options(self.cfg.solver, self.cfg, ocp))
+            opts = solver_options(self.cfg.solver, self.cfg, ocp)
+            ocp.solvers["primary"] = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, opts)
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
+            if self.cfg.jit:  # the same NLP, its functions compiled (and cached on disk)
+                ocp.library = compiled_library(ocp.solvers["primary"], f"{self.model.name}_N{N}")
+                ocp.solvers["primary"] = nlpsol_from_library(f"mpc_{N}", self.cfg.solver, ocp.library, opts)
             self._ocps[N] = ocp
         return self._ocps[N]
 
@@ -120,7 +125,9 @@ class MPC:
                 # the retry starts cold and may take longer: a warm start is what just failed
                 opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
                                  "max_iter": 3 * self.cfg.max_iter}
-            ocp.solvers["fallback"] = ca.nlpsol(f"mpc_{ocp.N}_fallback", self.cfg.fallback, ocp.nlp, opts)
+            name = f"mpc_{ocp.N}_fallback"
+            ocp.solvers["fallback"] = (nlpsol_from_library(name, self.cfg.fallback, ocp.library, opts) if ocp.library
+                                       else ca.nlpsol(name, self.cfg.fallback, ocp.nlp, opts))
         return ocp.solvers["fallback"]
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ the value function; no solver is rebuilt when it changes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -46,6 +47,7 @@ class OCP:
     solvers: dict[str, ca.Function] = field(default_factory=dict)
     objective: ca.Function | None = None  # J(w, p), for cost checks
     nlp: dict | None = None  # symbolic problem, for solvers built later
+    library: Path | None = None  # compiled NLP functions (``jit``), shared by primary and fallback
 
     def pack_parameters(self, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return np.concatenate([x0, u_prev, P_stage[: self.N + 1].ravel(), theta])

@@ -1,0 +1,45 @@
+"""Compiled NLP functions (``mpc.<system>.jit``): the same optimum as CasADi's VM, and a
+disk cache that compiles each problem once."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ahmpc.config import load_config
+from ahmpc.envs import make_horizon_env, make_mpc
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+
+
+def _jit_cfg(cfg, system: str):
+    return replace(cfg, mpc=replace(cfg.mpc, **{system: replace(getattr(cfg.mpc, system), jit=True)}))
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_compiled_solver_matches_the_vm_and_is_cached(system, tmp_path, monkeypatch):
+    monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
+    cfg = load_config(PARAMS)
+    N = 6
+    vm, jit = make_mpc(cfg, system), make_mpc(_jit_cfg(cfg, system), system)
+    env = make_horizon_env(cfg, system, mpc=vm)
+    env.reset(seed=3)
+    p = env.plant
+    P_stage, u_prev = p.mpc_parameters(N), np.zeros(vm.model.nu)
+    a, _ = vm.solve(N, p.x, u_prev, P_stage)
+    b, _ = jit.solve(N, p.x, u_prev, P_stage)
+    assert a.success and b.success
+    assert b.cost == pytest.approx(a.cost, rel=1e-8, abs=1e-10)
+    np.testing.assert_allclose(b.x_pred, a.x_pred, atol=1e-7)
+    np.testing.assert_allclose(b.u_pred, a.u_pred, atol=1e-7)
+
+    libraries = sorted(tmp_path.glob("*.so"))
+    assert len(libraries) == 1 and jit.ocp(N).library == libraries[0]
+    mtime = libraries[0].stat().st_mtime_ns
+    again = make_mpc(_jit_cfg(cfg, system), system)  # a new process would do the same
+    assert again.ocp(N).library == libraries[0] and libraries[0].stat().st_mtime_ns == mtime
+    assert len(list(tmp_path.glob("*.so"))) == 1  # loaded, not recompiled
+    assert make_mpc(_jit_cfg(cfg, system), system).ocp(N + 1).library != libraries[0]  # another NLP, another key
