@@ -85,6 +85,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
     times, solver_times, iters, success, fallback = [], [], [], [], []
     parts: dict[str, list[float]] = {k: [] for k in PROFILE_KEYS}
     violations = goals = steps = 0
+    performance = 0.0  # closed-loop performance cost summed over all steps (a solver must not change it)
     for ep in range(episodes):
         env.reset(seed=seed + ep)
         first = True
@@ -92,6 +93,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
             N = int(rng.integers(1, env.horizon_max + 1)) if horizon is None else horizon
             _, _, terminated, truncated, info = env.step_horizon(N)
             steps += 1
+            performance += info["cost_performance"]
             if not first:
                 times.append(env.last_record.solve_time_s)
                 solver_times.append(env.last_record.solver_time_s)
@@ -109,7 +111,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
                 break
     return {"times": np.array(times), "solver_times": np.array(solver_times), "iterations": np.array(iters), "success": np.array(success, bool),
             "fallback": np.array(fallback, bool), "violations": violations, "goals": goals, "steps": steps,
-            "parts": {k: np.array(v) for k, v in parts.items()}}
+            "performance_per_episode": performance / episodes, "parts": {k: np.array(v) for k, v in parts.items()}}
 
 
 PROFILE_KEYS = ("total", "nlp_hess_l", "nlp_jac_g", "nlp_grad_f", "nlp_f", "nlp_g")
@@ -147,6 +149,7 @@ def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str,
         "steps": s["steps"],
         "violations": s["violations"],
         "goals_reached": s["goals"],
+        "performance_per_episode": s["performance_per_episode"],
     }
 
 
@@ -211,16 +214,22 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
     ap.add_argument("--jit", action="store_true",
-                    help="compiled NLP functions on both systems (mpc.<system>.jit = true); default output "
-                         "reports/bench/mpc_jit.json; build_s then includes compiling uncached horizons")
+                    help="compiled NLP functions on both systems (mpc.<system>.jit = true); "
+                         "build_s then includes compiling uncached horizons")
+    ap.add_argument("--solver", choices=("fatrop", "ipopt"), default=None,
+                    help="primary solver of both systems instead of params.yaml's")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
     cfg = load_config(args.params)
-    if args.jit:
-        cfg = replace(cfg, mpc=replace(cfg.mpc, **{s: replace(getattr(cfg.mpc, s), jit=True) for s in SYSTEMS}))
+    override = {"jit": True} if args.jit else {}
+    if args.solver:
+        override["solver"] = args.solver
+    if override:  # a variant: both systems changed, written beside the default file unless --out is given
+        cfg = replace(cfg, mpc=replace(cfg.mpc, **{s: replace(getattr(cfg.mpc, s), **override) for s in SYSTEMS}))
         if args.out == Path("reports/bench/mpc.json"):
-            args.out = Path("reports/bench/mpc_jit.json")
+            suffix = "_".join(([args.solver] if args.solver else []) + (["jit"] if args.jit else []))
+            args.out = Path(f"reports/bench/mpc_{suffix}.json")
     t0 = time.perf_counter()
     result = run(cfg, episodes=args.episodes, seed=args.seed, log=lambda s: print(s, flush=True))
     result["total_s"] = time.perf_counter() - t0
