@@ -70,6 +70,34 @@ stages:
       - reports/timings/evaluate_fixed_horizons_${item.system}.json:
           cache: false
 
+  ablations:
+    cmd: python -m ahmpc.stages.ablations
+    deps:
+      - src/ahmpc/stages/ablations.py
+      - src/ahmpc/collect.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/agents
+      - src/ahmpc/envs
+      - src/ahmpc/mpc
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
+      - src/ahmpc/seeding.py
+      - data/test_sets
+    params:
+      - collision_avoidance
+      - mpc
+      - value_function
+      - collect
+      - horizon_policy
+      - ablations
+    outs:
+      - data/ablations/collision_avoidance
+      - reports/ablations/collision_avoidance_episodes.csv:
+          cache: false
+      - reports/timings/ablations.json:
+          cache: false
+
   train_horizon_policy:
     # one stage for both systems: its 6 runs share both cores (see the stage docstring)
     cmd: python -m ahmpc.stages.train_horizon_policy
@@ -181,9 +209,11 @@ stages:
       - data/eval/collision_avoidance/fixed_steps.parquet
       - data/eval/collision_avoidance/rl_steps.parquet
       - data/test_sets/collision_avoidance.json
+      - reports/ablations/collision_avoidance_episodes.csv
     params:
       - collision_avoidance
       - mpc.horizon_max
+      - mpc.collision_avoidance.solver
     outs:
       - reports/figures:
           cache: false
@@ -210,10 +240,15 @@ stages:
       - reports/timings/evaluate_horizon_policy.json
       - reports/timings/notebooks.json
       - reports/timings/figures.json
+      - reports/timings/ablations.json
+      - reports/ablations/collision_avoidance_episodes.csv
       - reports/bench/mpc.json
     params:
       - horizon_policy.cart_pendulum.lambda_N
       - horizon_policy.collision_avoidance.lambda_N
+      - collision_avoidance.vf_features
+      - mpc.collision_avoidance.solver
+      - ablations.steps
     outs:
       - reports/results.md:
           cache: false

@@ -114,3 +114,12 @@ test:
 
 evaluation:
   record_rerun: true
+
+# Design choices of the unicycle MPC, measured on its test set (stage `ablations`):
+# the NLP solver (no value function) and the value-function features (each learned
+# from `steps` closed-loop steps at that horizon, as in collect_fixed_horizon).
+ablations:
+  horizons: [5, 10, 20, 30]
+  steps: 5000
+  solvers: [fatrop, ipopt]
+  vf_features: [goal, reference]

@@ -12,3 +12,6 @@ sac:
   learning_starts: 100
 test:
   episodes: 2
+ablations:
+  horizons: [5]
+  steps: 200

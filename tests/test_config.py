@@ -131,6 +131,8 @@ def test_horizons_follow_a_smaller_horizon_max(raw):
     data = _modified(raw, "mpc.horizon_max", 20)
     _raises_naming(data, "collect.horizons")
     data["collect"]["horizons"] = [5, 10, 20]
+    _raises_naming(data, "ablations.horizons")
+    data["ablations"]["horizons"] = [5, 20]
     assert config_from_dict(data).mpc.horizon_max == 20
 
 

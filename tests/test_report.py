@@ -113,9 +113,47 @@ def build_project(tmp_path: Path) -> Path:
         out.mkdir(parents=True)
         steps[steps.kind == "fixed"].to_parquet(out / "fixed_steps.parquet")
         steps[steps.kind == "rl"].to_parquet(out / "rl_steps.parquet")
+    pd.DataFrame(_ablation_rows()).to_csv(_ablations_path(tmp_path), index=False)
     for stage, wall in (("make_test_sets", 1.5), ("train_horizon_policy", 100.0)):
         (tmp_path / "reports" / "timings" / f"{stage}.json").write_text(json.dumps({"stage": stage, "wall_s": wall}))
     return tmp_path
+
+
+ABLATION_TOTALS = {  # (ablation, variant, N): episode totals; solve time 0.5 ms x N (x2 for ipopt)
+    ("solver", "fatrop", 5): [4.0, 6.0], ("solver", "ipopt", 5): [4.0, 8.0],
+    ("solver", "fatrop", 10): [3.0, 3.0], ("solver", "ipopt", 10): [3.0, 5.0],
+    ("vf_features", "goal", 5): [100.0, 300.0], ("vf_features", "reference", 5): [7.0, 9.0],
+}
+
+
+def _ablations_path(root: Path) -> Path:
+    path = root / "reports" / "ablations" / "collision_avoidance_episodes.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _ablation_rows() -> list[dict]:
+    rows = []
+    for (ablation, variant, N), totals in ABLATION_TOTALS.items():
+        for ep, total in enumerate(totals):
+            rows.append({"ablation": ablation, "variant": variant, "policy": f"N={N}", "kind": "fixed", "N_fixed": N,
+                         "seed": -1, "vf": ablation == "vf_features", "episode": ep, "total": total,
+                         "violation": False, "goal_reached": ep == 0,
+                         "mean_solve_time_ms": 0.5 * N * (2 if variant == "ipopt" else 1)})
+    return rows
+
+
+def test_ablation_stats_match_hand_computation(project: Path):
+    st = rep.ablation_stats(rep.load_ablations(project)).set_index(["ablation", "variant", "N_fixed"])
+    assert st.loc[("solver", "ipopt", 5), "total"] == pytest.approx(6.0)
+    assert st.loc[("solver", "ipopt", 5), "total_sd"] == pytest.approx(math.sqrt(8.0))
+    assert st.loc[("solver", "ipopt", 10), "solve_ms"] == pytest.approx(10.0)
+    assert st.loc[("vf_features", "goal", 5), "goals"] == 1 and st.loc[("vf_features", "goal", 5), "episodes"] == 2
+    table = rep.ablation_table(rep.ablation_stats(rep.load_ablations(project)), "vf_features")
+    assert "| 5 | 200.0 ± 141.4 | 1/2 | 2.50 | 8.00 ± 1.41 | 1/2 | 2.50 |" in table  # 3 significant digits
+    rep.write_report(load_config(PARAMS), project)
+    text = (project / "reports" / "results.md").read_text()
+    assert "## Design choices of the unicycle MPC" in text and "fatrop: total" in text
 
 
 def test_convergence_step_on_made_up_curve():

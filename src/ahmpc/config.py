@@ -235,6 +235,21 @@ class EvaluationConfig:
 
 
 @dataclass(frozen=True)
+class AblationsConfig:
+    """Design choices of the unicycle MPC whose effect the stage ``ablations`` measures."""
+
+    horizons: tuple[int, ...]  # fixed horizons each variant is scored at
+    steps: int  # closed-loop steps of value-function data per (feature set, horizon)
+    solvers: tuple[Literal["fatrop", "ipopt"], ...]
+    vf_features: tuple[Literal["goal", "reference"], ...]
+
+    def validate(self, key: str) -> None:
+        for name in ("horizons", "solvers", "vf_features"):
+            check(len(getattr(self, name)) > 0, f"{key}.{name}", "a non-empty list", list(getattr(self, name)))
+        check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole ``params.yaml``."""
 
@@ -247,6 +262,7 @@ class Config:
     sac: SACConfig
     test: TestConfig
     evaluation: EvaluationConfig
+    ablations: AblationsConfig
 
     def system(self, name: str) -> CartPendulumConfig | CollisionAvoidanceConfig:
         check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
@@ -255,6 +271,8 @@ class Config:
     def validate(self, key: str) -> None:
         check(all(1 <= N <= self.mpc.horizon_max for N in self.collect.horizons), "collect.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
+        check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",
+              f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.ablations.horizons))
 
 
 def _build(cls: type, data: Any, key: str) -> Any:

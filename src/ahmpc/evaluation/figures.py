@@ -6,8 +6,9 @@ Every ``fig_*`` function takes loaded data and returns a :class:`matplotlib.figu
 
 * ``test_costs`` (paper Fig. 3), ``vf_improvement`` (Fig. 2), ``training_curves`` (Fig. 4),
   ``ca_episode`` (Fig. 1);
-* [ours] ``solve_time`` (measured solve time against N) and ``rl_horizons`` (the horizon the RL
-  policy picks along test episodes, next to the state that explains it).
+* [ours] ``solve_time`` (measured solve time against N), ``rl_horizons`` (the horizon the RL
+  policy picks along test episodes, next to the state that explains it) and ``ablations``
+  (the unicycle MPC's solver and value-function features, stage ``ablations``).
 
 Colours: fixed horizons take one sequential palette (short = light, long = dark), the RL
 policy is always the same highlight colour.
@@ -430,6 +431,28 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
 
 
 # ------------------------------------------------------------------------- driver
+def fig_ablations(abl: pd.DataFrame, default_solver: str, default_features: str) -> plt.Figure:
+    """Unicycle design choices: episode cost and solve time per solver, cost per VF feature set."""
+    stats = rep.ablation_stats(abl)
+    fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.0))
+    panels = [("solver", "total", "mean episode cost (no value function)", default_solver),
+              ("solver", "solve_ms", "mean solve time per step (ms)", default_solver),
+              ("vf_features", "total", "mean episode cost (with value function)", default_features)]
+    for ax, (ablation, col, ylabel, default) in zip(axes, panels):
+        st = stats[stats.ablation == ablation].copy()
+        st["variant"] = [f"{v} (used)" if v == default else v for v in st.variant]
+        sns.barplot(data=st, x="N_fixed", y=col, hue="variant", ax=ax, palette="deep")
+        if col == "total" and st[col].max() > 20 * max(st[col].min(), 1e-9):
+            ax.set_yscale("log")
+        ax.set_xlabel("fixed horizon N")
+        ax.set_ylabel(ylabel)
+        ax.set_title({"solver": "NLP solver", "vf_features": "value-function features"}[ablation])
+        ax.legend(fontsize=8, title=None)
+    fig.suptitle("Collision avoidance: design choices on the test set", fontweight="bold")
+    fig.tight_layout()
+    return fig
+
+
 def save(fig: plt.Figure, out_dir: Path, name: str, formats=FORMATS, dpi: int = DPI) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{name}.{fmt}" for fmt in formats]
@@ -467,6 +490,8 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, d
                                              load_test_episodes(root, "collision_avoidance")),
         "solve_time": lambda: fig_solve_time({s: d["steps"] for s, d in data.items()}),
         "rl_horizons": lambda: fig_rl_horizons(data),
+        "ablations": lambda: fig_ablations(rep.load_ablations(root), cfg.mpc.collision_avoidance.solver,
+                                           cfg.collision_avoidance.vf_features),
     }
     written = []
     for name in names:

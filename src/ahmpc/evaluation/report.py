@@ -43,6 +43,7 @@ FIGURES = {  # name -> caption, in the order of the results page
     "ca_episode": "A collision-avoidance test episode: true and projected obstacles, RL and best fixed horizon (paper Fig. 1).",
     "solve_time": "Measured MPC solve time against the horizon N, all test steps (not measured in the paper).",
     "rl_horizons": "The horizon the RL policy chooses along test episodes, next to the state that explains it.",
+    "ablations": "Design choices of the unicycle MPC: NLP solver (cost and solve time) and value-function features.",
 }
 MAIN_FIGURE = "test_costs"
 
@@ -76,6 +77,42 @@ def load_episodes(root: Path, system: str) -> pd.DataFrame:
         eps[col] = eps[col].map(_as_bool)
     eps["policy"] = eps["policy"].astype(str)
     return eps
+
+
+def load_ablations(root: Path) -> pd.DataFrame:
+    """Episode table of the stage ``ablations`` (collision avoidance)."""
+    path = Path(root) / "reports" / "ablations" / "collision_avoidance_episodes.csv"
+    df = pd.read_csv(require(path, "ablations"))
+    for col in ("violation", "goal_reached", "vf"):
+        df[col] = df[col].map(_as_bool)
+    return df
+
+
+def ablation_stats(df: pd.DataFrame) -> pd.DataFrame:
+    """Per (ablation, variant, horizon): mean and std of the episode total, counts, solve time."""
+    g = df.groupby(["ablation", "variant", "N_fixed"], sort=False)
+    return g.agg(total=("total", "mean"), total_sd=("total", _sd), violations=("violation", "sum"),
+                 goals=("goal_reached", "sum"), solve_ms=("mean_solve_time_ms", "mean"),
+                 episodes=("total", "size")).reset_index()
+
+
+def ablation_table(stats: pd.DataFrame, ablation: str) -> str:
+    """Markdown: one row per horizon, per variant the mean total (± std), goals and solve time."""
+    st = stats[stats.ablation == ablation]
+    variants = list(dict.fromkeys(st.variant))
+    head = "| N | " + " | ".join(f"{v}: total | {v}: goals | {v}: solve ms" for v in variants) + " |"
+    lines = [head, "|---:|" + "---:|---:|---:|" * len(variants)]
+    for N in sorted(st.N_fixed.unique()):
+        cells = []
+        for v in variants:
+            r = st[(st.variant == v) & (st.N_fixed == N)]
+            if r.empty:
+                cells += ["–"] * 3
+                continue
+            r = r.iloc[0]
+            cells += [f"{_fmt(r.total)} ± {_fmt(r.total_sd)}", f"{int(r.goals)}/{int(r.episodes)}", _fmt(r.solve_ms)]
+        lines.append(f"| {N} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def load_curve(root: Path, system: str) -> pd.DataFrame:
@@ -483,6 +520,17 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                 "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
                                                  else "not converged")
                 + f" (final test cost {_fmt(m['final_training_cost'])}, mean of the last two evaluations).", ""]
+    abl = ablation_stats(load_ablations(root))
+    ca = cfg.collision_avoidance
+    out += ["## Design choices of the unicycle MPC", "",
+            "Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the test set with fixed "
+            "horizons, one design choice changed at a time. Cells: mean ± std of the episode total over the "
+            "test episodes, goals reached, mean solve time per step.", "",
+            f"**NLP solver**, without value function, so only the solver differs (this study uses "
+            f"`{cfg.mpc.collision_avoidance.solver}`):", "", ablation_table(abl, "solver"), "",
+            f"**Value-function features** `z` (`collision_avoidance.vf_features`; this study uses `{ca.vf_features}`), "
+            f"each value function learned from {cfg.ablations.steps:,} closed-loop steps at its horizon:", "",
+            ablation_table(abl, "vf_features"), ""]
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
             timings_table(load_timings(root)), ""]
     bench = bench_table(root / "reports" / "bench" / "mpc.json")
