@@ -216,6 +216,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jit", action="store_true",
                     help="compiled NLP functions on both systems (mpc.<system>.jit = true); "
                          "build_s then includes compiling uncached horizons")
+    ap.add_argument("--systems", nargs="+", choices=SYSTEMS, default=list(SYSTEMS), help="systems to benchmark")
     ap.add_argument("--solver", choices=("fatrop", "ipopt"), default=None,
                     help="primary solver of both systems instead of params.yaml's")
     args = ap.parse_args(argv)
@@ -231,7 +232,8 @@ def main(argv: list[str] | None = None) -> None:
             suffix = "_".join(([args.solver] if args.solver else []) + (["jit"] if args.jit else []))
             args.out = Path(f"reports/bench/mpc_{suffix}.json")
     t0 = time.perf_counter()
-    result = run(cfg, episodes=args.episodes, seed=args.seed, log=lambda s: print(s, flush=True))
+    result = run(cfg, episodes=args.episodes, seed=args.seed, systems=tuple(args.systems),
+                 log=lambda s: print(s, flush=True))
     result["total_s"] = time.perf_counter() - t0
     print()
     print(table(result))
