@@ -36,6 +36,16 @@ def test_compiled_solver_matches_the_vm_and_is_cached(system, tmp_path, monkeypa
     np.testing.assert_allclose(b.x_pred, a.x_pred, atol=1e-7)
     np.testing.assert_allclose(b.u_pred, a.u_pred, atol=1e-7)
 
+    # the fallback solver (IPOPT) of a compiled MPC reaches the same optimum
+    fb = jit.fallback_solver(jit.ocp(N))
+    ocp = jit.ocp(N)
+    theta = np.zeros(ocp.n_theta)
+    sol = fb(x0=jit.initial_guess(ocp, p.x), p=ocp.pack_parameters(p.x, u_prev, P_stage, theta),
+             lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
+    assert fb.stats()["success"] and float(sol["f"]) == pytest.approx(a.cost, rel=1e-5, abs=10 * jit.cfg.tol)
+    for lib in tmp_path.glob("*_ipopt_*.so"):
+        lib.unlink()  # count below only the primary solver's library
+
     libraries = sorted(tmp_path.glob("*.so"))
     assert len(libraries) == 1 and jit.ocp(N).library == libraries[0]
     mtime = libraries[0].stat().st_mtime_ns

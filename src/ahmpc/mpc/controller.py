@@ -126,8 +126,14 @@ class MPC:
                 opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
                                  "max_iter": 3 * self.cfg.max_iter}
             name = f"mpc_{ocp.N}_fallback"
-            ocp.solvers["fallback"] = (nlpsol_from_library(name, self.cfg.fallback, ocp.library, opts) if ocp.library
-                                       else ca.nlpsol(name, self.cfg.fallback, ocp.nlp, opts))
+            solver = ca.nlpsol(name, self.cfg.fallback, ocp.nlp, opts)
+            if self.cfg.jit:
+                # the functions a solver generates differ between solvers (fatrop's gradient
+                # has other outputs than IPOPT's), so the fallback gets its own library
+                library = (ocp.library if self.cfg.fallback == self.cfg.solver else
+                           compiled_library(solver, f"{self.model.name}_N{ocp.N}_{self.cfg.fallback}"))
+                solver = nlpsol_from_library(name, self.cfg.fallback, library, opts)
+            ocp.solvers["fallback"] = solver
         return ocp.solvers["fallback"]
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
