@@ -2,22 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from ahmpc.config import load_config
 from ahmpc.envs import make_mpc, make_plant
 from ahmpc.systems import cart_pendulum, collision_avoidance, make_model, rk4
 
-PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(PARAMS)
 
 
 @pytest.fixture(scope="module")

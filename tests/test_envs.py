@@ -21,11 +21,6 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")  # gymnas
 
 
 @pytest.fixture(scope="module")
-def cfg():
-    return load_config(PARAMS)
-
-
-@pytest.fixture(scope="module")
 def mpcs(cfg):
     return {s: make_mpc(cfg, s) for s in ("cart_pendulum", "collision_avoidance")}
 

@@ -3,25 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from ahmpc.config import HorizonCostConfig, load_config
+from ahmpc.config import HorizonCostConfig
 from ahmpc.envs import make_horizon_env, make_mpc
 from ahmpc.envs.horizon import action_to_horizon, horizon_cost, horizon_to_action
 from ahmpc.value_function import ValueFunctionLearner
 
-PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 N_MAX = 50
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")  # gymnasium's advisory warnings
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(PARAMS)
 
 
 @pytest.fixture(scope="module")

@@ -9,26 +9,19 @@ on the cold solution, and a failed solve is a value, not an exception.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
 
-from ahmpc.config import SolverConfig, load_config
+from ahmpc.config import SolverConfig
 from ahmpc.envs import make_horizon_env, make_mpc
 from ahmpc.mpc import MPC
 from ahmpc.systems import cart_pendulum
 from ahmpc.systems.base import SystemModel
 from ahmpc.value_function import QuadraticValueFunction
 
-PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(PARAMS)
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -14,24 +13,17 @@ import pytest
 import torch
 
 from ahmpc.agents import SACHorizon
-from ahmpc.config import load_config
 from ahmpc.envs import make_horizon_env
 from ahmpc.envs.horizon import action_to_horizon, horizon_to_action
 from ahmpc.evaluation.test_set import draw_test_set
 from ahmpc.train import make_sac, train_horizon_policy
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
-PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
               pytest.mark.filterwarnings("ignore:Solution may be inaccurate:UserWarning"),
               pytest.mark.filterwarnings("ignore:value function fit:RuntimeWarning")]
 TOTAL_STEPS = 150
 H_MAX = 10  # a small horizon range keeps the number of NLPs to build (one per horizon) small
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_config(PARAMS)
 
 
 @pytest.fixture(scope="module")
