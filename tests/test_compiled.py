@@ -3,20 +3,19 @@ disk cache that compiles each problem once."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ahmpc.config import load_config
+from ahmpc.config import load_config, with_solver_options
 from ahmpc.envs import make_horizon_env, make_mpc
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 
 def _jit_cfg(cfg, system: str):
-    return replace(cfg, mpc=replace(cfg.mpc, **{system: replace(getattr(cfg.mpc, system), jit=True)}))
+    return with_solver_options(cfg, [system], jit=True)
 
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])

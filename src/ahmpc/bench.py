@@ -34,14 +34,13 @@ import os
 import platform
 import sys
 import time
-from dataclasses import replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ahmpc.config import Config, load_config
+from ahmpc.config import Config, load_config, with_solver_options
 from ahmpc.envs import HorizonEnv, make_horizon_env
 
 SYSTEMS = ("cart_pendulum", "collision_avoidance")
@@ -227,7 +226,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.solver:
         override["solver"] = args.solver
     if override:  # a variant: both systems changed, written beside the default file unless --out is given
-        cfg = replace(cfg, mpc=replace(cfg.mpc, **{s: replace(getattr(cfg.mpc, s), **override) for s in SYSTEMS}))
+        cfg = with_solver_options(cfg, SYSTEMS, **override)
         if args.out == Path("reports/bench/mpc.json"):
             suffix = "_".join(([args.solver] if args.solver else []) + (["jit"] if args.jit else []))
             args.out = Path(f"reports/bench/mpc_{suffix}.json")

@@ -13,6 +13,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Iterable
 from typing import Any, Literal
 
 import yaml
@@ -273,6 +274,12 @@ class Config:
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
         check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.ablations.horizons))
+
+
+def with_solver_options(cfg: Config, systems: Iterable[str], **changes: Any) -> Config:
+    """``cfg`` with the MPC solver options ``changes`` (e.g. ``jit=True``) set for ``systems``."""
+    mpc = dataclasses.replace(cfg.mpc, **{s: dataclasses.replace(getattr(cfg.mpc, s), **changes) for s in systems})
+    return dataclasses.replace(cfg, mpc=mpc)
 
 
 def _build(cls: type, data: Any, key: str) -> Any:

@@ -22,7 +22,7 @@ import pandas as pd
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon
-from ahmpc.config import Config
+from ahmpc.config import Config, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.test_set import load_test_set, test_set_path
 from ahmpc.stages.common import Timer, load, parser, pin_threads, run_pool
@@ -33,7 +33,7 @@ SYSTEM = "collision_avoidance"
 def variant_config(cfg: Config, ablation: str, variant: str) -> Config:
     """``cfg`` with one design choice of the unicycle MPC set to ``variant``."""
     if ablation == "solver":
-        return replace(cfg, mpc=replace(cfg.mpc, collision_avoidance=replace(cfg.mpc.collision_avoidance, solver=variant)))
+        return with_solver_options(cfg, [SYSTEM], solver=variant)
     if ablation == "vf_features":
         return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, vf_features=variant))
     raise ValueError(f"unknown ablation {ablation!r}")
