@@ -48,8 +48,8 @@ collision_avoidance:
   slack_weight: 1000.0        # cost per metre of slack
   # value-function input z (5 numbers either way): goal = [px, py, theta, gx, gy] (SPEC 3);
   # reference = [px - tx, py - ty, theta, gx - tx, gy - ty] relative to the step's reference
-  # point tau, which the stage cost measures against. Measured worse in a short check
-  # (4k steps per horizon, test set, with VF: N=20 4198 vs 81.6; N=5 10661 vs 8182), so off.
+  # point tau, which the stage cost measures against. Both are scored by the stage
+  # `ablations` (reports/results.md, "Design choices"): goal is better at N = 10, 20, 30.
   vf_features: goal
 
 mpc:
