@@ -40,8 +40,8 @@ def test_compiled_solver_matches_the_vm_and_is_cached(system, tmp_path, monkeypa
     ocp = jit.ocp(N)
     theta = np.zeros(ocp.n_theta)
     sol = fb(x0=jit.initial_guess(ocp, p.x), p=ocp.pack_parameters(p.x, u_prev, P_stage, theta),
-             lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
-    assert fb.stats()["success"] and float(sol["f"]) == pytest.approx(a.cost, rel=1e-5, abs=10 * jit.cfg.tol)
+             lam_x0=np.zeros(ocp.nw), lam_g0=np.zeros(ocp.ng))
+    assert fb.stats()["success"] and sol["f"] == pytest.approx(a.cost, rel=1e-5, abs=10 * jit.cfg.tol)
     for lib in tmp_path.glob("*_ipopt_*.so"):
         lib.unlink()  # count below only the primary solver's library
 

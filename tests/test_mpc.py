@@ -348,3 +348,41 @@ def test_infeasible_projection_keeps_the_env_running(cfg, uni_env):
     assert not any(i["success"] for i in infos)
     assert infos[1]["plan_reused"] and infos[2]["plan_reused"]
     assert env.plant.t == 3
+
+
+# ------------------------------------------------------------ buffered evaluation
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_buffered_solver_equals_the_dict_call(cfg, cp_mpc, uni_mpc, system):
+    """``BufferedSolver`` (CasADi's FunctionBuffer) solves the same NLP as the ordinary
+    ``Function`` call bit for bit, and its per-solve stats are those of that call, also when
+    a solve follows another (its memory's counters are cumulative)."""
+    mpc = cp_mpc if system == "cart_pendulum" else uni_mpc
+    env = make_horizon_env(cfg, system, mpc=mpc)
+    env.reset(seed=5)
+    N = 8
+    ocp = mpc.ocp(N)
+    buffered = ocp.solvers["primary"]
+    for step in range(3):
+        p = env.plant
+        args = dict(x0=mpc.initial_guess(ocp, p.x), p=ocp.pack_parameters(p.x, np.zeros(mpc.model.nu), p.mpc_parameters(N),
+                                                                          np.zeros(ocp.n_theta)),
+                    lam_x0=np.zeros(ocp.nw), lam_g0=np.zeros(ocp.ng))
+        ours = buffered(**args)
+        theirs = buffered.function(**args, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg)
+        for key in ("x", "g", "lam_x", "lam_g"):
+            np.testing.assert_array_equal(ours[key], _num(theirs[key]))
+        assert ours["f"] == float(theirs["f"])
+        a, b = buffered.stats(), buffered.function.stats()
+        assert a["success"] == b["success"] and a["iter_count"] == b["iter_count"] > 0
+        for key in ("n_call_nlp_hess_l", "n_call_nlp_jac_g", "n_call_nlp_g"):
+            assert a[key] == b[key] > 0
+        assert 0 < a["t_wall_nlp_hess_l"] < a["t_wall_total"]
+        env.step_horizon(N)
+
+
+def test_buffered_solver_rejects_wrong_sizes(cp_mpc):
+    ocp = cp_mpc.ocp(4)
+    with pytest.raises(ValueError, match="x0 has 3 entries"):
+        ocp.solvers["primary"](x0=np.zeros(3), p=np.zeros(1), lam_x0=np.zeros(ocp.nw), lam_g0=np.zeros(ocp.ng))

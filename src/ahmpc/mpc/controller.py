@@ -9,6 +9,7 @@ import casadi as ca
 import numpy as np
 
 from ahmpc.config import SolverConfig
+from ahmpc.mpc.buffered import BufferedSolver
 from ahmpc.mpc.compiled import compiled_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
 from ahmpc.systems.base import SystemModel
@@ -19,7 +20,8 @@ class SolveRecord:
     """Outcome of one MPC call; a failed solve is a record, never an exception.
 
     ``solve_time_s`` is the measured wall time of the whole call (all attempts);
-    ``solver_time_s`` the solver's own ``t_wall_total`` of the attempt that was used.
+    ``solver_time_s`` the wall time of the solver evaluation of the attempt that was used
+    (``BufferedSolver.stats()["t_wall_total"]``).
     """
 
     N: int
@@ -107,11 +109,12 @@ class MPC:
         if N not in self._ocps:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             opts = solver_options(self.cfg.solver, self.cfg, ocp)
-            ocp.solvers["primary"] = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, opts)
+            solver = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, opts)
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
             if self.cfg.jit:  # the same NLP, its functions compiled (and cached on disk)
-                ocp.library = compiled_library(ocp.solvers["primary"], f"{self.model.name}_N{N}")
-                ocp.solvers["primary"] = nlpsol_from_library(f"mpc_{N}", self.cfg.solver, ocp.library, opts)
+                ocp.library = compiled_library(solver, f"{self.model.name}_N{N}")
+                solver = nlpsol_from_library(f"mpc_{N}", self.cfg.solver, ocp.library, opts)
+            ocp.solvers["primary"] = self._buffered(solver, ocp)
             self._ocps[N] = ocp
         return self._ocps[N]
 
@@ -133,8 +136,12 @@ class MPC:
                 library = (ocp.library if self.cfg.fallback == self.cfg.solver else
                            compiled_library(solver, f"{self.model.name}_N{ocp.N}_{self.cfg.fallback}"))
                 solver = nlpsol_from_library(name, self.cfg.fallback, library, opts)
-            ocp.solvers["fallback"] = solver
+            ocp.solvers["fallback"] = self._buffered(solver, ocp)
         return ocp.solvers["fallback"]
+
+    @staticmethod
+    def _buffered(solver: ca.Function, ocp: OCP) -> BufferedSolver:
+        return BufferedSolver(solver, ocp.lbw, ocp.ubw, ocp.lbg, ocp.ubg)
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
         """Cold start: every predicted state at ``x0``, inputs at 0 clipped into their box."""
@@ -196,15 +203,15 @@ class MPC:
                 t_build = time.perf_counter()
                 solver = self.fallback_solver(ocp)
                 t_start += time.perf_counter() - t_build  # a first-use build is not solve time
-            sol = solver(x0=w_init, p=p, lbx=ocp.lbw, ubx=ocp.ubw, lbg=ocp.lbg, ubg=ocp.ubg, lam_g0=lg, lam_x0=lx)
+            sol = solver(x0=w_init, p=p, lam_x0=lx, lam_g0=lg)
             stats = solver.stats()
             status = str(stats.get("return_status", stats.get("success")))
             iterations += int(stats.get("iter_count", 0))
-            solver_time = float(stats.get("t_wall_total", 0.0))
-            w = np.asarray(sol["x"]).ravel()
+            solver_time = float(stats["t_wall_total"])
+            w = sol["x"]
             if bool(stats.get("success", False)) and np.all(np.isfinite(w)):
-                new_warm = WarmStart(N, w, np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel())
-                record = self._record(ocp, w, float(sol["f"]), True, status, iterations, t_start, solver_time,
+                new_warm = WarmStart(N, w, sol["lam_g"], sol["lam_x"])
+                record = self._record(ocp, w, sol["f"], True, status, iterations, t_start, solver_time,
                                       self.cfg.solver if role == "primary" else self.cfg.fallback, role == "fallback", False)
                 return record, new_warm
         # Every attempt failed: apply the previous plan shifted one step (or the cold guess).

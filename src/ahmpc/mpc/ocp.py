@@ -44,7 +44,7 @@ class OCP:
     ubw: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
-    solvers: dict[str, ca.Function] = field(default_factory=dict)
+    solvers: dict = field(default_factory=dict)  # role -> BufferedSolver ("primary", "fallback")
     objective: ca.Function | None = None  # J(w, p), for cost checks
     nlp: dict | None = None  # symbolic problem, for solvers built later
     library: Path | None = None  # compiled NLP functions (``jit``), shared by primary and fallback

@@ -1,0 +1,79 @@
+"""An ``nlpsol`` evaluated through CasADi's ``FunctionBuffer``: numpy in, numpy out, no conversion.
+
+Calling a CasADi ``Function`` from Python with numpy arrays converts every argument to a
+``DM`` and every result back; for an MPC that is most of the call at small horizons
+(measured on the cart-pendulum: about 45-80 us per argument, 0.3-0.4 ms per solve with its
+eight inputs, against a 0.3 ms solve at N = 5 with compiled functions). ``Function.buffer()``
+evaluates the same function on caller-owned contiguous arrays instead. The NLP, the solver,
+its memory and therefore its iterates are the same: solutions agree bit for bit with the
+dict call (``tests/test_mpc.py``).
+
+Differences to ``Function.stats()`` handled here: the buffer's memory keeps cumulative
+per-function counters and times (``n_call_*``, ``t_wall_*``) and does not set
+``t_wall_total``; :meth:`BufferedSolver.stats` returns the per-solve differences and the
+measured wall time of the evaluation as ``t_wall_total``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+_CUMULATIVE = ("n_call_", "t_wall_", "t_proc_")
+
+
+class BufferedSolver:
+    """``solver(x0, p, lam_x0, lam_g0)`` with the bounds fixed at construction.
+
+    Args:
+        function: an ``nlpsol`` (inputs ``x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0``).
+        lbx, ubx, lbg, ubg: the bounds, constant for this NLP.
+    """
+
+    def __init__(self, function: ca.Function, lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray, ubg: np.ndarray):
+        self.function = function
+        self._buffer, self._evaluate = function.buffer()
+        self._in = {function.name_in(i): np.zeros(function.nnz_in(i)) for i in range(function.n_in())}
+        self._out = {function.name_out(i): np.zeros(function.nnz_out(i)) for i in range(function.n_out())}
+        for i, a in enumerate(self._in.values()):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out.values()):
+            self._buffer.set_res(i, memoryview(a))
+        for name, value in (("lbx", lbx), ("ubx", ubx), ("lbg", lbg), ("ubg", ubg)):
+            self._set(name, value)
+        self._totals: dict[str, float] = {}  # the memory is fresh: its counters start at zero
+        self._stats: dict[str, Any] = {}
+
+    def _set(self, name: str, value: np.ndarray) -> None:
+        target = self._in[name]
+        value = np.asarray(value, dtype=float).ravel()
+        if value.shape != target.shape:
+            raise ValueError(f"{self.function.name()}: {name} has {value.size} entries, the NLP needs {target.size}")
+        target[:] = value
+
+    @staticmethod
+    def _cumulative(stats: dict) -> dict[str, float]:
+        return {k: v for k, v in stats.items() if k.startswith(_CUMULATIVE) and not k.endswith("_total")}
+
+    def __call__(self, x0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray) -> dict[str, np.ndarray]:
+        """Solve; returns copies of ``x, f, g, lam_x, lam_g, lam_p`` (``f`` a float)."""
+        for name, value in (("x0", x0), ("p", p), ("lam_x0", lam_x0), ("lam_g0", lam_g0)):
+            self._set(name, value)
+        t0 = time.perf_counter()
+        self._evaluate()
+        elapsed = time.perf_counter() - t0
+        stats = self._buffer.stats()
+        totals = self._cumulative(stats)
+        per_solve = {k: v - self._totals.get(k, 0) for k, v in totals.items()}
+        self._totals = totals
+        self._stats = {**stats, **per_solve, "t_wall_total": elapsed, "eval_return_code": self._buffer.ret()}
+        out = {k: v.copy() for k, v in self._out.items()}
+        out["f"] = float(out["f"][0])
+        return out
+
+    def stats(self) -> dict[str, Any]:
+        """Statistics of the last solve (per-solve counters and times, see module doc)."""
+        return self._stats
