@@ -7,7 +7,7 @@ export OPENBLAS_NUM_THREADS := 1
 # dvc stage commands call `python`: the project's venv
 export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
-.PHONY: install study test bench bench-jit quick clean-quick
+.PHONY: install compile study test bench bench-vm quick clean-quick
 
 .venv/bin/python:
 	python3.11 -m venv .venv || python3 -m venv .venv
@@ -18,20 +18,24 @@ install: .venv/bin/python
 	$(PY) -m pip install -q -e ".[dev]"
 	$(PY) -m dvc config core.analytics false
 
+# Compile the NLP functions of every horizon into this machine's cache (once; later a check).
+compile: install
+	$(PY) -m ahmpc.stages.compile_mpc
+
 # Install and reproduce every result of the study (paper scale).
-study: install
+study: compile
 	.venv/bin/dvc repro
 
 # Install and run the tests (the command CI runs).
 test: install
 	$(PY) -m pytest -q
 
-bench: install
+bench: compile
 	$(PY) -m ahmpc.bench
 
-# The same with compiled NLP functions (gcc; the first run compiles and caches 2 x 50 NLPs).
-bench-jit: install
-	$(PY) -m ahmpc.bench --jit
+# The same on CasADi's VM instead of the compiled NLP functions (reports/bench/mpc_vm.json).
+bench-vm: install
+	$(PY) -m ahmpc.bench --no-jit
 
 # Every stage with tiny budgets, in a scratch copy; committed results are untouched.
 quick: install

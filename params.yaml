@@ -61,14 +61,14 @@ mpc:
     input_change_weight: 0.0   # [D]
     max_iter: 200
     tol: 1.0e-6
-    jit: false            # compiled NLP functions (gcc, cached per machine; README "Speed")
+    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
   collision_avoidance:
     solver: fatrop        # measured 2.9 / 8.3 / 15-16 ms at N = 10 / 30 / 50 against warm IPOPT 6.3 / 12.2 / 20 ms (README)
     fallback: ipopt
     input_change_weight: 0.0
     max_iter: 300
     tol: 1.0e-6
-    jit: false
+    jit: true
 
 value_function:
   n_step: 32            # Bellman bootstrap length [n]

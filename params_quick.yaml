@@ -15,3 +15,8 @@ test:
 ablations:
   horizons: [5]
   steps: 200
+mpc:  # CasADi's VM: the quick profile (CI) compiles nothing; tests/test_compiled.py checks both agree
+  cart_pendulum:
+    jit: false
+  collision_avoidance:
+    jit: false

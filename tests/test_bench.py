@@ -15,8 +15,7 @@ PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 
 @pytest.mark.parametrize("system", bench.SYSTEMS)
-def test_bench_rows_and_profile(system):
-    cfg = load_config(PARAMS)
+def test_bench_rows_and_profile(cfg, system):
     cfg = replace(cfg, mpc=replace(cfg.mpc, horizon_max=6))  # 6 NLPs instead of 50
     result = bench.run(cfg, episodes=1, horizons=(3, 6), systems=(system,), log=lambda s: None)
     rows = result["rows"]

@@ -21,7 +21,7 @@ def _jit_cfg(cfg, system: str):
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
 def test_compiled_solver_matches_the_vm_and_is_cached(system, tmp_path, monkeypatch):
     monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
-    cfg = load_config(PARAMS)
+    cfg = with_solver_options(load_config(PARAMS), [system], jit=False)
     N = 6
     vm, jit = make_mpc(cfg, system), make_mpc(_jit_cfg(cfg, system), system)
     env = make_horizon_env(cfg, system, mpc=vm)

@@ -33,8 +33,8 @@ TIMING_COLUMNS = ["solve_time_s"]  # measured wall time: the one thing allowed t
 
 
 @pytest.fixture(scope="module")
-def cfg():
-    base = load_config(PARAMS)
+def cfg(cfg):
+    base = cfg  # the session's configuration (conftest.py)
     return dataclasses.replace(base, test=dataclasses.replace(base.test, episodes=2))
 
 
@@ -152,6 +152,7 @@ TINY = {
     "value_function": {"refit_every": 100, "min_samples": 50},
     "test": {"episodes": 2},
     "evaluation": {"record_rerun": True},
+    "mpc": {s: {"jit": False} for s in SYSTEMS},  # as the session's cfg: nothing compiled
 }
 
 

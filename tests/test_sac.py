@@ -15,6 +15,7 @@ import torch
 from ahmpc.agents import SACHorizon
 from ahmpc.envs import make_horizon_env
 from ahmpc.envs.horizon import action_to_horizon, horizon_to_action
+from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.evaluation.test_set import draw_test_set
 from ahmpc.train import make_sac, train_horizon_policy
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
@@ -29,11 +30,13 @@ H_MAX = 10  # a small horizon range keeps the number of NLPs to build (one per h
 @pytest.fixture(scope="module")
 def tiny(cfg):
     """Study settings with tiny budgets: learning starts at 50, the value function refits every
-    50 steps (so the joint learning really happens), one test episode, no intermediate eval."""
+    50 steps (so the joint learning really happens), one test episode, the curve evaluated at the
+    start and at ``TOTAL_STEPS`` (a multiple of ``eval_every``: the case where SB3 calls the
+    callback before its last gradient step)."""
     return dataclasses.replace(
         cfg,
         mpc=dataclasses.replace(cfg.mpc, horizon_max=H_MAX),
-        sac=dataclasses.replace(cfg.sac, learning_starts=50, eval_every=10**6),
+        sac=dataclasses.replace(cfg.sac, learning_starts=50, eval_every=TOTAL_STEPS),
         value_function=dataclasses.replace(cfg.value_function, refit_every=50, min_samples=50),
         test=dataclasses.replace(cfg.test, episodes=1),
     )
@@ -56,13 +59,13 @@ def two_runs(tiny, tmp_path_factory):
         d = tmp_path_factory.mktemp(f"sac_{name}")
         summary = train_horizon_policy(tiny, "cart_pendulum", 0, episodes, d, total_steps=TOTAL_STEPS, progress=False)
         out.append((d, summary))
-    return out
+    return out, episodes
 
 
 def test_training_runs_end_to_end(tiny, two_runs):
     from stable_baselines3 import SAC
 
-    d, summary = two_runs[0]
+    (d, summary), episodes = two_runs[0][0], two_runs[1]
     for name in ("model.zip", "value_function.json", "curve.csv"):
         assert (d / name).is_file(), name
     assert summary["steps"] == TOTAL_STEPS and summary["vf_fits"] == 3  # at 50, 100, 150 transitions
@@ -76,14 +79,19 @@ def test_training_runs_end_to_end(tiny, two_runs):
     assert np.any(vf.theta != 0)  # jointly learned, not the initial zero function
     model = SAC.load(d / "model.zip", device="cpu")
     assert model.num_timesteps == TOTAL_STEPS
+    assert curve.gradient_steps.iloc[-1] == model._n_updates == TOTAL_STEPS - tiny.sac.learning_starts  # one per step after learning_starts
     env = make_horizon_env(tiny, "cart_pendulum")
     obs, _ = env.reset(seed=0)
     N = SACHorizon(model, H_MAX).horizon(obs)
     assert 1 <= N <= H_MAX
+    # the curve's last point scores exactly what was saved (the evaluation stage's numbers)
+    env.value_function = vf
+    _, eps = evaluate_policy(env, SACHorizon(model, H_MAX), episodes, {"seed": 0})
+    assert eps.total.mean() == curve.total.iloc[-1]
 
 
 def test_training_is_reproducible(two_runs):
-    (da, sa), (db, sb) = two_runs
+    (da, sa), (db, sb) = two_runs[0]
     ca, cb = pd.read_csv(da / "curve.csv"), pd.read_csv(db / "curve.csv")
     pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
     assert sa["final_test_total"] == sb["final_test_total"]

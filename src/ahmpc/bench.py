@@ -212,9 +212,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per system and horizon")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
-    ap.add_argument("--jit", action="store_true",
-                    help="compiled NLP functions on both systems (mpc.<system>.jit = true); "
-                         "build_s then includes compiling uncached horizons")
+    ap.add_argument("--jit", action=argparse.BooleanOptionalAction, default=None,
+                    help="compiled NLP functions on both systems (--jit) or CasADi's VM (--no-jit) instead "
+                         "of params.yaml's mpc.<system>.jit; build_s includes compiling uncached horizons")
     ap.add_argument("--systems", nargs="+", choices=SYSTEMS, default=list(SYSTEMS), help="systems to benchmark")
     ap.add_argument("--solver", choices=("fatrop", "ipopt"), default=None,
                     help="primary solver of both systems instead of params.yaml's")
@@ -222,13 +222,14 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
     cfg = load_config(args.params)
-    override = {"jit": True} if args.jit else {}
+    override = {} if args.jit is None else {"jit": args.jit}
     if args.solver:
         override["solver"] = args.solver
     if override:  # a variant: both systems changed, written beside the default file unless --out is given
         cfg = with_solver_options(cfg, SYSTEMS, **override)
         if args.out == Path("reports/bench/mpc.json"):
-            suffix = "_".join(([args.solver] if args.solver else []) + (["jit"] if args.jit else []))
+            suffix = "_".join(([args.solver] if args.solver else []) +
+                              ([] if args.jit is None else ["jit" if args.jit else "vm"]))
             args.out = Path(f"reports/bench/mpc_{suffix}.json")
     t0 = time.perf_counter()
     result = run(cfg, episodes=args.episodes, seed=args.seed, systems=tuple(args.systems),

@@ -45,12 +45,17 @@ def make_sac(cfg: Config, env, seed: int, system: str) -> SAC:
 
 
 class TestSetCurve(BaseCallback):
-    """Scores the deterministic policy on the test set every ``every`` steps."""
+    """Scores the deterministic policy on the test set every ``every`` steps before ``total``.
 
-    def __init__(self, cfg: Config, system: str, env: HorizonEnv, episodes: list[dict], every: int,
+    The point at ``total`` is left to the caller, after ``learn`` returns: SB3 calls the
+    callback at the last environment step *before* the last gradient step, so an evaluation
+    there would score a policy one update older than the one saved.
+    """
+
+    def __init__(self, cfg: Config, system: str, env: HorizonEnv, episodes: list[dict], every: int, total: int,
                  learner: ValueFunctionLearner, seed: int, progress: bool):
         super().__init__()
-        self.cfg, self.system, self.episodes, self.every = cfg, system, episodes, every
+        self.cfg, self.system, self.episodes, self.every, self.total = cfg, system, episodes, every, total
         self.learner, self.seed, self.progress = learner, seed, progress
         # the evaluation env shares the (stateless) MPC, so no solver is built twice
         self.eval_env = HorizonEnv(make_plant(cfg, system), env.mpc, env.cost)
@@ -61,7 +66,8 @@ class TestSetCurve(BaseCallback):
         self.eval_env.value_function = self.learner.vf  # the value function as learned so far
         policy = SACHorizon(self.model, self.cfg.mpc.horizon_max)
         _, eps = evaluate_policy(self.eval_env, policy, self.episodes, {"seed": self.seed})
-        row = {"step": int(self.num_timesteps), "seed": self.seed, "total": eps.total.mean(),
+        row = {"step": int(self.num_timesteps), "gradient_steps": int(self.model._n_updates),
+               "seed": self.seed, "total": eps.total.mean(),
                "performance": eps.performance.mean(), "computation": eps.computation.mean(),
                "constraint": eps.constraint.mean(), "mean_N": eps.mean_N.mean(),
                "violations": int(eps.violation.sum()), "vf_fits": self.learner.n_fits,
@@ -75,7 +81,7 @@ class TestSetCurve(BaseCallback):
         self.evaluate()
 
     def _on_step(self) -> bool:
-        if self.num_timesteps % self.every == 0:
+        if self.num_timesteps % self.every == 0 and self.num_timesteps < self.total:
             self.evaluate()
         return True
 
@@ -90,10 +96,9 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dic
     learner = ValueFunctionLearner(plant.model.nz, cfg.value_function, cfg.mpc.gamma)
     env = HorizonEnv(plant, make_mpc(cfg, system), getattr(cfg.horizon_policy, system), learner=learner)
     model = make_sac(cfg, env, seed, system)
-    curve = TestSetCurve(cfg, system, env, episodes, cfg.sac.eval_every, learner, seed, progress)
+    curve = TestSetCurve(cfg, system, env, episodes, cfg.sac.eval_every, total_steps, learner, seed, progress)
     model.learn(total_timesteps=total_steps, callback=curve, progress_bar=False)
-    if not curve.rows or curve.rows[-1]["step"] != total_steps:
-        curve.evaluate()
+    curve.evaluate()  # the policy and value function that are saved below
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     model.save(out_dir / "model.zip")

@@ -47,6 +47,10 @@ class BufferedSolver:
         self._totals: dict[str, float] = {}  # the memory is fresh: its counters start at zero
         self._stats: dict[str, Any] = {}
 
+    def __reduce__(self):
+        """Copies and pickles rebuild the buffer around (a copy of) the function."""
+        return BufferedSolver, (self.function, *(self._in[k].copy() for k in ("lbx", "ubx", "lbg", "ubg")))
+
     def _set(self, name: str, value: np.ndarray) -> None:
         target = self._in[name]
         value = np.asarray(value, dtype=float).ravel()

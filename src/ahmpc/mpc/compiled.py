@@ -3,8 +3,14 @@
 CasADi evaluates the NLP's functions (objective, constraints and their derivatives, above
 all the exact Hessian of the Lagrangian) in its virtual machine; compiled C evaluates them
 several times faster (``make bench-jit``), at the price of a compilation per horizon. The
-shared libraries are cached on disk under the SHA-256 of their source, so each horizon is
-compiled once per machine and every later process (pool workers, stages, tests) loads it.
+shared libraries are cached on disk, so each horizon is compiled once per machine and every
+later process (pool workers, stages, tests) loads it.
+
+Cache key: the SHA-256 of what determines the generated code: the NLP itself
+(``Function(x, p -> f, g).serialize()``, i.e. model, horizon, discount, weights), the solver
+plugin and its options (they choose which derivative functions are generated), the CasADi
+version and the compiler flags. A changed model, horizon or option never loads a stale
+library, and a cache hit costs milliseconds: nothing is generated or compiled.
 
 Cache directory: ``$AHMPC_JIT_CACHE`` or ``$XDG_CACHE_HOME/ahmpc/jit`` (``~/.cache/...``).
 """
@@ -31,35 +37,44 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ahmpc" / "jit"
 
 
-def compiled_library(solver: ca.Function, name: str) -> Path:
-    """The shared library of ``solver``'s NLP functions, compiled on first use.
+def cache_key(nlp: dict, solver: str, opts: dict) -> str:
+    """Hex digest identifying the generated code of ``nlpsol(solver, nlp, opts)``."""
+    problem = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+    digest = hashlib.sha256()
+    for part in (problem, solver, repr(sorted(opts.items())), ca.__version__, COMPILER, *FLAGS):
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return digest.hexdigest()[:20]
 
-    ``name`` only labels the generated file; the cache key is the source's hash, so a
-    changed model, horizon or option never loads a stale library. Writes are atomic
-    (compile to a temporary file, then rename), so concurrent processes are safe.
+
+def compiled_library(nlp: dict, solver: str, opts: dict, name: str) -> Path:
+    """The shared library of the NLP functions ``nlpsol(solver, nlp, opts)`` evaluates.
+
+    Compiled on the first use on this machine, loaded afterwards. ``name`` only labels the
+    file. Writes are atomic (compile to a temporary file, then rename), so concurrent
+    processes are safe.
     """
+    directory = cache_dir()
+    target = directory / f"{name}_{cache_key(nlp, solver, opts)}.so"
+    if target.exists():
+        return target
     if shutil.which(COMPILER) is None:
         raise RuntimeError(f"mpc.<system>.jit is true but the C compiler {COMPILER!r} was not found on PATH")
-    directory = cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         source = Path(tmp) / f"{name}.c"
         cwd = os.getcwd()
         os.chdir(tmp)  # generate_dependencies writes into the working directory
         try:
-            solver.generate_dependencies(source.name)
+            ca.nlpsol(name, solver, nlp, opts).generate_dependencies(source.name)
         finally:
             os.chdir(cwd)
-        text = source.read_bytes()
-        digest = hashlib.sha256(text + " ".join((COMPILER, *FLAGS)).encode()).hexdigest()[:20]
-        target = directory / f"{name}_{digest}.so"
-        if not target.exists():
-            built = Path(tmp) / "lib.so"
-            result = subprocess.run([COMPILER, *FLAGS, source.name, "-o", built.name, "-lm"], cwd=tmp,
-                                    capture_output=True, text=True)
-            if result.returncode != 0:
-                raise RuntimeError(f"compiling {source.name} failed:\n{result.stderr[-2000:]}")
-            os.replace(built, target)
+        built = Path(tmp) / "lib.so"
+        result = subprocess.run([COMPILER, *FLAGS, source.name, "-o", built.name, "-lm"], cwd=tmp,
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(f"compiling {source.name} failed:\n{result.stderr[-2000:]}")
+        os.replace(built, target)
     return target
 
 

@@ -109,11 +109,12 @@ class MPC:
         if N not in self._ocps:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             opts = solver_options(self.cfg.solver, self.cfg, ocp)
-            solver = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, opts)
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
             if self.cfg.jit:  # the same NLP, its functions compiled (and cached on disk)
-                ocp.library = compiled_library(solver, f"{self.model.name}_N{N}")
+                ocp.library = compiled_library(nlp, self.cfg.solver, opts, f"{self.model.name}_N{N}")
                 solver = nlpsol_from_library(f"mpc_{N}", self.cfg.solver, ocp.library, opts)
+            else:
+                solver = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, opts)
             ocp.solvers["primary"] = self._buffered(solver, ocp)
             self._ocps[N] = ocp
         return self._ocps[N]
@@ -129,13 +130,14 @@ class MPC:
                 opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
                                  "max_iter": 3 * self.cfg.max_iter}
             name = f"mpc_{ocp.N}_fallback"
-            solver = ca.nlpsol(name, self.cfg.fallback, ocp.nlp, opts)
             if self.cfg.jit:
                 # the functions a solver generates differ between solvers (fatrop's gradient
                 # has other outputs than IPOPT's), so the fallback gets its own library
                 library = (ocp.library if self.cfg.fallback == self.cfg.solver else
-                           compiled_library(solver, f"{self.model.name}_N{ocp.N}_{self.cfg.fallback}"))
+                           compiled_library(ocp.nlp, self.cfg.fallback, opts, f"{self.model.name}_N{ocp.N}_{self.cfg.fallback}"))
                 solver = nlpsol_from_library(name, self.cfg.fallback, library, opts)
+            else:
+                solver = ca.nlpsol(name, self.cfg.fallback, ocp.nlp, opts)
             ocp.solvers["fallback"] = self._buffered(solver, ocp)
         return ocp.solvers["fallback"]
 
