@@ -24,6 +24,7 @@ def test_bench_rows_and_profile(cfg, system):
         assert {"system", "mode", "N", "solves", "median_ms", "p90_ms", "iterations_median", "success_rate"} <= set(r)
         assert r["system"] == system and r["solves"] > 0 and 0.0 <= r["success_rate"] <= 1.0
         assert r["median_ms"] <= r["p90_ms"]
+        assert sum(r["failure_statuses"].values()) == round((1 - r["success_rate"]) * r["solves"])
         # the solver's own time is part of the whole call; its parts are non-negative
         assert 0.0 < r["solver_median_ms"] <= r["median_ms"]
         prof = r["profile_ms"]

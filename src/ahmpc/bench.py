@@ -34,6 +34,7 @@ import os
 import platform
 import sys
 import time
+from collections import Counter
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -81,7 +82,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
 
     ``horizon=None`` redraws ``N ~ U{1..N_max}`` from ``rng`` every step.
     """
-    times, solver_times, iters, success, fallback = [], [], [], [], []
+    times, solver_times, iters, success, fallback, statuses = [], [], [], [], [], []
     parts: dict[str, list[float]] = {k: [] for k in PROFILE_KEYS}
     violations = goals = steps = 0
     performance = 0.0  # closed-loop performance cost summed over all steps (a solver must not change it)
@@ -99,6 +100,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
                 iters.append(info["iterations"])
                 success.append(info["success"])
                 fallback.append(info["fallback_used"])
+                statuses.append(env.last_record.status)
                 if not info["fallback_used"]:  # the primary solver's own timing breakdown
                     stats = env.mpc.ocp(env.last_record.N).solvers["primary"].stats()
                     for k in PROFILE_KEYS:
@@ -109,7 +111,7 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
                 goals += bool(info["goal_reached"])
                 break
     return {"times": np.array(times), "solver_times": np.array(solver_times), "iterations": np.array(iters), "success": np.array(success, bool),
-            "fallback": np.array(fallback, bool), "violations": violations, "goals": goals, "steps": steps,
+            "fallback": np.array(fallback, bool), "statuses": statuses, "violations": violations, "goals": goals, "steps": steps,
             "performance_per_episode": performance / episodes, "parts": {k: np.array(v) for k, v in parts.items()}}
 
 
@@ -144,6 +146,9 @@ def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str,
         "profile_ms": _profile(s["parts"]),
         "success_rate": float(np.mean(s["success"])) if n else None,
         "fallback_rate": float(np.mean(s["fallback"])) if n else None,
+        # why the failed solves failed: the status of their last attempt (IPOPT's
+        # Infeasible_Problem_Detected certifies a locally infeasible NLP)
+        "failure_statuses": dict(Counter(st for st, ok in zip(s["statuses"], s["success"]) if not ok)),
         "episodes": episodes,
         "steps": s["steps"],
         "violations": s["violations"],
