@@ -52,3 +52,37 @@ def test_compiled_solver_matches_the_vm_and_is_cached(system, tmp_path, monkeypa
     assert again.ocp(N).library == libraries[0] and libraries[0].stat().st_mtime_ns == mtime
     assert len(list(tmp_path.glob("*.so"))) == 1  # loaded, not recompiled
     assert make_mpc(_jit_cfg(cfg, system), system).ocp(N + 1).library != libraries[0]  # another NLP, another key
+
+
+_KEY_SCRIPT = """
+from ahmpc.config import SYSTEMS, load_config, with_solver_options
+from ahmpc.envs import make_mpc
+from ahmpc.mpc.compiled import cache_key
+from ahmpc.mpc.ocp import build_ocp, solver_options
+m = make_mpc(with_solver_options(load_config({params!r}), SYSTEMS, jit=False), {system!r})
+ocp, nlp = build_ocp(m.model, {N}, m.gamma, m.cfg.input_change_weight)
+print(cache_key(nlp, m.cfg.solver, solver_options(m.cfg.solver, m.cfg, ocp)))
+"""
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_cache_key_is_stable_across_processes_and_tells_problems_apart(cfg, system):
+    """The key is what lets another process load a library: the same NLP gives the same key
+    in a fresh interpreter; another horizon, discount, weight or solver gives another."""
+    import subprocess
+    import sys
+
+    from ahmpc.mpc.compiled import cache_key
+    from ahmpc.mpc.ocp import build_ocp, solver_options
+
+    mpc = make_mpc(cfg, system)
+
+    def key(N=7, gamma=mpc.gamma, weight=mpc.cfg.input_change_weight, solver=mpc.cfg.solver):
+        ocp, nlp = build_ocp(mpc.model, N, gamma, weight)
+        return cache_key(nlp, solver, solver_options(solver, mpc.cfg, ocp))
+
+    fresh = subprocess.run([sys.executable, "-c", _KEY_SCRIPT.format(params=str(PARAMS), system=system, N=7)],
+                           capture_output=True, text=True, check=True).stdout.strip()
+    assert fresh == key()
+    others = {key(N=8), key(gamma=0.9), key(weight=0.5), key(solver="ipopt")}
+    assert key() not in others and len(others) == 4
