@@ -63,7 +63,7 @@ mpc:
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
   collision_avoidance:
-    solver: fatrop        # measured 2.9 / 8.3 / 15-16 ms at N = 10 / 30 / 50 against warm IPOPT 6.3 / 12.2 / 20 ms (README)
+    solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
     fallback: ipopt
     input_change_weight: 0.0
     max_iter: 300
