@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ahmpc.config import load_config, with_solver_options
+from ahmpc.config import with_solver_options
 from ahmpc.envs import make_horizon_env, make_mpc
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -19,9 +19,8 @@ def _jit_cfg(cfg, system: str):
 
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
-def test_compiled_solver_matches_the_vm_and_is_cached(system, tmp_path, monkeypatch):
+def test_compiled_solver_matches_the_vm_and_is_cached(cfg, system, tmp_path, monkeypatch):
     monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
-    cfg = with_solver_options(load_config(PARAMS), [system], jit=False)
     N = 6
     vm, jit = make_mpc(cfg, system), make_mpc(_jit_cfg(cfg, system), system)
     env = make_horizon_env(cfg, system, mpc=vm)

@@ -73,7 +73,7 @@ class BufferedSolver:
         totals = self._cumulative(stats)
         per_solve = {k: v - self._totals.get(k, 0) for k, v in totals.items()}
         self._totals = totals
-        self._stats = {**stats, **per_solve, "t_wall_total": elapsed, "eval_return_code": self._buffer.ret()}
+        self._stats = {**stats, **per_solve, "t_wall_total": elapsed}
         out = {k: v.copy() for k, v in self._out.items()}
         out["f"] = float(out["f"][0])
         return out

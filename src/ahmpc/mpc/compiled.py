@@ -2,7 +2,7 @@
 
 CasADi evaluates the NLP's functions (objective, constraints and their derivatives, above
 all the exact Hessian of the Lagrangian) in its virtual machine; compiled C evaluates them
-several times faster (``make bench-jit``), at the price of a compilation per horizon. The
+several times faster (``make bench`` against ``make bench-vm``), at the price of a compilation per horizon. The
 shared libraries are cached on disk, so each horizon is compiled once per machine and every
 later process (pool workers, stages, tests) loads it.
 

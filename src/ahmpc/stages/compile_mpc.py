@@ -3,14 +3,16 @@
 With ``mpc.<system>.jit: true`` each horizon's NLP is compiled on its first use and cached
 per machine (:mod:`ahmpc.mpc.compiled`). On a fresh machine that is about 10-20 s per
 horizon, which the stages would otherwise pay one at a time, possibly twice when two workers
-need the same horizon. This command compiles the primary solver's library of every horizon
-``1..N_max`` of the given systems on ``collect.workers`` processes, longest horizons first,
-and reports progress; on a filled cache it only checks (about a second per system).
+need the same horizon. This command compiles the libraries of the primary and the fallback
+solver of every horizon ``1..N_max`` of the given systems on ``collect.workers`` processes,
+longest horizons first, and reports progress; on a filled cache it only checks (a few
+seconds). The fallback's library is compiled too although most horizons of the unicycle
+never need it: on demand, the cart-pendulum's falling-pole steps made the SAC runs compile
+them one by one, two workers sometimes the same one.
 
 It is run by ``make study`` before ``dvc repro`` and is not a DVC stage: its product is the
 machine's cache, outside the repository, and a stage that finds a horizon uncached compiles
 it itself, so the results never depend on it. Systems with ``jit: false`` are skipped.
-The fallback solver's libraries are compiled on demand (most horizons never need them).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def _compile(cfg: Config, system: str, horizons: list[int]) -> tuple[str, list[i
     t0 = time.perf_counter()
     mpc = make_mpc(cfg, system)
     for N in horizons:
-        mpc.ocp(N)
+        mpc.fallback_solver(mpc.ocp(N))  # builds (compiles) both solvers of N
     return system, horizons, time.perf_counter() - t0
 
 
