@@ -20,7 +20,7 @@ install: .venv/bin/python
 
 # Compile the NLP functions of every horizon into this machine's cache (once; later a check).
 compile: install
-	$(PY) -m ahmpc.stages.compile_mpc
+	$(PY) -m ahmpc.tools.compile_mpc
 
 # Install and reproduce every result of the study (paper scale).
 study: compile
@@ -31,12 +31,12 @@ test: install
 	$(PY) -m pytest -q
 
 bench: compile
-	$(PY) -m ahmpc.bench
+	$(PY) -m ahmpc.tools.bench
 
 # The same on CasADi's VM instead of the compiled NLP functions (reports/bench/mpc_vm.json).
 bench-vm: install
-	$(PY) -m ahmpc.bench --no-jit
+	$(PY) -m ahmpc.tools.bench --no-jit
 
 # Every stage with tiny budgets, in a scratch copy; committed results are untouched.
 quick: install
-	$(PY) -m ahmpc.quick
+	$(PY) -m ahmpc.tools.quick

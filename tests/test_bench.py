@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from ahmpc import bench
+from ahmpc.tools import bench
 from ahmpc.config import load_config
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"

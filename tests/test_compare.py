@@ -1,4 +1,4 @@
-"""``python -m ahmpc.compare``: records equal up to wall times are the same run."""
+"""``python -m ahmpc.tools.compare``: records equal up to wall times are the same run."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ahmpc.compare import compare, main
+from ahmpc.tools.compare import compare, main
 
 
 def _root(path: Path, total: list[float], wall: list[float]) -> Path:

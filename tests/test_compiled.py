@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from ahmpc.config import with_solver_options
-from ahmpc.envs import make_horizon_env, make_mpc
+from ahmpc.envs import make_horizon_env
+from ahmpc.mpc import make_mpc
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -55,7 +56,7 @@ def test_compiled_solver_matches_the_vm_and_is_cached(cfg, system, tmp_path, mon
 
 _KEY_SCRIPT = """
 from ahmpc.config import SYSTEMS, load_config, with_solver_options
-from ahmpc.envs import make_mpc
+from ahmpc.mpc import make_mpc
 from ahmpc.mpc.compiled import cache_key
 from ahmpc.mpc.ocp import build_ocp, solver_options
 m = make_mpc(with_solver_options(load_config({params!r}), SYSTEMS, jit=False), {system!r})

@@ -7,7 +7,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ahmpc.envs import make_mpc, make_plant
+from ahmpc.envs import make_plant
+
+from ahmpc.mpc import make_mpc
 from ahmpc.systems import cart_pendulum, collision_avoidance, make_model, rk4
 
 

@@ -14,7 +14,8 @@ from gymnasium.utils.env_checker import check_env
 
 import ahmpc.envs  # noqa: F401  (registers the env ids)
 from ahmpc.config import config_from_dict, load_config
-from ahmpc.envs import HorizonEnv, make_horizon_env, make_mpc, make_plant, spec_to_json
+from ahmpc.envs import HorizonEnv, make_horizon_env, make_plant, spec_to_json
+from ahmpc.mpc import make_mpc
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")  # gymnasium's advisory warnings

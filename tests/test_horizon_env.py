@@ -9,7 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from ahmpc.config import HorizonCostConfig
-from ahmpc.envs import make_horizon_env, make_mpc
+from ahmpc.envs import make_horizon_env
+from ahmpc.mpc import make_mpc
 from ahmpc.envs.horizon import action_to_horizon, horizon_cost, horizon_to_action
 from ahmpc.value_function import ValueFunctionLearner
 

@@ -16,7 +16,8 @@ import pytest
 import scipy.linalg
 
 from ahmpc.config import SolverConfig
-from ahmpc.envs import make_horizon_env, make_mpc
+from ahmpc.envs import make_horizon_env
+from ahmpc.mpc import make_mpc
 from ahmpc.mpc import MPC
 from ahmpc.systems import cart_pendulum
 from ahmpc.systems.base import SystemModel

@@ -14,12 +14,13 @@ import yaml
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon
 from ahmpc.config import SYSTEMS, ConfigError, load_config
-from ahmpc.envs import make_horizon_env, make_mpc, make_plant
+from ahmpc.envs import make_horizon_env, make_plant
+from ahmpc.mpc import make_mpc
 from ahmpc.evaluation.rollout import evaluate_policy, run_episode
 from ahmpc.evaluation.test_set import draw_test_set, load_test_set, save_test_set
 from ahmpc.evaluation.test_set import test_set_path as set_path  # not collected as a test
 from ahmpc.logging.rerun import read_entity_counts
-from ahmpc.quick import merge
+from ahmpc.tools.quick import merge
 from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage

@@ -21,7 +21,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from ahmpc.agents import SACHorizon
 from ahmpc.config import Config
-from ahmpc.envs import HorizonEnv, make_mpc, make_plant
+from ahmpc.envs import HorizonEnv, make_plant
+from ahmpc.mpc import make_mpc
 from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.seeding import seed_sequence
 from ahmpc.value_function import ValueFunctionLearner

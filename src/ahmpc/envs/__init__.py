@@ -15,8 +15,7 @@ from ahmpc.envs.cart_pendulum import CartPendulumEnv
 from ahmpc.envs.collision_avoidance import CollisionAvoidanceEnv
 from ahmpc.envs.horizon import HorizonEnv, action_to_horizon, horizon_cost, horizon_to_action
 from ahmpc.envs.plant import PlantEnv, spec_to_json
-from ahmpc.mpc import MPC
-from ahmpc.systems import make_model
+from ahmpc.mpc import MPC, make_mpc
 
 
 def make_plant(cfg: Config | None, system: str, render_mode: str | None = None) -> PlantEnv:
@@ -26,10 +25,6 @@ def make_plant(cfg: Config | None, system: str, render_mode: str | None = None) 
     if system == "collision_avoidance":
         return CollisionAvoidanceEnv(cfg.collision_avoidance, cfg.mpc.horizon_max, render_mode=render_mode)
     raise ValueError(f"unknown system {system!r}; expected 'cart_pendulum' or 'collision_avoidance'")
-
-
-def make_mpc(cfg: Config, system: str) -> MPC:
-    return MPC(make_model(cfg, system), getattr(cfg.mpc, system), cfg.mpc.gamma, cfg.mpc.horizon_max)
 
 
 def make_horizon_env(cfg: Config | None, system: str, mpc: MPC | None = None, **kwargs) -> HorizonEnv:
@@ -70,4 +65,4 @@ def _make_horizon_env_collision_avoidance(cfg: Config | None = None, **kwargs):
 _register()
 
 __all__ = ["CartPendulumEnv", "CollisionAvoidanceEnv", "HorizonEnv", "PlantEnv", "action_to_horizon",
-           "horizon_cost", "horizon_to_action", "make_horizon_env", "make_mpc", "make_plant", "spec_to_json"]
+           "horizon_cost", "horizon_to_action", "make_horizon_env", "make_plant", "spec_to_json"]

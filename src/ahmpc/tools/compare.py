@@ -1,7 +1,7 @@
-"""Are two pipeline runs the same? ``python -m ahmpc.compare ROOT_A ROOT_B``.
+"""Are two pipeline runs the same? ``python -m ahmpc.tools.compare ROOT_A ROOT_B``.
 
 Compares, file by file, the records two project roots (for instance two quick profiles,
-``python -m ahmpc.quick --project CHECKOUT --dir ROOT``, of two commits) have in common:
+``python -m ahmpc.tools.quick --project CHECKOUT --dir ROOT``, of two commits) have in common:
 episode and step tables (``reports/**/*.csv``, ``data/**/*.parquet``) column by column
 and exactly, leaving out measured wall times, and value functions (``data/**/value_function.json``)
 byte for byte. Used to show that a change of code leaves the results untouched (then
@@ -67,7 +67,7 @@ def compare(a: Path, b: Path, log=print) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m ahmpc.compare", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m ahmpc.tools.compare", description=__doc__.splitlines()[0])
     p.add_argument("a", type=Path)
     p.add_argument("b", type=Path)
     args = p.parse_args(argv)

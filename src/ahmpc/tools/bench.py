@@ -1,4 +1,4 @@
-"""Benchmark of the variable-horizon MPC in closed loop: ``python -m ahmpc.bench``.
+"""Benchmark of the variable-horizon MPC in closed loop: ``python -m ahmpc.tools.bench``.
 
 Warm closed-loop episodes of the horizon env (``HorizonEnv.step_horizon``) on both systems,
 for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the
@@ -212,7 +212,7 @@ def table(result: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m ahmpc.bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m ahmpc.tools.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("reports/bench/mpc.json"), help="JSON output file")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per system and horizon")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")

@@ -1,4 +1,4 @@
-"""Compile the NLP functions of every horizon up front: ``python -m ahmpc.stages.compile_mpc``.
+"""Compile the NLP functions of every horizon up front: ``python -m ahmpc.tools.compile_mpc``.
 
 With ``mpc.<system>.jit: true`` each horizon's NLP is compiled on its first use and cached
 per machine (:mod:`ahmpc.mpc.compiled`). On a fresh machine that is about 10-20 s per
@@ -24,7 +24,7 @@ from ahmpc.stages.common import load, parser, pin_threads, run_pool
 
 
 def _compile(cfg: Config, system: str, horizons: list[int]) -> tuple[str, list[int], float]:
-    from ahmpc.envs import make_mpc
+    from ahmpc.mpc import make_mpc
 
     pin_threads()
     t0 = time.perf_counter()

@@ -1,6 +1,6 @@
 """Quick profile: the whole pipeline with tiny budgets in a scratch copy of the project.
 
-``python -m ahmpc.quick [--dir DIR]`` copies the project's sources (not ``data/``,
+``python -m ahmpc.tools.quick [--dir DIR]`` copies the project's sources (not ``data/``,
 ``reports/``, caches or the venv) to ``DIR`` (default ``/tmp/ahmpc-quick``), applies the
 overrides of ``params_quick.yaml`` to ``params.yaml``, initialises git and DVC there and
 runs ``dvc repro``. The committed results of the real project are never touched.

@@ -1,0 +1,3 @@
+"""Tools around the pipeline, not DVC stages: ``bench`` (MPC benchmark), ``quick`` (every
+stage with tiny budgets in a scratch copy), ``compare`` (are two pipeline runs the same),
+``compile_mpc`` (fill this machine's cache of compiled NLP functions)."""
