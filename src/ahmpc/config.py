@@ -130,6 +130,7 @@ class SolverConfig:
     max_iter: int
     tol: float
     jit: bool  # compile the NLP functions to C (gcc, cached on disk: ahmpc.mpc.compiled)
+    jit_scheme: Literal["horizon", "stages"]  # one library per horizon and solver, or one per system (ahmpc.mpc.compiled)
 
     def validate(self, key: str) -> None:
         check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)

@@ -2,32 +2,53 @@
 
 CasADi evaluates the NLP's functions (objective, constraints and their derivatives, above
 all the exact Hessian of the Lagrangian) in its virtual machine; compiled C evaluates them
-several times faster (``make bench`` against ``make bench-vm``), at the price of a compilation per horizon. The
-shared libraries are cached on disk, so each horizon is compiled once per machine and every
-later process (pool workers, stages, tests) loads it.
+faster (``make bench`` against ``make bench-vm``). Two schemes (``mpc.<system>.jit_scheme``):
 
-Cache key: the SHA-256 of what determines the generated code: the NLP itself
-(``Function(x, p -> f, g).serialize()``, i.e. model, horizon, discount, weights), the solver
-plugin and its options (they choose which derivative functions are generated), the CasADi
-version and the compiler flags. A changed model, horizon or option never loads a stale
-library, and a cache hit costs milliseconds: nothing is generated or compiled.
+* ``horizon``: the NLP functions a solver evaluates, generated from the whole NLP of one
+  horizon (``nlpsol.generate_dependencies``): one library per horizon and solver, the
+  fastest solves, 10-20 s of gcc each (:func:`nlp_library`).
+* ``stages``: the per-stage functions of :mod:`ahmpc.mpc.stagewise` and their derivatives,
+  one library per system that serves every horizon and both solvers, seconds of gcc in all
+  (:func:`functions_library`).
+
+Cache key: the SHA-256 of what determines the generated code: the functions themselves
+(``Function.serialize()``: model, horizon, discount, weights), the solver plugin and its
+options where they choose the generated functions, the CasADi version and the compiler
+flags. A changed model, horizon or option never loads a stale library.
+
+Integrity: each library ``<name>_<key>.so`` has its SHA-256 beside it (``.so.sha256``),
+checked before every load (``dlopen`` of a truncated library kills the process with
+SIGBUS); a library that is missing its checksum or does not match it is rebuilt. Builds
+write into a temporary folder of the cache and rename, so concurrent processes are safe.
+
+Every failure raises :class:`CompileError`, a one-line message that names the system, the
+horizon (if any) and the remedies (``make compile`` where a compiler exists, or
+``mpc.<system>.jit: false`` in params.yaml).
 
 Cache directory: ``$AHMPC_JIT_CACHE`` or ``$XDG_CACHE_HOME/ahmpc/jit`` (``~/.cache/...``).
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
+import warnings
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import casadi as ca
 
 COMPILER = "gcc"
 FLAGS = ("-O1", "-fPIC", "-shared")  # -O1: most of the speed of -O3 for a fraction of the compile time
+MIN_FREE_BYTES = 64 * 2**20  # below this a failed build is reported as a full disk
+
+
+class CompileError(RuntimeError):
+    """A compiled library could not be built or loaded; the message is one line for the user."""
 
 
 def cache_dir() -> Path:
@@ -37,45 +58,156 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ahmpc" / "jit"
 
 
-def cache_key(nlp: dict, solver: str, opts: dict) -> str:
-    """Hex digest identifying the generated code of ``nlpsol(solver, nlp, opts)``."""
-    problem = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+def _digest(parts: Iterable[str]) -> str:
     digest = hashlib.sha256()
-    for part in (problem, solver, repr(sorted(opts.items())), ca.__version__, COMPILER, *FLAGS):
+    for part in (*parts, ca.__version__, COMPILER, *FLAGS):
         digest.update(part.encode())
         digest.update(b"\0")
     return digest.hexdigest()[:20]
 
 
-def compiled_library(nlp: dict, solver: str, opts: dict, name: str) -> Path:
-    """The shared library of the NLP functions ``nlpsol(solver, nlp, opts)`` evaluates.
+def cache_key(nlp: dict, solver: str, opts: dict) -> str:
+    """Hex digest identifying the generated code of ``nlpsol(solver, nlp, opts)``."""
+    problem = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+    return _digest((problem, solver, repr(sorted(opts.items()))))
 
-    Compiled on the first use on this machine, loaded afterwards. ``name`` only labels the
-    file. Writes are atomic (compile to a temporary file, then rename), so concurrent
-    processes are safe.
+
+def functions_key(functions: list[ca.Function]) -> str:
+    """Hex digest identifying the generated code of ``functions``."""
+    return _digest(f.serialize() for f in functions)
+
+
+def _what(system: str, horizon: int | None, detail: str = "") -> str:
+    where = f"horizon N={horizon}" if horizon is not None else "all horizons"
+    return f"the compiled NLP library of {system} ({where}{', ' + detail if detail else ''})"
+
+
+def _remedy(system: str) -> str:
+    return f"run `make compile` where {COMPILER} works, or set mpc.{system}.jit: false in params.yaml"
+
+
+def file_checksum(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def checksum_path(library: Path) -> Path:
+    return library.with_name(library.name + ".sha256")
+
+
+def verified(library: Path) -> bool:
+    """The library exists and matches the checksum stored beside it."""
+    try:
+        return checksum_path(library).read_text().strip() == file_checksum(library)
+    except OSError:  # missing library or checksum
+        return False
+
+
+def cached_library(name: str, key: str, generate: Callable[[Path], None], system: str,
+                   horizon: int | None = None, detail: str = "") -> Path:
+    """``<cache>/<name>_<key>.so``: verified, or built with ``generate`` (writes the C file it is given).
+
+    Raises:
+        CompileError: no compiler, unwritable cache folder, full disk, failing compiler.
     """
     directory = cache_dir()
-    target = directory / f"{name}_{cache_key(nlp, solver, opts)}.so"
-    if target.exists():
+    target = directory / f"{name}_{key}.so"
+    if verified(target):
         return target
+    what = _what(system, horizon, detail)
+    if target.exists():
+        warnings.warn(f"{target} has no checksum or does not match it: rebuilding {what}", stacklevel=3)
     if shutil.which(COMPILER) is None:
-        raise RuntimeError(f"mpc.<system>.jit is true but the C compiler {COMPILER!r} was not found on PATH")
-    directory.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:
-        source = Path(tmp) / f"{name}.c"
+        raise CompileError(f"mpc.{system}.jit is true but the C compiler {COMPILER!r} was not found on PATH to build "
+                           f"{what} in {directory}: install it and {_remedy(system)}")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        tmp = tempfile.mkdtemp(dir=directory, prefix=".build_")
+    except OSError as e:
+        raise CompileError(f"cannot write the compile cache {directory} ({e.strerror}) to build {what}: set "
+                           f"AHMPC_JIT_CACHE to a writable folder, or {_remedy(system)}") from None
+    try:
+        _build(Path(tmp), target, generate, what, system)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+def _no_space(directory: Path) -> bool:
+    try:
+        return shutil.disk_usage(directory).free < MIN_FREE_BYTES
+    except OSError:
+        return False
+
+
+def _build(tmp: Path, target: Path, generate: Callable[[Path], None], what: str, system: str) -> None:
+    full = (f"no space left on the device of the compile cache {target.parent} to build {what}: free some space, "
+            f"set AHMPC_JIT_CACHE to another folder, or {_remedy(system)}")
+    source = tmp / "lib.c"
+    built = tmp / "lib.so"
+    try:
         cwd = os.getcwd()
-        os.chdir(tmp)  # generate_dependencies writes into the working directory
+        os.chdir(tmp)  # CasADi's generators write into the working directory
         try:
-            ca.nlpsol(name, solver, nlp, opts).generate_dependencies(source.name)
+            generate(Path(source.name))
         finally:
             os.chdir(cwd)
-        built = Path(tmp) / "lib.so"
+    except OSError as e:
+        if e.errno == errno.ENOSPC:
+            raise CompileError(full) from None
+        raise CompileError(f"generating C code for {what} in {tmp} failed ({e}): {_remedy(system)}") from None
+    except RuntimeError as e:  # CasADi reports a failed write as a RuntimeError
+        if _no_space(tmp):
+            raise CompileError(full) from None
+        raise CompileError(f"generating C code for {what} failed ({str(e).splitlines()[-1]}): {_remedy(system)}") from None
+    try:
         result = subprocess.run([COMPILER, *FLAGS, source.name, "-o", built.name, "-lm"], cwd=tmp,
                                 capture_output=True, text=True)
-        if result.returncode != 0:
-            raise RuntimeError(f"compiling {source.name} failed:\n{result.stderr[-2000:]}")
+    except OSError as e:
+        raise CompileError(f"running the C compiler {COMPILER!r} for {what} failed ({e.strerror}): "
+                           f"{_remedy(system)}") from None
+    if result.returncode != 0 or not built.exists():
+        if "No space left on device" in result.stderr or _no_space(tmp):
+            raise CompileError(full)
+        last = " | ".join(line for line in result.stderr.strip().splitlines()[-3:])
+        raise CompileError(f"{COMPILER} failed to compile {what} (exit {result.returncode}: {last}): {_remedy(system)}")
+    try:
+        digest = tmp / "lib.so.sha256"
+        digest.write_text(file_checksum(built) + "\n")
+        os.replace(digest, checksum_path(target))  # checksum first: a library is never visible without it
         os.replace(built, target)
-    return target
+    except OSError as e:
+        if e.errno == errno.ENOSPC:
+            raise CompileError(full) from None
+        raise CompileError(f"cannot write {target} ({e.strerror}) for {what}: set AHMPC_JIT_CACHE to a "
+                           f"writable folder, or {_remedy(system)}") from None
+
+
+def nlp_library(nlp: dict, solver: str, opts: dict, system: str, horizon: int) -> Path:
+    """Scheme ``horizon``: the library of the NLP functions ``nlpsol(solver, nlp, opts)`` evaluates."""
+    def generate(source: Path) -> None:
+        ca.nlpsol(f"nlp_{system}_N{horizon}", solver, nlp, opts).generate_dependencies(source.name)
+
+    name = f"{system}_N{horizon}" + ("" if solver == "fatrop" else f"_{solver}")
+    return cached_library(name, cache_key(nlp, solver, opts), generate, system, horizon, solver)
+
+
+def functions_library(functions: list[ca.Function], system: str, name: str) -> Path:
+    """Scheme ``stages``: one library with ``functions`` (loaded one by one with ``ca.external``)."""
+    def generate(source: Path) -> None:
+        generator = ca.CodeGenerator(source.name)
+        for f in functions:
+            generator.add(f)
+        generator.generate()
+
+    return cached_library(f"{system}_{name}", functions_key(functions), generate, system)
+
+
+def load_external(name: str, library: Path, system: str) -> ca.Function:
+    """``ca.external(name, library)`` after :func:`verified`."""
+    if not verified(library):
+        raise CompileError(f"{library} changed after it was verified (concurrent cleanup?): rerun, or "
+                           f"{_remedy(system)}")
+    return ca.external(name, str(library))
 
 
 def nlpsol_from_library(name: str, solver: str, library: Path, opts: dict) -> ca.Function:

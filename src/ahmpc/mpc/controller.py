@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from ahmpc.config import SolverConfig
 from ahmpc.mpc.buffered import BufferedSolver
-from ahmpc.mpc.compiled import compiled_library, nlpsol_from_library
+from ahmpc.mpc.compiled import functions_library, load_external, nlp_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
+from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp, with_derivatives
 from ahmpc.systems.base import SystemModel
 
 
@@ -99,45 +101,79 @@ class MPC:
         self.gamma = gamma
         self.horizon_max = horizon_max
         self._ocps: dict[int, OCP] = {}
+        self._stages: list[ca.Function] | None = None  # jit_scheme "stages": the loaded stage functions
 
     # ------------------------------------------------------------------ building
     def ocp(self, N: int) -> OCP:
-        """The (cached) NLP of horizon ``N``."""
+        """The (cached) NLP of horizon ``N``.
+
+        With ``jit`` the libraries of both solvers of ``N`` are built or verified here, so a
+        missing compiler or a bad cache entry fails at the first use of ``N``, not at the
+        first failed solve that needs the fallback.
+        """
         if not isinstance(N, (int, np.integer)) or not 1 <= N <= self.horizon_max:
             raise ValueError(f"horizon N must be an integer in [1, {self.horizon_max}], got {N!r}")
         N = int(N)
         if N not in self._ocps:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
-            opts = solver_options(self.cfg.solver, self.cfg, ocp)
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
-            if self.cfg.jit:  # the same NLP, its functions compiled (and cached on disk)
-                ocp.library = compiled_library(nlp, self.cfg.solver, opts, f"{self.model.name}_N{N}")
-                solver = nlpsol_from_library(f"mpc_{N}", self.cfg.solver, ocp.library, opts)
-            else:
-                solver = ca.nlpsol(f"mpc_{N}", self.cfg.solver, nlp, opts)
-            ocp.solvers["primary"] = self._buffered(solver, ocp)
+            ocp.solvers["primary"] = self._buffered(self._nlpsol(ocp, self.cfg.solver, f"mpc_{N}", "primary"), ocp)
+            if self.cfg.jit and self.cfg.jit_scheme == "horizon" and self.cfg.fallback not in ("none", self.cfg.solver):
+                self._library(ocp, self.cfg.fallback, self._fallback_options(ocp))
             self._ocps[N] = ocp
         return self._ocps[N]
+
+    def prepare(self, horizons) -> None:
+        """Build (or load) both solvers of every horizon in ``horizons`` now: what a stage
+        calls at its start, so that no library is compiled, and no compile error raised,
+        in the middle of an episode."""
+        for N in horizons:
+            self.fallback_solver(self.ocp(N))
+
+    def _fallback_options(self, ocp: OCP) -> dict:
+        opts = solver_options(self.cfg.fallback, self.cfg, ocp)
+        if self.cfg.fallback == "ipopt":
+            # the retry starts cold and may take longer: a warm start is what just failed
+            opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
+                             "max_iter": 3 * self.cfg.max_iter}
+        return opts
+
+    def _library(self, ocp: OCP, solver: str, opts: dict) -> Path:
+        """Scheme ``horizon``: the library of ``solver`` for ``ocp`` (built or verified)."""
+        # the functions a solver generates differ between solvers (fatrop's gradient has
+        # other outputs than IPOPT's), so each solver gets its own library
+        return nlp_library(ocp.nlp, solver, opts, self.model.name, ocp.N)
+
+    def stage_externals(self) -> list[ca.Function]:
+        """Scheme ``stages``: ``[stage, terminal]`` loaded from the system's library (built once)."""
+        if self._stages is None:
+            functions = stage_functions(self.model, self.cfg.input_change_weight)
+            library = functions_library(with_derivatives(functions), self.model.name, "stages")
+            self._stages = [load_external(f.name(), library, self.model.name) for f in functions]
+        return self._stages
+
+    def _nlpsol(self, ocp: OCP, solver: str, name: str, role: str) -> ca.Function:
+        opts = solver_options(solver, self.cfg, ocp) if role == "primary" else self._fallback_options(ocp)
+        if not self.cfg.jit:
+            return ca.nlpsol(name, solver, ocp.nlp, opts)
+        if self.cfg.jit_scheme == "horizon":
+            if role == "primary" or solver != self.cfg.solver:
+                library = self._library(ocp, solver, opts)
+            else:  # a fallback of the same solver shares the primary's library (solver options aside, the same code)
+                library = ocp.library
+            if role == "primary":
+                ocp.library = library
+            return nlpsol_from_library(name, solver, library, opts)
+        # the same NLP as an MX graph over the compiled stage functions (not expandable to SX)
+        nlp = stagewise_nlp(ocp, *self.stage_externals(), self.gamma)
+        return ca.nlpsol(name, solver, nlp, {k: v for k, v in opts.items() if k != "expand"})
 
     def fallback_solver(self, ocp: OCP) -> ca.Function | None:
         """The retry solver of ``ocp``, built on first use (most horizons never need it)."""
         if self.cfg.fallback == "none":
             return None
         if "fallback" not in ocp.solvers:
-            opts = solver_options(self.cfg.fallback, self.cfg, ocp)
-            if self.cfg.fallback == "ipopt":
-                # the retry starts cold and may take longer: a warm start is what just failed
-                opts["ipopt"] = {**opts["ipopt"], "warm_start_init_point": "no", "mu_init": 0.1,
-                                 "max_iter": 3 * self.cfg.max_iter}
-            name = f"mpc_{ocp.N}_fallback"
-            if self.cfg.jit:
-                # the functions a solver generates differ between solvers (fatrop's gradient
-                # has other outputs than IPOPT's), so the fallback gets its own library
-                library = (ocp.library if self.cfg.fallback == self.cfg.solver else
-                           compiled_library(ocp.nlp, self.cfg.fallback, opts, f"{self.model.name}_N{ocp.N}_{self.cfg.fallback}"))
-                solver = nlpsol_from_library(name, self.cfg.fallback, library, opts)
-            else:
-                solver = ca.nlpsol(name, self.cfg.fallback, ocp.nlp, opts)
+            solver = self._nlpsol(ocp, self.cfg.fallback, f"mpc_{ocp.N}_fallback", "fallback")
             ocp.solvers["fallback"] = self._buffered(solver, ocp)
         return ocp.solvers["fallback"]
 

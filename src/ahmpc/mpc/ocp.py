@@ -47,7 +47,7 @@ class OCP:
     solvers: dict = field(default_factory=dict)  # role -> BufferedSolver ("primary", "fallback")
     objective: ca.Function | None = None  # J(w, p), for cost checks
     nlp: dict | None = None  # symbolic problem, for solvers built later
-    library: Path | None = None  # compiled NLP functions (``jit``) of the primary solver; a fallback of the same solver shares it
+    library: Path | None = None  # jit_scheme horizon: the primary solver's library (a fallback of the same solver shares it)
 
     def pack_parameters(self, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return np.concatenate([x0, u_prev, P_stage[: self.N + 1].ravel(), theta])
