@@ -1,5 +1,6 @@
-"""Compiled NLP functions (``mpc.<system>.jit``): the same optimum as CasADi's VM, and a
-disk cache that compiles each problem once."""
+"""Compiled NLP functions (``mpc.<system>.jit``): the same optimum as CasADi's VM in both
+schemes (a library per horizon, or one per system from the per-stage functions), and a disk
+cache that compiles each problem once. Faults of the cache: ``tests/test_compile_cache.py``."""
 
 from __future__ import annotations
 
@@ -11,12 +12,15 @@ import pytest
 from ahmpc.config import with_solver_options
 from ahmpc.envs import make_horizon_env
 from ahmpc.mpc import make_mpc
+from ahmpc.mpc.compiled import verified
+from ahmpc.mpc.ocp import build_ocp
+from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 
 def _jit_cfg(cfg, system: str):
-    return with_solver_options(cfg, [system], jit=True)
+    return with_solver_options(cfg, [system], jit=True, jit_scheme="horizon")
 
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
@@ -42,21 +46,77 @@ def test_compiled_solver_matches_the_vm_and_is_cached(cfg, system, tmp_path, mon
     sol = fb(x0=jit.initial_guess(ocp, p.x), p=ocp.pack_parameters(p.x, u_prev, P_stage, theta),
              lam_x0=np.zeros(ocp.nw), lam_g0=np.zeros(ocp.ng))
     assert fb.stats()["success"] and sol["f"] == pytest.approx(a.cost, rel=1e-5, abs=10 * jit.cfg.tol)
-    for lib in tmp_path.glob("*_ipopt_*.so"):
-        lib.unlink()  # count below only the primary solver's library
 
+    # one library per solver of this horizon, both built at its first use, each with its checksum
     libraries = sorted(tmp_path.glob("*.so"))
-    assert len(libraries) == 1 and jit.ocp(N).library == libraries[0]
-    mtime = libraries[0].stat().st_mtime_ns
+    assert [lib.name.startswith(f"{system}_N{N}_ipopt_") for lib in libraries].count(True) == 1
+    assert len(libraries) == 2 and jit.ocp(N).library in libraries
+    assert all(verified(lib) for lib in libraries)
+    mtimes = [lib.stat().st_mtime_ns for lib in libraries]
     again = make_mpc(_jit_cfg(cfg, system), system)  # a new process would do the same
-    assert again.ocp(N).library == libraries[0] and libraries[0].stat().st_mtime_ns == mtime
-    assert len(list(tmp_path.glob("*.so"))) == 1  # loaded, not recompiled
-    assert make_mpc(_jit_cfg(cfg, system), system).ocp(N + 1).library != libraries[0]  # another NLP, another key
+    again.prepare([N])
+    assert again.ocp(N).library == jit.ocp(N).library
+    assert sorted(tmp_path.glob("*.so")) == libraries and [lib.stat().st_mtime_ns for lib in libraries] == mtimes
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+@pytest.mark.parametrize("N", [1, 2, 7])
+def test_stagewise_nlp_is_the_nlp_of_build_ocp(cfg, system, N):
+    """The NLP assembled from the per-stage functions (``jit_scheme: stages``) has the same
+    objective and constraints as ``build_ocp``'s, at random points (here with the stage
+    functions on CasADi's VM: nothing compiled)."""
+    import casadi as ca
+
+    mpc = make_mpc(cfg, system)
+    ocp, nlp = build_ocp(mpc.model, N, mpc.gamma, 0.3)  # a non-zero input-change weight, to check that term
+    stagewise = stagewise_nlp(ocp, *stage_functions(mpc.model, 0.3), mpc.gamma)
+    reference = ca.Function("ref", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    assembled = ca.Function("new", [stagewise["x"], stagewise["p"]], [stagewise["f"], stagewise["g"]])
+    assert assembled.sparsity_out(1).shape == reference.sparsity_out(1).shape
+    rng = np.random.default_rng(N)
+    for _ in range(3):
+        w, p = rng.normal(size=ocp.nw), rng.normal(size=nlp["p"].shape[0])
+        (f0, g0), (f1, g1) = reference(w, p), assembled(w, p)
+        assert float(f1) == pytest.approx(float(f0), rel=1e-12)
+        np.testing.assert_allclose(np.asarray(g1).ravel(), np.asarray(g0).ravel(), rtol=1e-12, atol=1e-12)
+    # the same Jacobian structure, which fatrop's structure detection reads
+    jac = lambda e: ca.Function("j", [e["x"], e["p"]], [ca.jacobian(e["g"], e["x"])]).sparsity_out(0)
+    assert jac(stagewise) == jac(nlp)
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_stage_library_serves_every_horizon_and_both_solvers(cfg, system, tmp_path, monkeypatch):
+    """``jit_scheme: stages``: one library per system (compiled in seconds), and the primary
+    and the fallback solver of any horizon reach the VM's optimum with it."""
+    monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
+    vm = make_mpc(cfg, system)
+    stages = make_mpc(with_solver_options(cfg, [system], jit=True, jit_scheme="stages"), system)
+    env = make_horizon_env(cfg, system, mpc=vm)
+    env.reset(seed=3)
+    p = env.plant
+    u_prev = np.zeros(vm.model.nu)
+    for N in (3, 9):
+        P_stage = p.mpc_parameters(N)
+        a, _ = vm.solve(N, p.x, u_prev, P_stage)
+        b, _ = stages.solve(N, p.x, u_prev, P_stage)
+        assert a.success and b.success and not b.fallback_used
+        assert b.cost == pytest.approx(a.cost, rel=1e-8, abs=1e-10)
+        np.testing.assert_allclose(b.u_pred, a.u_pred, atol=1e-7)
+        ocp = stages.ocp(N)
+        fb = stages.fallback_solver(ocp)
+        sol = fb(x0=stages.initial_guess(ocp, p.x), p=ocp.pack_parameters(p.x, u_prev, P_stage, np.zeros(ocp.n_theta)),
+                 lam_x0=np.zeros(ocp.nw), lam_g0=np.zeros(ocp.ng))
+        assert fb.stats()["success"] and sol["f"] == pytest.approx(a.cost, rel=1e-5, abs=10 * stages.cfg.tol)
+    libraries = list(tmp_path.glob("*.so"))
+    assert len(libraries) == 1 and libraries[0].name.startswith(f"{system}_stages_") and verified(libraries[0])
 
 
 _KEY_SCRIPT = """
 from ahmpc.config import SYSTEMS, load_config, with_solver_options
 from ahmpc.mpc import make_mpc
+from ahmpc.mpc.compiled import verified
+from ahmpc.mpc.ocp import build_ocp
+from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp
 from ahmpc.mpc.compiled import cache_key
 from ahmpc.mpc.ocp import build_ocp, solver_options
 m = make_mpc(with_solver_options(load_config({params!r}), SYSTEMS, jit=False), {system!r})
