@@ -152,3 +152,13 @@ def test_fallback_library_is_built_at_the_first_use_of_a_horizon(cfg, monkeypatc
     with pytest.raises(CompileError, match="N=4 ipopt"):
         mpc.ocp(4)
     assert requested == [("fatrop", 4), ("ipopt", 4)]
+
+
+@pytest.mark.parametrize("scheme, where", [("horizon", "horizon N=1"), ("stages", "all horizons")])
+def test_make_mpc_fails_at_once_without_compiler_and_cache(cfg, cache, tmp_path, monkeypatch, scheme, where):
+    """No compiler and an empty cache: the error comes from ``make_mpc``, before any episode."""
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    with pytest.raises(CompileError) as e:
+        make_mpc(with_solver_options(cfg, [SYSTEM], jit=True, jit_scheme=scheme), SYSTEM)
+    _assert_user_error(str(e.value), where, "'gcc' was not found")
+    make_mpc(cfg, SYSTEM)  # jit: false needs nothing

@@ -132,6 +132,16 @@ def cached_library(name: str, key: str, generate: Callable[[Path], None], system
     return target
 
 
+def cannot_build() -> bool:
+    """No compiler on PATH, or a cache folder that cannot be created or written."""
+    if shutil.which(COMPILER) is None:
+        return True
+    directory = cache_dir()
+    while not directory.exists() and directory != directory.parent:
+        directory = directory.parent  # the first existing ancestor is where mkdir would write
+    return not os.access(directory, os.W_OK | os.X_OK)
+
+
 def _no_space(directory: Path) -> bool:
     try:
         return shutil.disk_usage(directory).free < MIN_FREE_BYTES

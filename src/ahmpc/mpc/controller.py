@@ -11,6 +11,7 @@ import numpy as np
 
 from ahmpc.config import SolverConfig
 from ahmpc.mpc.buffered import BufferedSolver
+from ahmpc.mpc import compiled
 from ahmpc.mpc.compiled import functions_library, load_external, nlp_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
 from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp, with_derivatives
@@ -130,7 +131,30 @@ class MPC:
         for N in horizons:
             self.fallback_solver(self.ocp(N))
 
+    def check_libraries(self) -> None:
+        """At construction (``make_mpc``): fail now, not mid-episode, if a library will be needed
+        that cannot be built. Scheme ``stages``: loads (or builds) the system's library. Scheme
+        ``horizon``: when the compiler is missing or the cache not writable, every library of
+        both solvers of every horizon must be in the cache and verified (with a compiler each
+        horizon's libraries are built at its first use, as before)."""
+        if not self.cfg.jit:
+            return
+        if self.cfg.jit_scheme == "stages":
+            self.stage_externals()
+            return
+        if not compiled.cannot_build():
+            return
+        solvers = [(self.cfg.solver, "primary")] + ([(self.cfg.fallback, "fallback")]
+                                                     if self.cfg.fallback not in ("none", self.cfg.solver) else [])
+        for N in range(1, self.horizon_max + 1):
+            ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
+            ocp.nlp = nlp
+            for solver, role in solvers:
+                opts = solver_options(solver, self.cfg, ocp) if role == "primary" else self._fallback_options(ocp)
+                self._library(ocp, solver, opts)  # verified, or a CompileError naming N and the reason
+
     def _fallback_options(self, ocp: OCP) -> dict:
+
         opts = solver_options(self.cfg.fallback, self.cfg, ocp)
         if self.cfg.fallback == "ipopt":
             # the retry starts cold and may take longer: a warm start is what just failed
