@@ -63,7 +63,8 @@ mpc:
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
     # horizon: one library per horizon and solver (fastest solves, ~10-20 s of gcc each);
-    # stages: one library per system for every horizon and both solvers (seconds of gcc, slower solves)
+    # stages: one library per system for every horizon and both solvers (~5 s of gcc), but
+    # measured no faster than jit: false (docs/speed_notes.md)
     jit_scheme: horizon
   collision_avoidance:
     solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
