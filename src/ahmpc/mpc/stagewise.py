@@ -22,8 +22,8 @@ constraints against it on random points.
 
 Measured (``docs/compare_jit_schemes.py``, CPU time per warm solve, interleaved with the
 per-horizon library and the VM; ``docs/speed_notes.md``): compiles in about 5 s per system,
-but solves take 1.5-2.4 times as long as with the per-horizon library, about as long as
-on CasADi's VM or longer: what the compiled stage functions save, the MX graph around them
+but solves take 1.4-2.5 times as long as with the per-horizon library, as long as on
+CasADi's VM or longer: what the compiled stage functions save, the MX graph around them
 (the map, the Jacobian-times-seed wrappers CasADi builds for the derivatives) spends again.
 Closed-loop trajectories differ from the per-horizon library's at floating-point level
 (1e-16 to 1e-11 on test episodes); a long cold solve can end in another local optimum.
