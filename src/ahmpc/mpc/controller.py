@@ -1,4 +1,9 @@
-"""Variable-horizon NMPC: one cached NLP per horizon, warm starts, failures as values."""
+"""Variable-horizon NMPC: one cached NLP per horizon, warm starts, failures as values.
+
+The solvers evaluate the NLP on CasADi's VM (``jit: false``) or from compiled libraries
+(:mod:`ahmpc.mpc.compiled`): one per horizon and solver (``jit_scheme: horizon``) or one
+per system built from the stage functions of :mod:`ahmpc.mpc.stagewise` (``stages``).
+"""
 
 from __future__ import annotations
 
@@ -10,8 +15,8 @@ import casadi as ca
 import numpy as np
 
 from ahmpc.config import SolverConfig
-from ahmpc.mpc.buffered import BufferedSolver
 from ahmpc.mpc import compiled
+from ahmpc.mpc.buffered import BufferedSolver
 from ahmpc.mpc.compiled import functions_library, load_external, nlp_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
 from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp, with_derivatives
@@ -150,11 +155,12 @@ class MPC:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             ocp.nlp = nlp
             for solver, role in solvers:
-                opts = solver_options(solver, self.cfg, ocp) if role == "primary" else self._fallback_options(ocp)
-                self._library(ocp, solver, opts)  # verified, or a CompileError naming N and the reason
+                self._library(ocp, solver, self._options(ocp, solver, role))  # verified, or a CompileError naming N and the reason
+
+    def _options(self, ocp: OCP, solver: str, role: str) -> dict:
+        return solver_options(solver, self.cfg, ocp) if role == "primary" else self._fallback_options(ocp)
 
     def _fallback_options(self, ocp: OCP) -> dict:
-
         opts = solver_options(self.cfg.fallback, self.cfg, ocp)
         if self.cfg.fallback == "ipopt":
             # the retry starts cold and may take longer: a warm start is what just failed
@@ -177,7 +183,7 @@ class MPC:
         return self._stages
 
     def _nlpsol(self, ocp: OCP, solver: str, name: str, role: str) -> ca.Function:
-        opts = solver_options(solver, self.cfg, ocp) if role == "primary" else self._fallback_options(ocp)
+        opts = self._options(ocp, solver, role)
         if not self.cfg.jit:
             return ca.nlpsol(name, solver, ocp.nlp, opts)
         if self.cfg.jit_scheme == "horizon":
