@@ -1,0 +1,466 @@
+"""Statistics of episode costs with rliable: intervals, paired comparisons, headroom, profiles.
+
+What lives here (the report and a stage call these; nothing here reads or writes a record
+path except :func:`performance_profile_figure`, which writes the PNG it is given):
+
+- :func:`score_matrices`: tidy episode tables (``reports/eval/<system>_<kind>_episodes.csv``,
+  columns ``policy``, ``vf``, ``seed``, ``episode``, ``total``, ...) -> one score matrix per
+  policy, shape ``(runs, episodes)``; a *run* is a value-function replicate or a SAC seed
+  (column ``seed``; ``-1``, a deterministic policy, is a single run).
+- :func:`interval_estimates`: per policy the mean and the IQM of the episode cost with
+  stratified-bootstrap confidence intervals (``rliable.library.get_interval_estimates``).
+- :func:`paired_comparison`: a policy against a reference (RL against the best fixed
+  horizon) as paired per-episode differences with a CI and rliable's probability of
+  improvement.
+- :func:`best_fixed_horizon`, :func:`oracle_per_episode`, :func:`gap_closed`: the headroom,
+  i.e. the per-episode hindsight best fixed horizon and the share of (best fixed - oracle)
+  a policy closes.
+- :func:`performance_profile_figure`: rliable's performance profile of the episode costs.
+
+Conventions:
+
+- Scores are episode **costs, lower is better**. rliable assumes higher is better where the
+  direction matters (probability of improvement, performance profiles); those calls are
+  given negated costs or a ``cost <= tau`` profile, so every number returned here reads
+  "lower cost is better": a positive ``gain`` means the policy is cheaper than the reference
+  and ``probability_of_improvement`` is P(policy cost < reference cost).
+- Every bootstrap is drawn from the explicit ``seed`` (``reps`` resamples), which a stage
+  takes from ``params.yaml``. rliable 1.2.0's ``StratifiedBootstrap`` draws from numpy's
+  *global* generator (its ``update_indices`` calls ``np.random.choice``) and ignores
+  ``random_state``; its calls are therefore made inside :func:`_seeded_global_rng`, which
+  seeds the global generator and restores its previous state afterwards.
+- Resampling is two-level (``task_bootstrap=True`` in rliable terms): episodes are
+  resampled (they are draws from the episode distribution, so a CI over a single run still
+  has a width) and, within each resampled episode, runs are resampled. Paired statistics
+  resample the *same* episodes for every policy and each policy's runs independently
+  (:class:`PairedStratifiedBootstrap`), since replicates of different policies are
+  independent while episodes are shared.
+
+A per-step headroom bound (the best horizon *sequence* per episode) is not computed: it is
+a dynamic programme over ``N_max ** steps`` horizon sequences through a nonlinear closed
+loop with no structure we know to exploit, so only the per-episode oracle is given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from rliable import metrics as rlm
+
+
+def _import_rliable_library():
+    """``rliable.library`` under pandas 3: a shim for its dependency ``arch`` 7.2.0.
+
+    rliable 1.2.0 (the latest) requires ``arch < 8``; arch 7.2.0 (the latest below 8) fails
+    on import with pandas >= 3 because it calls ``pandas.util._decorators.deprecate_kwarg``
+    with the pre-3 signature (no warning class). arch 8, which fixes that, removed the
+    ``random_state`` keyword rliable passes, so rliable does not run on it. For the import
+    only, the decorator is wrapped to accept the old call; it is restored afterwards.
+    """
+    import pandas.util._decorators as decorators
+
+    original = decorators.deprecate_kwarg
+
+    def deprecate_kwarg(*args, **kwargs):
+        if args and isinstance(args[0], str):  # pre-pandas-3 call: (old_arg_name, new_arg_name, ...)
+            args = (FutureWarning, *args)
+        return original(*args, **kwargs)
+
+    decorators.deprecate_kwarg = deprecate_kwarg
+    try:
+        from rliable import library
+    finally:
+        decorators.deprecate_kwarg = original
+    return library
+
+
+rly = _import_rliable_library()
+
+CONFIDENCE = 0.95  # the study's interval level; every function takes it as an argument too
+
+
+# --------------------------------------------------------------------------- score matrices
+def policy_key(policy: str, vf: bool) -> str:
+    """Name of a (policy, value function) combination, e.g. ``"N=10/vf"`` or ``"RL/novf"``."""
+    return f"{policy}/{'vf' if vf else 'novf'}"
+
+
+def score_matrices(frame: pd.DataFrame, column: str = "total", run: str = "seed", episode: str = "episode",
+                   by: Sequence[str] = ("policy", "vf")) -> dict[str, np.ndarray]:
+    """One ``(runs, episodes)`` score matrix per policy of a tidy episode table.
+
+    Args:
+        frame: tidy episode rows (one per policy, run and episode).
+        column: the score (default the episode total cost).
+        run: the column naming the run (replicate or seed).
+        episode: the column naming the episode.
+        by: the columns that name a policy; with the default ``("policy", "vf")`` the keys
+            are :func:`policy_key` strings.
+
+    Raises:
+        ValueError: a missing column, a duplicated (policy, run, episode) row, or a policy
+            whose runs do not all cover the same episodes (the matrix would have holes).
+    """
+    by = list(by)
+    missing = [c for c in (*by, run, episode, column) if c not in frame.columns]
+    if missing:
+        raise ValueError(f"episode table lacks column(s) {missing}; it has {list(frame.columns)}")
+    out: dict[str, np.ndarray] = {}
+    episodes = None
+    for values, group in frame.groupby(by, sort=True):
+        values = values if isinstance(values, tuple) else (values,)
+        key = policy_key(*values) if by == ["policy", "vf"] else "/".join(map(str, values))
+        if group.duplicated([run, episode]).any():
+            raise ValueError(f"policy {key!r} has duplicated ({run}, {episode}) rows")
+        table = group.pivot(index=run, columns=episode, values=column)
+        if table.isna().any().any():
+            raise ValueError(f"policy {key!r}: not every {run} covers the same episodes")
+        if episodes is None:
+            episodes = list(table.columns)
+        elif list(table.columns) != episodes:
+            raise ValueError(f"policy {key!r} covers episodes {list(table.columns)}, others {episodes}")
+        out[key] = table.to_numpy(dtype=float)
+    return out
+
+
+def _check_matrix(name: str, scores: np.ndarray) -> np.ndarray:
+    scores = np.asarray(scores, dtype=float)
+    if scores.ndim != 2 or scores.shape[0] < 1 or scores.shape[1] < 2:
+        raise ValueError(f"scores of {name!r} must be a (runs, episodes >= 2) matrix, got shape {scores.shape}")
+    if not np.all(np.isfinite(scores)):
+        raise ValueError(f"scores of {name!r} contain non-finite values")
+    return scores
+
+
+def _check_bootstrap(seed: int, reps: int, confidence: float) -> None:
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"bootstrap seed must be a non-negative integer, got {seed!r}")
+    if not isinstance(reps, (int, np.integer)) or reps < 100:
+        raise ValueError(f"bootstrap reps must be an integer >= 100, got {reps!r}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence!r}")
+
+
+@contextlib.contextmanager
+def _seeded_global_rng(seed: int) -> Iterator[None]:
+    """Seed numpy's global generator for rliable's draws, restoring its state afterwards."""
+    state = np.random.get_state()
+    np.random.seed(int(seed))
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+# ----------------------------------------------------------------------- per-policy intervals
+def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
+    return np.array([rlm.aggregate_mean(scores), rlm.aggregate_iqm(scores)])
+
+
+def interval_estimates(scores: Mapping[str, np.ndarray], seed: int, reps: int,
+                       confidence: float = CONFIDENCE) -> pd.DataFrame:
+    """Mean and IQM of every policy's episode costs with stratified-bootstrap CIs.
+
+    Args:
+        scores: policy -> ``(runs, episodes)`` cost matrix (:func:`score_matrices`).
+        seed, reps: the bootstrap's seed and number of resamples (from ``params.yaml``).
+        confidence: interval level.
+
+    Returns:
+        One row per policy: ``policy, runs, episodes, mean, mean_lo, mean_hi, iqm, iqm_lo,
+        iqm_hi`` (the mean is over runs and episodes; the IQM the 25 % trimmed mean of all
+        run x episode costs, rliable's ``aggregate_iqm``).
+    """
+    _check_bootstrap(seed, reps, confidence)
+    checked = {k: _check_matrix(k, v) for k, v in scores.items()}
+    with _seeded_global_rng(seed):
+        point, interval = rly.get_interval_estimates(checked, _mean_and_iqm, task_bootstrap=True, reps=reps,
+                                                     confidence_interval_size=confidence)
+    rows = []
+    for key, s in checked.items():
+        (m, iqm), ci = point[key], interval[key]
+        rows.append({"policy": key, "runs": s.shape[0], "episodes": s.shape[1],
+                     "mean": float(m), "mean_lo": float(ci[0, 0]), "mean_hi": float(ci[1, 0]),
+                     "iqm": float(iqm), "iqm_lo": float(ci[0, 1]), "iqm_hi": float(ci[1, 1])})
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------- paired statistics
+class PairedStratifiedBootstrap(rly.StratifiedIndependentBootstrap):
+    """rliable's stratified bootstrap over several ``(runs_i, episodes)`` matrices, paired by episode.
+
+    rliable's :class:`~rliable.library.StratifiedIndependentBootstrap` resamples each
+    matrix's runs independently within every episode but keeps the episodes fixed; here one
+    resample of the episodes (columns) is drawn per replication and shared by all matrices,
+    as a paired comparison on common episodes needs. Draws come from the bootstrap's own
+    seeded generator (``seed=``), not numpy's global one.
+    """
+
+    def update_indices(self):
+        n_episodes = self._args_shapes[0][1]
+        episodes = self.generator.integers(n_episodes, size=(1, n_episodes))
+        pos = [(self.generator.integers(n_runs, size=shape), episodes)
+               for n_runs, shape in zip(self._num_arg_items, self._args_shapes)]
+        return pos, {}
+
+
+def _paired_interval(matrices: Sequence[np.ndarray], func: Callable[..., np.ndarray], seed: int, reps: int,
+                     confidence: float) -> np.ndarray:
+    """``(2, k)`` percentile CI of ``func(*matrices)`` under :class:`PairedStratifiedBootstrap`."""
+    n_episodes = {m.shape[1] for m in matrices}
+    if len(n_episodes) != 1:
+        raise ValueError(f"paired statistics need the same episodes for every policy, got {sorted(n_episodes)} episodes")
+    bs = PairedStratifiedBootstrap(*matrices, seed=int(seed))
+    return bs.conf_int(func, reps=reps, size=confidence, method="percentile")
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """A policy against a reference on common episodes (costs; positive gain = policy cheaper).
+
+    Attributes:
+        gain: mean cost of the reference minus that of the policy (over runs and episodes).
+        gain_ci: its CI ``(lo, hi)``.
+        relative_gain: ``gain`` as a share of the reference's mean cost.
+        relative_gain_ci: its CI.
+        probability_of_improvement: rliable's P(policy cost < reference cost), averaged
+            over episodes (0.5: indistinguishable; ties count one half).
+        probability_of_improvement_ci: its CI.
+        episode_gain: per-episode gain (reference minus policy, each averaged over its runs).
+        confidence: the interval level.
+    """
+
+    gain: float
+    gain_ci: tuple[float, float]
+    relative_gain: float
+    relative_gain_ci: tuple[float, float]
+    probability_of_improvement: float
+    probability_of_improvement_ci: tuple[float, float]
+    episode_gain: np.ndarray
+    confidence: float
+
+    @property
+    def verdict(self) -> str:
+        """``better`` / ``worse`` if the gain's CI excludes 0, else ``not distinguishable``."""
+        lo, hi = self.gain_ci
+        return "better" if lo > 0 else "worse" if hi < 0 else "not distinguishable"
+
+    def as_dict(self) -> dict:
+        """JSON-ready: ``mean_gain``, ``ci95`` (the level is ``confidence``), ... as in ``metrics.json``."""
+        return {"mean_gain": self.gain, "ci95": list(self.gain_ci), "relative_gain": self.relative_gain,
+                "relative_gain_ci95": list(self.relative_gain_ci),
+                "probability_of_improvement": self.probability_of_improvement,
+                "probability_of_improvement_ci95": list(self.probability_of_improvement_ci),
+                "confidence": self.confidence, "verdict": self.verdict}
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(cost of ``x`` < cost of ``y``) per episode over all run pairs, ties one half, averaged over episodes.
+
+    The same number as ``rliable.metrics.probability_of_improvement(-x, -y)`` (its
+    Mann-Whitney U over ``runs_x * runs_y`` per episode; ``tests/test_statistics.py`` checks
+    the equality), computed for all episodes at once: rliable's loop of one ``mannwhitneyu``
+    call per episode dominates a bootstrap's run time (about 50 s for 2,000 resamples of
+    10 episodes here).
+    """
+    lower = x[:, None, :] < y[None, :, :]
+    tie = x[:, None, :] == y[None, :, :]
+    return float(np.mean(lower + 0.5 * tie))
+
+
+def _paired_statistics(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    gain = rlm.aggregate_mean(ref) - rlm.aggregate_mean(x)
+    return np.array([gain, gain / rlm.aggregate_mean(ref), probability_of_improvement(x, ref)])
+
+
+def paired_comparison(scores: np.ndarray, reference: np.ndarray, seed: int, reps: int,
+                      confidence: float = CONFIDENCE) -> PairedComparison:
+    """Paired per-episode comparison of ``scores`` (the policy) against ``reference``.
+
+    Both are ``(runs, episodes)`` cost matrices on the same episodes in the same order;
+    their run counts may differ (e.g. 5 SAC seeds against 3 value-function replicates, or
+    a deterministic reference with one run).
+    """
+    _check_bootstrap(seed, reps, confidence)
+    x, ref = _check_matrix("policy", scores), _check_matrix("reference", reference)
+    if x.shape[1] != ref.shape[1]:
+        raise ValueError(f"policy has {x.shape[1]} episodes, reference {ref.shape[1]}: a paired comparison needs the same")
+    if rlm.aggregate_mean(ref) <= 0:
+        raise ValueError("the reference's mean cost must be positive for a relative gain")
+    point = _paired_statistics(x, ref)
+    # the point estimate by rliable itself (higher is better there, so costs enter negated)
+    point[2] = rlm.probability_of_improvement(-x, -ref)
+    ci = _paired_interval([x, ref], _paired_statistics, seed, reps, confidence)
+    return PairedComparison(
+        gain=float(point[0]), gain_ci=(float(ci[0, 0]), float(ci[1, 0])),
+        relative_gain=float(point[1]), relative_gain_ci=(float(ci[0, 1]), float(ci[1, 1])),
+        probability_of_improvement=float(point[2]),
+        probability_of_improvement_ci=(float(ci[0, 2]), float(ci[1, 2])),
+        episode_gain=ref.mean(axis=0) - x.mean(axis=0), confidence=confidence,
+    )
+
+
+# ------------------------------------------------------------------------------------ headroom
+def _fixed_horizon_means(fixed: pd.DataFrame, column: str, run: str) -> pd.DataFrame:
+    """Episodes x horizons table of each fixed horizon's cost averaged over its runs."""
+    need = ["N_fixed", "episode", run, column]
+    missing = [c for c in need if c not in fixed.columns]
+    if missing:
+        raise ValueError(f"fixed-horizon table lacks column(s) {missing}")
+    if "vf" in fixed.columns and fixed["vf"].nunique() > 1:
+        raise ValueError("fixed-horizon table mixes vf=True and vf=False rows: select one setting first")
+    if fixed.empty:
+        raise ValueError("fixed-horizon table is empty")
+    table = fixed.groupby(["episode", "N_fixed"])[column].mean().unstack("N_fixed")
+    if table.isna().any().any():
+        raise ValueError("fixed-horizon table: not every horizon covers every episode")
+    return table
+
+
+def best_fixed_horizon(fixed: pd.DataFrame, column: str = "total", run: str = "seed") -> int:
+    """The fixed horizon with the lowest mean cost over runs and episodes (ties: the shorter).
+
+    Call it on the **validation** episodes: chosen and scored on the same episodes it is
+    biased in the fixed horizon's favour.
+    """
+    means = _fixed_horizon_means(fixed, column, run).mean(axis=0)
+    return int(means.index[np.argmin(means.to_numpy())])
+
+
+def oracle_per_episode(fixed: pd.DataFrame, column: str = "total", run: str = "seed") -> pd.DataFrame:
+    """Per episode the fixed horizon that was cheapest in hindsight, as a policy's episode rows.
+
+    ``fixed`` holds the fixed-horizon episode rows of one value-function setting (columns
+    ``N_fixed``, ``episode``, ``run``, ``column``). Per episode the oracle picks the horizon
+    with the lowest cost averaged over that horizon's runs (ties: the shorter horizon); its
+    rows are that horizon's runs on that episode, so the oracle has as many runs as the
+    horizons it picks (which must agree). Choosing on the run mean rather than per run
+    keeps the oracle from profiting from the replicate noise of the minimum.
+
+    Returns:
+        Rows ``policy = "oracle"``, ``kind = "oracle"``, ``vf`` (if ``fixed`` has it),
+        ``N_fixed`` (the chosen horizon), ``seed`` (run index 0.. or -1 for one run),
+        ``episode``, ``column``: the same shape as any policy's table, for
+        :func:`score_matrices`.
+    """
+    table = _fixed_horizon_means(fixed, column, run)
+    horizons = table.columns.to_numpy()
+    chosen = horizons[np.argmin(table.to_numpy(), axis=1)]  # argmin takes the first: the shorter
+    rows = []
+    for episode, N in zip(table.index, chosen):
+        picked = fixed[(fixed["episode"] == episode) & (fixed["N_fixed"] == N)].sort_values(run)
+        for i, value in enumerate(picked[column]):
+            row = {"policy": "oracle", "kind": "oracle", "N_fixed": int(N),
+                   "seed": i if len(picked) > 1 else -1, "episode": episode, column: float(value)}
+            if "vf" in fixed.columns:
+                row["vf"] = bool(picked["vf"].iloc[0])
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _gap_closed(x: np.ndarray, best: np.ndarray, oracle: np.ndarray) -> np.ndarray:
+    headroom = rlm.aggregate_mean(best) - rlm.aggregate_mean(oracle)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.array([(rlm.aggregate_mean(best) - rlm.aggregate_mean(x)) / headroom])
+
+
+@dataclass(frozen=True)
+class GapClosed:
+    """Share of the headroom (best fixed minus oracle mean cost) that a policy closes.
+
+    1: the policy is as cheap as the oracle; 0: as the best fixed horizon; negative: worse
+    than the best fixed horizon; above 1: cheaper than the per-episode oracle (possible, since
+    a policy may switch horizons within an episode). ``nan`` when there is no headroom.
+    """
+
+    share: float
+    ci: tuple[float, float]
+    headroom: float
+    confidence: float
+
+    def as_dict(self) -> dict:
+        return {"gap_closed": self.share, "ci95": list(self.ci), "headroom": self.headroom,
+                "confidence": self.confidence}
+
+
+def gap_closed(scores: np.ndarray, best_fixed: np.ndarray, oracle: np.ndarray, seed: int, reps: int,
+               confidence: float = CONFIDENCE) -> GapClosed:
+    """``(mean best - mean policy) / (mean best - mean oracle)`` with a paired bootstrap CI.
+
+    All three are ``(runs, episodes)`` cost matrices on the same episodes (the oracle from
+    :func:`oracle_per_episode` of the same fixed-horizon table as ``best_fixed``). The
+    oracle's horizon choice is held fixed under resampling. Resamples without headroom give
+    ``nan`` and are left out of the interval (``nanpercentile``); with no headroom at all the
+    share is ``nan``.
+    """
+    _check_bootstrap(seed, reps, confidence)
+    mats = [_check_matrix("policy", scores), _check_matrix("best fixed", best_fixed), _check_matrix("oracle", oracle)]
+    point = float(_gap_closed(*mats)[0])
+    headroom = float(rlm.aggregate_mean(mats[1]) - rlm.aggregate_mean(mats[2]))
+    if not headroom > 0:
+        return GapClosed(float("nan"), (float("nan"), float("nan")), headroom, confidence)
+    bs = PairedStratifiedBootstrap(*mats, seed=int(seed))
+    draws = np.array([_gap_closed(*pos)[0] for pos, _ in bs.bootstrap(reps)])
+    tail = 100 * (1 - confidence) / 2
+    lo, hi = np.nanpercentile(draws, [tail, 100 - tail])
+    return GapClosed(point, (float(lo), float(hi)), headroom, confidence)
+
+
+# --------------------------------------------------------------------------- performance profile
+def performance_profile(scores: Mapping[str, np.ndarray], tau: np.ndarray, seed: int, reps: int,
+                        confidence: float = CONFIDENCE) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Fraction of run x episode costs ``<= tau`` per policy, with stratified-bootstrap CIs.
+
+    rliable's ``create_performance_profile`` with a ``cost <= tau`` profile (its default
+    counts scores *above* tau, the higher-is-better reading).
+    """
+    _check_bootstrap(seed, reps, confidence)
+    checked = {k: _check_matrix(k, v) for k, v in scores.items()}
+    tau = np.asarray(tau, dtype=float)
+
+    def at_most(s: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        return np.array([np.mean(s <= t) for t in taus])
+
+    with _seeded_global_rng(seed):
+        return rly.create_performance_profile(checked, tau, custom_profile_func=at_most, task_bootstrap=True,
+                                              reps=reps, confidence_interval_size=confidence)
+
+
+def performance_profile_figure(scores: Mapping[str, np.ndarray], path: str | Path, seed: int, reps: int,
+                               n_tau: int = 200, title: str = "", confidence: float = CONFIDENCE) -> Path:
+    """Write the performance profiles of ``scores`` as a PNG (log cost axis); returns ``path``.
+
+    The thresholds span the observed costs geometrically (``n_tau`` points), so a
+    heavy tail (a stalled episode costs 100x a good one) stays readable.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from rliable import plot_utils
+
+    checked = {k: _check_matrix(k, v) for k, v in scores.items()}
+    values = np.concatenate([s.ravel() for s in checked.values()])
+    if values.min() <= 0:
+        raise ValueError(f"performance profiles on a log axis need positive costs, the smallest is {values.min()}")
+    tau = np.geomspace(float(values.min()) * 0.95, float(values.max()) * 1.05, n_tau)
+    profiles, cis = performance_profile(checked, tau, seed, reps, confidence)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_utils.plot_performance_profiles(profiles, tau, performance_profile_cis=cis, ax=ax,
+                                         xlabel=r"episode cost $\tau$",
+                                         ylabel=r"fraction of runs x episodes with cost $\leq \tau$")
+    ax.set_xscale("log")
+    ax.legend(loc="lower right", fontsize="small")
+    if title:
+        ax.set_title(title)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
