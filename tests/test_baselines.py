@@ -1,0 +1,254 @@
+"""Related-work horizon policies (ahmpc.agents.baselines): known answers and a closed-loop smoke test."""
+
+from __future__ import annotations
+
+import casadi as ca
+import cvxpy as cp
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.linalg as sla
+
+from ahmpc.agents.baselines import (HorizonChoice, IterativeDeepening, SupervisedHorizon, SupervisedHorizonModel,
+                                    decrease_margin, fit_supervised_predictor, iterative_deepening,
+                                    label_best_horizons)
+from ahmpc.envs import make_horizon_env
+from ahmpc.mpc import MPC, make_mpc
+from ahmpc.systems.base import SystemModel
+from ahmpc.value_function import QuadraticValueFunction
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")  # gymnasium's advisory warnings
+
+
+# ----------------------------------------------------------- iterative deepening on an unstable LTI
+A_C, B_C, DT, U_MAX, Q, R = 1.0, 1.0, 0.1, 1.0, 1.0, 0.1  # xdot = x + u (1/s), |u| <= 1, l = x^2 + 0.1 u^2
+HORIZON_MAX = 30
+ALPHA = 0.9
+
+
+def _lti_model() -> SystemModel:
+    x, u, p = ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 1)
+    empty = ca.Function("none", [x, p], [ca.SX(0, 1)])
+    return SystemModel(
+        name="lti", f=ca.Function("f", [x, u], [A_C * x + B_C * u]), dt=DT,
+        x_lb=np.array([-np.inf]), x_ub=np.array([np.inf]), u_lb=np.array([-U_MAX]), u_ub=np.array([U_MAX]),
+        np_stage=1, stage_cost=ca.Function("l", [x, u, p], [Q * x**2 + R * u**2]), hard=empty, soft=empty,
+        slack_weight=0.0, z=ca.Function("z", [x, p], [x]))
+
+
+@pytest.fixture(scope="module")
+def lti(cfg):
+    """The project MPC on the LTI, its exact one-step discretisation (the MPC's RK4 step) and the
+    discounted LQR: terminal cost ``P x^2`` and gain ``K``."""
+    model = _lti_model()
+    mpc = MPC(model, cfg.mpc.cart_pendulum, cfg.mpc.gamma, HORIZON_MAX)
+    F = model.discrete(1)
+    A, B = float(F(1.0, 0.0)), float(F(0.0, 1.0))  # F is linear: its images of the unit vectors
+    g = cfg.mpc.gamma
+    P = float(sla.solve_discrete_are(np.array([[np.sqrt(g) * A]]), np.array([[np.sqrt(g) * B]]),
+                                     np.array([[Q]]), np.array([[R]]))[0, 0])
+    K = -g * B * P * A / (R + g * B * P * B)
+    vf = QuadraticValueFunction(P=np.array([[P]]), q=np.zeros(1), c=0.0)
+    return {"mpc": mpc, "A": A, "B": B, "P": P, "K": K, "gamma": g, "vf": vf}
+
+
+def _cvxpy_solution(lti, N: int, x0: float) -> tuple[np.ndarray, np.ndarray]:
+    """The same OCP solved independently as a QP."""
+    A, B, P, g = lti["A"], lti["B"], lti["P"], lti["gamma"]
+    x, u = cp.Variable(N + 1), cp.Variable(N)
+    cost = sum(g**k * (Q * cp.square(x[k]) + R * cp.square(u[k])) for k in range(N)) + g**N * P * cp.square(x[N])
+    cons = [x[0] == x0, cp.abs(u) <= U_MAX] + [x[k + 1] == A * x[k] + B * u[k] for k in range(N)]
+    cp.Problem(cp.Minimize(cost), cons).solve()
+    return x.value, u.value
+
+
+def _margin_last_step(lti, x: np.ndarray, u: np.ndarray, N: int) -> float:
+    P, g = lti["P"], lti["gamma"]
+    return P * x[N - 1] ** 2 - g * P * x[N] ** 2 - ALPHA * (Q * x[N - 1] ** 2 + R * u[N - 1] ** 2)
+
+
+def _margin_lqr_tail(lti, x: np.ndarray) -> float:
+    P, g, K = lti["P"], lti["gamma"], lti["K"]
+    xN = x[-1]
+    uN = float(np.clip(K * xN, -U_MAX, U_MAX))
+    return P * xN**2 - g * P * (lti["A"] * xN + lti["B"] * uN) ** 2 - ALPHA * (Q * xN**2 + R * uN**2)
+
+
+def _known_horizon(lti, x0: float, margin) -> int:
+    """Smallest N whose QP solution passes the test, checked to be clear of the solver tolerances."""
+    previous = None
+    for N in range(1, HORIZON_MAX + 1):
+        x, u = _cvxpy_solution(lti, N, x0)
+        m = margin(x, u, N)
+        if m >= 0:
+            assert m > 1e-4 and (previous is None or previous < -1e-4), "test case too close to the threshold"
+            return N
+        previous = m
+    raise AssertionError("no horizon passes")
+
+
+@pytest.mark.parametrize("x0", [0.5, 0.7, 0.9])
+def test_iterative_deepening_stops_at_the_known_horizon(lti, x0):
+    """Unstable scalar LTI (pole at +1/s, |u| <= 1: controllable from |x| < 1) with its LQR terminal cost:
+    the decrease along the last predicted step holds once that step's input is unsaturated. The
+    stopping horizon is computed independently (cvxpy QP + the decrease formula) and grows with |x0|."""
+    expected = _known_horizon(lti, x0, lambda x, u, N: _margin_last_step(lti, x, u, N))
+    choice, record, warm = iterative_deepening(lti["mpc"], np.array([x0]), np.zeros(1), lambda N: np.zeros((N + 1, 1)),
+                                               lti["vf"].theta, None, range(1, HORIZON_MAX + 1), ALPHA)
+    assert choice.passed and choice.N == expected == record.N == warm.N
+    assert choice.tried == tuple(range(1, expected + 1))
+    assert choice.horizon_sum == expected * (expected + 1) // 2
+    assert choice.computation_cost(1e-3) == pytest.approx(1e-3 * choice.horizon_sum)
+    assert choice.solve_time_s > 0
+    x_ref, _ = _cvxpy_solution(lti, expected, x0)
+    np.testing.assert_allclose(record.x_pred.ravel(), x_ref, atol=1e-5)
+
+
+def test_known_horizons_grow_with_the_distance_to_the_origin(lti):
+    horizons = [_known_horizon(lti, x0, lambda x, u, N: _margin_last_step(lti, x, u, N)) for x0 in (0.5, 0.7, 0.9)]
+    assert horizons[0] < horizons[1] < horizons[2]
+
+
+def test_krener_terminal_feedback_test_stops_at_the_known_horizon(lti):
+    """Krener's form: the saturated LQR feedback run one step from x_N must decrease V."""
+    x0 = 0.8
+    expected = _known_horizon(lti, x0, lambda x, u, N: _margin_lqr_tail(lti, x))
+    K = lti["K"]
+    choice, _, _ = iterative_deepening(lti["mpc"], np.array([x0]), np.zeros(1), lambda N: np.zeros((N + 1, 1)),
+                                       lti["vf"].theta, None, range(1, HORIZON_MAX + 1), ALPHA,
+                                       terminal_feedback=lambda x, p: K * x, extra_steps=1)
+    assert choice.passed and choice.N == expected
+
+
+def test_grid_is_followed_and_the_largest_is_kept_when_none_passes(lti):
+    """From x0 = 0.9 the known horizon is beyond 10: a grid up to 10 tries everything and keeps 10."""
+    grid = (2, 4, 6, 8, 10)
+    choice, record, _ = iterative_deepening(lti["mpc"], np.array([0.9]), np.zeros(1), lambda N: np.zeros((N + 1, 1)),
+                                            lti["vf"].theta, None, grid, ALPHA)
+    assert not choice.passed and choice.N == 10 and choice.tried == grid and record.N == 10
+    m = decrease_margin(lti["mpc"], record, np.zeros((11, 1)), lti["vf"].theta, ALPHA)
+    assert m < 0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"horizons": (5, 3)}, "increasing"), ({"horizons": (0, 3)}, r"\[1, 30\]"), ({"horizons": ()}, "non-empty"),
+    ({"alpha": 0.0}, "alpha"), ({"theta": np.zeros(3)}, "needs one"),
+])
+def test_iterative_deepening_bad_input(lti, kwargs, match):
+    args = {"horizons": (1, 2), "alpha": ALPHA, "theta": lti["vf"].theta, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        iterative_deepening(lti["mpc"], np.array([0.5]), np.zeros(1), lambda N: np.zeros((N + 1, 1)), args["theta"],
+                            None, args["horizons"], args["alpha"])
+
+
+# ---------------------------------------------------------------- cart-pendulum closed loop (VM)
+def _cart_pendulum_lqr_value_function(mpc: MPC) -> QuadraticValueFunction:
+    """Discounted LQR of the linearisation at the upright equilibrium, as ``V(z)``, ``z = [x, eta_r]``:
+    ``(x - eta_r e1)' P (x - eta_r e1)`` (the dynamics do not depend on the cart position)."""
+    model, g = mpc.model, mpc.gamma
+    x, u, p = ca.SX.sym("x", 4), ca.SX.sym("u", 1), ca.SX.sym("p", 1)
+    F = model.discrete(1)(x, u)
+    l = model.stage_cost(x, u, p)
+    at = {"x": np.zeros(4), "u": np.zeros(1), "p": np.zeros(1)}
+    jac = ca.Function("lin", [x, u, p], [ca.jacobian(F, x), ca.jacobian(F, u), ca.hessian(l, x)[0], ca.hessian(l, u)[0]])
+    A, B, Hx, Hu = (np.array(v) for v in jac(at["x"], at["u"], at["p"]))
+    P = sla.solve_discrete_are(np.sqrt(g) * A, np.sqrt(g) * B, Hx / 2, Hu / 2)
+    e = np.array([1.0, 0, 0, 0])
+    Pz = np.block([[P, -(P @ e)[:, None]], [-(P @ e)[None, :], np.array([[e @ P @ e]])]])
+    return QuadraticValueFunction(P=Pz, q=np.zeros(5), c=0.0)
+
+
+@pytest.fixture(scope="module")
+def cp_env(cfg):
+    mpc = make_mpc(cfg, "cart_pendulum")
+    return make_horizon_env(cfg, "cart_pendulum", mpc=mpc, value_function=_cart_pendulum_lqr_value_function(mpc))
+
+
+def test_iterative_deepening_runs_in_the_cart_pendulum_loop(cp_env):
+    grid = (5, 10, 20, 30)
+    policy = IterativeDeepening(cp_env, grid, alpha=0.5)
+    obs, _ = cp_env.reset(seed=3)
+    for _ in range(4):
+        N = policy.horizon(obs)
+        choice = policy.last_choice
+        assert isinstance(choice, HorizonChoice) and N == choice.N
+        assert choice.tried == grid[: len(choice.tried)] and choice.tried[-1] == N
+        u0_policy = policy.last_record.u0.copy()
+        obs, _, terminated, truncated, info = cp_env.step_horizon(N)
+        # the env's solve of N repeats the policy's last solve exactly, so it is not charged twice
+        np.testing.assert_array_equal(cp_env.last_record.u0, u0_policy)
+        assert info["cost_computation"] == pytest.approx(cp_env.cost.lambda_N * N)
+        assert choice.computation_cost(cp_env.cost.lambda_N) >= info["cost_computation"]
+        if terminated or truncated:
+            break
+
+
+def test_labels_are_the_smallest_horizon_within_tolerance(cp_env):
+    grid, tol = (5, 10, 20), 0.01
+    episodes = [{"x0": [0.1, 0.0, 0.05, 0.0], "references": [0.5, -0.3, 0.2]},
+                {"x0": [0.0, 0.0, 0.0, 0.0], "references": [0.0, 0.0, 0.0]}]  # the second rests upright at its reference
+    frame = label_best_horizons(cp_env, episodes, grid, tol, max_steps=3)
+    assert len(frame) == 6 and set(frame.episode) == {0, 1}
+    du = frame[[f"du_N{N}" for N in grid]].to_numpy()
+    assert np.all(du[:, -1] == 0.0)  # the reference against itself
+    expected = [min(N for N, d in zip(grid, row) if d <= tol) for row in du]
+    assert frame.N_best.tolist() == expected
+    # at the equilibrium every horizon applies u = 0: the label is the shortest horizon
+    assert (frame[frame.episode == 1].N_best == grid[0]).all()
+    obs_cols = [c for c in frame.columns if c.startswith("obs_")]
+    assert len(obs_cols) == cp_env.observation_space.shape[0]
+
+
+# ---------------------------------------------------------------------------- supervised predictor
+GRID = tuple(range(5, 55, 5))
+
+
+def _rule(obs: np.ndarray) -> np.ndarray:
+    """A known best-N rule: linear in two of four features, snapped to the grid."""
+    raw = 27.5 + 20.0 * obs[:, 0] - 10.0 * obs[:, 1]
+    grid = np.asarray(GRID)
+    return grid[np.argmin(np.abs(raw[:, None] - grid[None, :]), axis=1)]
+
+
+def _synthetic(n: int, seed: int) -> pd.DataFrame:
+    obs = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(n, 4))
+    frame = pd.DataFrame(obs, columns=[f"obs_{j}" for j in range(4)])
+    frame["N_best"] = _rule(obs)
+    return frame
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    return fit_supervised_predictor(_synthetic(1500, 0), seed=0, max_iter=600, horizons=GRID)
+
+
+def test_predictor_recovers_a_known_rule(predictor):
+    test = _synthetic(1000, 1)
+    X = test[[f"obs_{j}" for j in range(4)]].to_numpy()
+    pred = predictor.predict(X)
+    assert set(pred) <= set(GRID)
+    exact = np.mean(pred == test.N_best.to_numpy())
+    within_one_step = np.mean(np.abs(pred - test.N_best.to_numpy()) <= 5)
+    assert exact >= 0.9 and within_one_step >= 0.99
+    policy = SupervisedHorizon(predictor)
+    assert policy.horizon(X[0].astype(np.float32)) == pred[0]
+
+
+def test_predictor_is_seeded_and_survives_save_load(predictor, tmp_path):
+    X = _synthetic(50, 2)[[f"obs_{j}" for j in range(4)]].to_numpy()
+    again = fit_supervised_predictor(_synthetic(1500, 0), seed=0, max_iter=600, horizons=GRID)
+    np.testing.assert_array_equal(again.pipeline.predict(X), predictor.pipeline.predict(X))
+    path = tmp_path / "model" / "predictor.joblib"
+    predictor.save(path)
+    loaded = SupervisedHorizonModel.load(path)
+    assert loaded.features == predictor.features and loaded.horizons == GRID
+    np.testing.assert_array_equal(loaded.predict(X), predictor.predict(X))
+
+
+def test_predictor_bad_input():
+    with pytest.raises(ValueError, match="N_best"):
+        fit_supervised_predictor(pd.DataFrame({"obs_0": [1.0, 2.0]}), seed=0)
+    with pytest.raises(ValueError, match="feature"):
+        fit_supervised_predictor(pd.DataFrame({"N_best": [5, 10]}), seed=0)
+    with pytest.raises(FileNotFoundError, match="nowhere.joblib"):
+        SupervisedHorizonModel.load("nowhere.joblib")
