@@ -452,8 +452,8 @@ def performance_profile_figure(scores: Mapping[str, np.ndarray], path: str | Pat
     profiles, cis = performance_profile(checked, tau, seed, reps, confidence)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     plot_utils.plot_performance_profiles(profiles, tau, performance_profile_cis=cis, ax=ax,
-                                         xlabel=r"episode cost $\tau$",
-                                         ylabel=r"fraction of runs x episodes with cost $\leq \tau$")
+                                         xlabel=r"episode cost $\tau$", ylabel=r"fraction with cost $\leq \tau$",
+                                         labelsize="large", ticklabelsize="medium")
     ax.set_xscale("log")
     ax.legend(loc="lower right", fontsize="small")
     if title:
