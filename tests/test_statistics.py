@@ -144,6 +144,20 @@ def test_constant_paired_difference_has_a_point_interval():
     assert pc.verdict == "worse"
 
 
+def test_paired_gain_coverage_near_nominal_over_repeated_draws():
+    """100 data sets of paired episodes, policy = reference + N(1, 2) per episode: the true mean gain
+    is -1, and about 95 % of the intervals (percentile bootstrap over 40 episodes, 100 resamples)
+    cover it; the binomial sd of the rate is about 2.2 %."""
+    rng = np.random.default_rng(11)
+    covered = []
+    for i in range(100):
+        ref = rng.gamma(2.0, 10.0, size=(1, 40))
+        x = ref + rng.normal(1.0, 2.0, size=(1, 40))
+        lo, hi = st.paired_comparison(x, ref, seed=i, reps=100).gain_ci
+        covered.append(lo < -1.0 < hi)
+    assert 0.85 <= np.mean(covered) < 1.0
+
+
 def test_paired_needs_common_episodes():
     with pytest.raises(ValueError, match="same"):
         st.paired_comparison(np.ones((1, 5)), np.ones((1, 6)), seed=0, reps=REPS)
@@ -185,6 +199,13 @@ def test_oracle_picks_cheapest_horizon_per_episode_on_run_means():
 def test_best_fixed_horizon_is_lowest_mean():
     # means over episodes: N=5 7.25, N=10 6.0, N=20 5.25
     assert st.best_fixed_horizon(_fixed_table()) == 20
+
+
+def test_oracle_rejects_picks_with_different_run_counts():
+    fixed = _fixed_table()
+    fixed = fixed[~((fixed.N_fixed == 20) & (fixed.seed == 1))]  # N=20 (picked for episode 3) keeps one run
+    with pytest.raises(ValueError, match="different numbers of runs"):
+        st.oracle_per_episode(fixed)
 
 
 def test_oracle_rejects_mixed_value_function_settings():

@@ -219,6 +219,8 @@ def label_best_horizons(env: Any, episodes: Sequence[dict], horizons: Sequence[i
         label; a state whose reference solve fails is left out.
     """
     grid = _check_grid(horizons, env.mpc.horizon_max)
+    if env.learner is not None:
+        raise ValueError("label with a fixed value function: the env's learner would refit during labelling")
     if not tol >= 0:
         raise ValueError(f"tol must be >= 0, got {tol!r}")
     behaviour = behaviour or FixedHorizon(grid[-1])

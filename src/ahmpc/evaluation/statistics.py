@@ -351,6 +351,10 @@ def oracle_per_episode(fixed: pd.DataFrame, column: str = "total", run: str = "s
     table = _fixed_horizon_means(fixed, column, run)
     horizons = table.columns.to_numpy()
     chosen = horizons[np.argmin(table.to_numpy(), axis=1)]  # argmin takes the first: the shorter
+    runs = fixed.groupby("N_fixed")[run].nunique()
+    if runs.loc[np.unique(chosen)].nunique() > 1:
+        raise ValueError(f"the oracle picks horizons with different numbers of runs ({runs.loc[np.unique(chosen)].to_dict()}): "
+                         "its score matrix would have holes")
     rows = []
     for episode, N in zip(table.index, chosen):
         picked = fixed[(fixed["episode"] == episode) & (fixed["N_fixed"] == N)].sort_values(run)
