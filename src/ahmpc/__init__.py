@@ -16,3 +16,5 @@ import os as _os
 # Set here, before numpy/torch load their thread pools (ahmpc is imported first).
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     _os.environ.setdefault(_var, "1")
+
+from ahmpc import registration as _registration  # noqa: E402,F401  (gym ids; cheap: no casadi)

@@ -1,7 +1,7 @@
 """Fixed-horizon data collection with joint value-function learning (paper 3.3, SPEC 3).
 
-For one horizon ``N``: ``collect.steps`` closed-loop steps of the MPC with that horizon,
-the value function refitted every ``value_function.refit_every`` steps and used as the
+For one horizon ``N``: ``collect.steps`` closed-loop steps of the MPC with that horizon
+(:func:`ahmpc.evaluation.runner.closed_loop` from seeded resets), the value function refitted every ``value_function.refit_every`` steps and used as the
 MPC's terminal cost from then on, then a final fit on all the data.
 """
 
@@ -15,8 +15,10 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from ahmpc.agents import FixedHorizon
 from ahmpc.config import Config
 from ahmpc.envs import make_horizon_env
+from ahmpc.evaluation.runner import closed_loop
 from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
@@ -53,29 +55,26 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     t0 = time.perf_counter()
     ss = seed_sequence(cfg.collect.seed, "collect", system, N)
     env = make_horizon_env(cfg, system)
-    learner = env.learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma)
-    seeds = iter(episode_seeds(ss, steps + 1))  # at most one episode per step
-    extra = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}
-    episode, violations, goals = 0, 0, 0
-    env.reset(seed=next(seeds))
-    bar = tqdm(total=steps, desc=f"collect {system} N={N}", mininterval=5.0, disable=not progress)
-    for _ in range(steps):
-        _, _, terminated, truncated, info = env.step_horizon(N)
-        for key, value in (("episode", episode), ("t", info["t"]), ("solve_time_s", env.last_record.solve_time_s),
-                           ("success", info["success"]), ("violation", info["violation"])):
-            extra[key].append(value)
-        bar.update()
-        if terminated or truncated:
-            violations += info["violation"]
-            goals += info["goal_reached"]
-            episode += 1
-            env.reset(seed=next(seeds))
-    bar.close()
+    learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma)
+    seeds = episode_seeds(ss, steps + 1)  # at most one episode per step
+    extra: dict[str, list] = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}
+    episodes, violations, goals = 0, 0, 0
+    with tqdm(total=steps, desc=f"collect {system} N={N}", mininterval=5.0, disable=not progress) as bar:
+        for step in closed_loop(env, FixedHorizon(N), seeds=seeds, steps=steps, terminal_cost=learner):
+            info = step.info
+            for key, value in (("episode", step.episode), ("t", info["t"]), ("solve_time_s", step.record.solve_time_s),
+                               ("success", info["success"]), ("violation", info["violation"])):
+                extra[key].append(value)
+            bar.update()
+            if step.done:
+                violations += info["violation"]
+                goals += info["goal_reached"]
+                episodes += 1
     learner.fit()  # final fit on all the data
     arrays = learner.arrays()
     df = transitions_frame(arrays, {k: np.asarray(v) for k, v in extra.items()})
     summary = {
-        "system": system, "N": N, "steps": steps, "episodes_completed": episode,
+        "system": system, "N": N, "steps": steps, "episodes_completed": episodes,
         "violations": violations, "goals": goals, "fits": learner.n_fits,
         "solver_failure_rate": float(1 - np.mean(extra["success"])),
         "median_solve_ms": float(1e3 * np.median(extra["solve_time_s"])),

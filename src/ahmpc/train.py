@@ -1,7 +1,7 @@
 """Learning the horizon: SAC (stable-baselines3) on the horizon env, value function jointly.
 
-The SB3 agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` whose learner
-adds every transition and refits the MPC's quadratic value function every
+The SB3 agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` (built by
+:func:`~ahmpc.envs.make_horizon_env`) whose terminal cost is a learner that adds every transition and refits the MPC's quadratic value function every
 ``value_function.refit_every`` steps (pushed into the MPC as NLP parameters). A callback
 scores the deterministic policy on the stored test set every ``sac.eval_every`` steps
 (the training curve), with the value function as it is at that moment.
@@ -21,8 +21,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from ahmpc.agents import SACHorizon
 from ahmpc.config import Config
-from ahmpc.envs import HorizonEnv, make_plant
-from ahmpc.mpc import make_mpc
+from ahmpc.envs import HorizonEnv, make_horizon_env
 from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.seeding import seed_sequence
 from ahmpc.value_function import ValueFunctionLearner
@@ -59,12 +58,12 @@ class TestSetCurve(BaseCallback):
         self.cfg, self.system, self.episodes, self.every, self.total = cfg, system, episodes, every, total
         self.learner, self.seed, self.progress = learner, seed, progress
         # the evaluation env shares the (stateless) MPC, so no solver is built twice
-        self.eval_env = HorizonEnv(make_plant(cfg, system), env.mpc, env.cost)
+        self.eval_env = make_horizon_env(cfg, system, mpc=env.mpc)
         self.rows: list[dict[str, Any]] = []
         self.t0 = time.perf_counter()
 
     def evaluate(self) -> None:
-        self.eval_env.value_function = self.learner.vf  # the value function as learned so far
+        self.eval_env.terminal_cost = self.learner.vf  # the value function as learned so far (fixed)
         policy = SACHorizon(self.model, self.cfg.mpc.horizon_max)
         _, eps = evaluate_policy(self.eval_env, policy, self.episodes, {"seed": self.seed})
         row = {"step": int(self.num_timesteps), "gradient_steps": int(self.model._n_updates),
@@ -93,9 +92,8 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dic
     torch.set_num_threads(1)
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
-    plant = make_plant(cfg, system)
-    learner = ValueFunctionLearner(plant.model.nz, cfg.value_function, cfg.mpc.gamma)
-    env = HorizonEnv(plant, make_mpc(cfg, system), getattr(cfg.horizon_policy, system), learner=learner)
+    env = make_horizon_env(cfg, system)
+    learner = env.terminal_cost = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma)
     model = make_sac(cfg, env, seed, system)
     curve = TestSetCurve(cfg, system, env, episodes, cfg.sac.eval_every, total_steps, learner, seed, progress)
     model.learn(total_timesteps=total_steps, callback=curve, progress_bar=False)

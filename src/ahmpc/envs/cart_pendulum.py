@@ -9,6 +9,7 @@ import numpy as np
 
 from ahmpc.config import CartPendulumConfig
 from ahmpc.envs.plant import PlantEnv
+from ahmpc.logging.scene import C_GREY, C_PLANT, C_PRED, C_REF, Boxes, FrameDrawing, Lines, Scene, finite
 from ahmpc.systems import cart_pendulum
 
 
@@ -90,6 +91,43 @@ class CartPendulumEnv(PlantEnv):
     def cost_parts(self, x: np.ndarray, u: np.ndarray, t: int) -> dict[str, float]:
         e, tr, inp = (float(v) for v in self._parts(x, u, self.reference(t)))
         return {"cost_energy": e, "cost_tracking": tr, "cost_input": inp, "reference": float(self.reference(t))}
+
+    # -------------------------------------------------------------- recording
+    # The world drawing uses screen coordinates (rerun's 2D views are y-down): drawn
+    # y = -height, so the upright pole points up. Heights are not physical data.
+    def _pole(self, eta: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """Pole tips (n, 2) in screen coordinates; the pole is the rod of length ``2 l``."""
+        two_l = 2 * self.cfg.l
+        return np.c_[eta + two_l * np.sin(beta), -two_l * np.cos(beta)]
+
+    def recording_scene(self) -> Scene:
+        e = self.cfg.eta_max
+        track = Lines([np.array([[-e, 0.0], [e, 0.0]]), np.array([[-e, 0.1], [-e, -0.1]]),
+                       np.array([[e, 0.1], [e, -0.1]])], C_GREY, 0.005)
+        legend = ("- blue: plant (cart, pole); orange: MPC prediction; green: reference.",
+                  "- `world/*` is a drawing in screen coordinates (y = -height, so up is up).",
+                  "- `mpc/prediction/*`: x axis = prediction index k.")
+        return Scene(self.model.name, self.model.state_names, self.model.input_names, legend,
+                     series={"plant/reference/eta_r": ("eta_r", C_REF)}, static={"world/track": track})
+
+    def recording_frame(self, x: np.ndarray, x_pred: np.ndarray, P_stage: np.ndarray) -> FrameDrawing:
+        ref = float(P_stage[0, 0])  # the reference at this step
+        eta, beta = float(x[0]), float(x[2])
+        drawing = {
+            "world/reference": Lines([np.array([[ref, 0.15], [ref, -0.6]])], C_REF, 0.004),
+            "world/cart": Boxes(np.array([[eta, 0.0]]), np.array([[0.1, 0.05]]), C_PLANT),
+            "world/pole": Lines([np.vstack([[eta, 0.0], self._pole(np.array([eta]), np.array([beta]))])], C_PLANT, 0.012),
+        }
+        if finite(x_pred):
+            k = np.arange(x_pred.shape[0], dtype=float)
+            eta_p, beta_p = x_pred[:, 0], x_pred[:, 2]
+            drawing["mpc/prediction/eta"] = Lines([np.c_[k, eta_p]], C_PRED, 0.01)
+            drawing["mpc/prediction/beta"] = Lines([np.c_[k, beta_p]], C_PRED, 0.01)
+            drawing["world/prediction/pole_tip"] = Lines([self._pole(eta_p, beta_p)], C_PRED, 0.005)
+            drawing["world/prediction/cart"] = Lines([np.c_[eta_p, np.zeros_like(eta_p)]], C_PRED, 0.008)
+        ref_pred = P_stage[:, 0]
+        drawing["mpc/prediction/eta_r"] = Lines([np.c_[np.arange(ref_pred.size, dtype=float), ref_pred]], C_REF, 0.01)
+        return FrameDrawing({"plant/reference/eta_r": ref}, drawing)
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -9,8 +9,10 @@ import numpy as np
 
 from ahmpc.config import CollisionAvoidanceConfig
 from ahmpc.envs.plant import PlantEnv
+from ahmpc.logging.scene import (C_GOAL, C_PLANT, C_PRED, C_PROJ_OBS, C_REF, C_TRUE_OBS, Arrows, Circles, FrameDrawing,
+                                 Lines, Points, Scene, finite)
 from ahmpc.systems import collision_avoidance
-from ahmpc.systems.collision_avoidance import pack_stage_parameters
+from ahmpc.systems.collision_avoidance import pack_stage_parameters, unpack_stage_parameters
 
 OBS_SCALE = 0.1  # 1/m: positions in the observation are given in units of 10 m
 
@@ -135,6 +137,40 @@ class CollisionAvoidanceEnv(PlantEnv):
         dist = np.linalg.norm(self.obstacles[:, :2] - x_next[:2], axis=1) - self.obstacles[:, 2]
         return {"clearance": float(dist.min()) if dist.size else np.inf,
                 "goal_distance": float(np.linalg.norm(x_next[:2] - self.goal))}
+
+    # -------------------------------------------------------------- recording
+    def recording_scene(self) -> Scene:
+        o = self.obstacles
+        static = {
+            "world/obstacles/true": Circles(o[:, :2], o[:, 2], C_TRUE_OBS, [f"obstacle {i}" for i in range(len(o))]),
+            "world/reference_path": Lines([self.path], C_REF, 0.03),
+            "world/goal": Points(self.goal[None], C_GOAL, 0.2, ["goal"]),
+        }
+        legend = ("- red: true obstacles; purple: obstacles as projected at the last prediction step;",
+                  "  green: reference path / point; gold: goal; blue: vehicle and trail; orange: prediction.",
+                  "- 2D views are y-down: the map is shown mirrored.")
+        return Scene(self.model.name, self.model.state_names, self.model.input_names, legend, static=static)
+
+    def recording_frame(self, x: np.ndarray, x_pred: np.ndarray, P_stage: np.ndarray) -> FrameDrawing:
+        pos = np.asarray(x[:2], dtype=float)
+        trail = np.array([s[:2] for s in self.trajectory[:self.t]])  # the states up to the step's own
+        if len(trail) < 2:
+            trail = np.array([pos, pos])
+        tau, _, projected = unpack_stage_parameters(P_stage, self.cfg.n_obstacles)
+        last = projected[-1]
+        drawing = {
+            "world/vehicle": Points(pos[None], C_PLANT, 0.15),
+            "world/vehicle/heading": Arrows(pos[None], 0.6 * np.array([[np.cos(x[2]), np.sin(x[2])]]), C_PLANT),
+            "world/trail": Lines([trail], C_PLANT, 0.03),
+            "world/reference_point": Points(tau[:1], C_REF, 0.1),
+            "world/obstacles/projected": Circles(last[:, :2], last[:, 2], C_PROJ_OBS),
+        }
+        if finite(x_pred[:, :2]):
+            drawing["world/prediction"] = Lines([x_pred[:, :2]], C_PRED, 0.04)
+        if projected.shape[0] >= 2:
+            drawing["world/obstacles/projection_drift"] = Lines(
+                [projected[:, j, :2] for j in range(projected.shape[1])], C_PROJ_OBS, 0.02)
+        return FrameDrawing({}, drawing)
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -46,6 +46,9 @@ def horizon_cost(R_P: float, violation: bool, t_after: int, t_max: int, N: int, 
             "cost_total": performance + constraint + computation}
 
 
+TerminalCost = QuadraticValueFunction | ValueFunctionLearner | None
+
+
 class HorizonEnv(gym.Env):
     """Plant and MPC in closed loop; the agent picks the horizon ``N`` every step.
 
@@ -53,24 +56,40 @@ class HorizonEnv(gym.Env):
         plant: a plant env (cart-pendulum or collision avoidance).
         mpc: the variable-horizon MPC of the same system.
         cost: weights ``lambda_N``, ``lambda_C`` and the reward scale.
-        value_function: fixed terminal cost (``None``: no value function).
-        learner: if given, every transition is added to it and its current fit is the
-            terminal cost (joint learning; the solver is never rebuilt).
+        terminal_cost: the MPC's terminal cost, the one way to set it (also later, by
+            assigning ``env.terminal_cost``): ``None`` (no value function), a fixed
+            :class:`QuadraticValueFunction`, or a :class:`ValueFunctionLearner` to which every
+            transition is added and whose current fit is the terminal cost (joint learning;
+            the solver is never rebuilt, the weights are NLP parameters).
 
-    Observation: the plant observation followed by the last applied input.
-    Reward: ``-reward_scale * R``. Violations and the goal terminate; time-outs truncate.
+    ## Action Space
+    ``Box(-1, 1, (1,))``, mapped to the horizon ``N in [1, N_max]`` by :func:`action_to_horizon`
+    (paper eq. 9); :meth:`step_horizon` takes ``N`` directly.
+
+    ## Observation Space
+    The plant's observation followed by the last applied input ``u_{t-1}``, scaled by
+    ``1 / max(|u_max|, 1)`` per component (zero after a reset).
+
+    ## Rewards
+    ``-reward_scale * R`` with ``R = R_P(s') + lambda_C (t_max - t) R_C(s') + lambda_N N``
+    (:func:`horizon_cost`): the plant's stage cost after the step, the violation penalty
+    and the computation cost of the horizon.
+
+    ## Episode End
+    As the plant: violations and the goal terminate, the time limit truncates.
+
+    ``info`` has the same keys and shapes for every ``N`` (so the env can be vectorised);
+    what depends on ``N`` is kept on the env: ``last_record`` (the MPC's solve record with its
+    prediction) and ``P_stage`` (the stage parameters the MPC saw, ``(N+1, np)``).
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": PlantEnv.metadata["render_modes"], "render_fps": PlantEnv.metadata["render_fps"]}
 
-    def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig,
-                 value_function: QuadraticValueFunction | None = None,
-                 learner: ValueFunctionLearner | None = None):
+    def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig, terminal_cost: TerminalCost = None):
         self.plant = plant
         self.mpc = mpc
         self.cost = cost
-        self.value_function = value_function
-        self.learner = learner
+        self.terminal_cost = terminal_cost
         self.horizon_max = mpc.horizon_max
         nu = plant.model.nu
         low = np.concatenate([plant.observation_space.low, np.full(nu, -np.inf)]).astype(np.float32)
@@ -81,11 +100,29 @@ class HorizonEnv(gym.Env):
         self.u_prev = np.zeros(nu)
         self.warm: WarmStart | None = None
         self.last_record = None
+        self.P_stage: np.ndarray | None = None
+
+    @property
+    def terminal_cost(self) -> TerminalCost:
+        return self._terminal_cost
+
+    @terminal_cost.setter
+    def terminal_cost(self, value: TerminalCost) -> None:
+        if value is not None and not isinstance(value, (QuadraticValueFunction, ValueFunctionLearner)):
+            raise TypeError(f"terminal_cost must be None, a QuadraticValueFunction or a ValueFunctionLearner, "
+                            f"got {type(value).__name__}")
+        self._terminal_cost = value
+
+    @property
+    def learner(self) -> ValueFunctionLearner | None:
+        """The terminal cost if it is being learned, else ``None`` (read-only view)."""
+        return self._terminal_cost if isinstance(self._terminal_cost, ValueFunctionLearner) else None
 
     @property
     def theta(self) -> np.ndarray | None:
         """Terminal-cost weights the MPC uses now."""
-        vf = self.learner.vf if self.learner is not None else self.value_function
+        tc = self._terminal_cost
+        vf = tc.vf if isinstance(tc, ValueFunctionLearner) else tc
         return None if vf is None else vf.theta
 
     def _obs(self, plant_obs: np.ndarray) -> np.ndarray:
@@ -109,7 +146,7 @@ class HorizonEnv(gym.Env):
         """
         plant = self.plant
         self.mpc.ocp(N)  # validates N before any parameter is computed
-        P_stage = plant.mpc_parameters(N)
+        P_stage = self.P_stage = plant.mpc_parameters(N)
         record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
         self.last_record = record
         obs, _, terminated, truncated, pinfo = plant.step(record.u0)
@@ -120,9 +157,9 @@ class HorizonEnv(gym.Env):
             refit = self.learner.add(pinfo["z"], pinfo["stage_cost"], pinfo["z_next"], terminated,
                                      terminated or truncated)
         # The full solve record (predictions, measured wall time) is ``self.last_record``;
-        # info keeps only what is deterministic, so same seed gives the same info.
+        # info keeps only what is deterministic (same seed, same info) and of fixed shape.
         info: dict[str, Any] = {
-            **pinfo, **parts, "N": N, "P_stage": P_stage, "vf_refit": refit,
+            **pinfo, **parts, "N": N, "vf_refit": refit,
             "success": record.success, "iterations": record.iterations,
             "fallback_used": record.fallback_used, "plan_reused": record.plan_reused,
         }

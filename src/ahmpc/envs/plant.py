@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ahmpc.logging.scene import FrameDrawing, Scene
 from ahmpc.systems.base import SystemModel
 
 
@@ -22,8 +23,20 @@ def spec_to_json(spec: dict[str, Any]) -> dict[str, Any]:
     return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in spec.items()}
 
 
+def check_render_mode(render_mode: str | None, modes: list[str], env: str) -> str | None:
+    """``render_mode`` if it is ``None`` or one of ``modes``, else a ``ValueError``."""
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"{env}: render_mode {render_mode!r} is not supported; expected None or one of {modes}")
+    return render_mode
+
+
 class PlantEnv(gym.Env):
-    """Base class: subclasses define the episode distribution, parameters and events."""
+    """Base class: subclasses define the episode distribution, parameters and events.
+
+    Besides the Gymnasium interface a plant describes its own recording
+    (:meth:`recording_scene`, :meth:`recording_frame`), so the rollout and the rerun
+    writer need no knowledge of the system.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
     model: SystemModel
@@ -32,7 +45,7 @@ class PlantEnv(gym.Env):
     def __init__(self, model: SystemModel, substeps: int, max_steps: int, render_mode: str | None = None):
         self.model = model
         self.max_steps = max_steps
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"], type(self).__name__)
         self._F = model.discrete(substeps)
         self.action_space = gym.spaces.Box(model.u_lb.astype(np.float32), model.u_ub.astype(np.float32), dtype=np.float32)
         self.x = np.zeros(model.nx)
@@ -60,6 +73,16 @@ class PlantEnv(gym.Env):
     def observation(self) -> np.ndarray:
         raise NotImplementedError
 
+    def recording_scene(self) -> Scene:
+        """The static part of a recording of the current episode (names, legend, static drawing)."""
+        return Scene(self.model.name, self.model.state_names, self.model.input_names)
+
+    def recording_frame(self, x: np.ndarray, x_pred: np.ndarray, P_stage: np.ndarray) -> FrameDrawing:
+        """What a recording draws for the step from state ``x`` (taken before the step) with the
+        MPC's prediction ``x_pred`` (N+1, nx; NaN after a failed solve) and its stage
+        parameters ``P_stage`` (N+1, np)."""
+        return FrameDrawing()
+
     # ---------------------------------------------------------------- interface
     def mpc_parameters(self, N: int) -> np.ndarray:
         """What the MPC of horizon ``N`` sees now: rows ``k = 0..N``."""
@@ -85,7 +108,9 @@ class PlantEnv(gym.Env):
         self.x = np.asarray(self._start(self.episode), dtype=float)
         self.t = 0
         self.trajectory = [self.x.copy()]
-        return self.observation(), {"x": self.x.copy(), "episode": self.episode}
+        # the episode spec stays in ``self.episode``: ``info["episode"]`` is the key
+        # gymnasium's RecordEpisodeStatistics writes its statistics to
+        return self.observation(), {"x": self.x.copy()}
 
     def step(self, action):
         u = np.clip(np.asarray(action, dtype=float).reshape(self.model.nu), self.model.u_lb, self.model.u_ub)

@@ -17,6 +17,6 @@ def evaluate_job(cfg: Config, system: str, policy: HorizonPolicy, vf_path: str |
                  episodes: list[dict], labels: dict, record_dir: str | None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Score ``policy`` on ``episodes``; the value function from ``vf_path`` if ``use_vf``."""
     vf = QuadraticValueFunction.load(vf_path) if (use_vf and vf_path) else None
-    env = make_horizon_env(cfg, system, value_function=vf)
+    env = make_horizon_env(cfg, system, terminal_cost=vf)
     return evaluate_policy(env, policy, episodes, {**labels, "vf": bool(use_vf)},
                            Path(record_dir) if record_dir else None, system)

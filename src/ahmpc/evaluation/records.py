@@ -1,14 +1,155 @@
-"""Where every record of the study lives: one place for the paths of ``data/`` and ``reports/``.
+"""The study's records in one place: where they live, their columns, how they are read.
 
-Stages, report, figures, notebooks and tests take their paths from :class:`Records`, so
-a record's location is written once. ``Records(root)`` is the project root (the folder
-holding ``dvc.yaml``).
+* :class:`Records`: the paths of ``data/`` and ``reports/`` under a project root (the folder
+  holding ``dvc.yaml``), and :meth:`Records.find` to locate that root from anywhere inside it;
+* the column schema of the evaluation records (step rows ``STEP_*``, episode rows
+  ``EPISODE_*``, labels ``LABELS``) that :mod:`ahmpc.evaluation.rollout` writes;
+* the loaders (:func:`load_episodes`, :func:`load_steps`, :func:`load_curve`,
+  :func:`load_ablations`) that report, figures and notebooks read them with: the text-to-bool
+  conversion of the flags is done here, once (:func:`as_bool`); a missing file raises a
+  FileNotFoundError naming the stage that writes it (:func:`require`);
+* policy labels: ``"N=<n>"`` for fixed horizons, ``RL`` for the learned policy
+  (:func:`horizon_of`, :func:`policy_order`, :func:`recording_name`).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ahmpc.config import SYSTEMS
+
+# ----------------------------------------------------------------------------- schema
+# step rows (data/eval/<system>/<kind>_steps.parquet): "t", STEP_SCALARS, x<i>, u<i>, the
+# plant's OPTIONAL_STEP_COLUMNS, then the labels and "episode"
+STEP_SCALARS = ("N", "stage_cost", "cost_performance", "cost_computation", "cost_constraint", "cost_total",
+                "violation", "goal_reached", "solve_time_s", "iterations", "success", "fallback_used", "plan_reused")
+OPTIONAL_STEP_COLUMNS = ("reference", "clearance", "goal_distance")  # cart_pendulum | collision_avoidance
+# episode rows (reports/eval/<system>_<kind>_episodes.csv): labels, "episode", EPISODE_COLUMNS
+EPISODE_COLUMNS = ("steps", "performance", "computation", "constraint", "total", "violation", "goal_reached",
+                   "solver_failures", "fallback_used", "mean_solve_time_ms", "mean_N")
+# labels every evaluation row carries (stages evaluate_fixed_horizons / evaluate_horizon_policy)
+LABELS = ("policy", "kind", "N_fixed", "seed", "vf")
+STEP_FLAGS = ("vf", "violation", "goal_reached", "success", "fallback_used", "plan_reused")
+EPISODE_FLAGS = ("vf", "violation", "goal_reached")  # episode "fallback_used" is a count
+KINDS = ("fixed", "rl")
+RL = "RL"
+WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy"}
+
+
+def episode_summary(steps: pd.DataFrame) -> dict[str, Any]:
+    """The episode row (``EPISODE_COLUMNS``) of one episode's step rows."""
+    return {
+        "steps": len(steps),
+        "performance": float(steps.cost_performance.sum()),
+        "computation": float(steps.cost_computation.sum()),
+        "constraint": float(steps.cost_constraint.sum()),
+        "total": float(steps.cost_total.sum()),
+        "violation": bool(steps.violation.any()),
+        "goal_reached": bool(steps.goal_reached.any()),
+        "solver_failures": int((~steps.success.astype(bool)).sum()),
+        "fallback_used": int(steps.fallback_used.sum()),
+        "mean_solve_time_ms": float(1e3 * steps.solve_time_s.mean()),
+        "mean_N": float(steps.N.mean()),
+    }
+
+
+# ------------------------------------------------------------------------- policies
+def horizon_of(policy: str) -> int | None:
+    """``'N=10'`` -> 10, ``'RL'`` -> None."""
+    return int(policy.split("=", 1)[1]) if policy.startswith("N=") else None
+
+
+def policy_order(policies: Iterable) -> list[str]:
+    """Fixed horizons ascending, then RL (and anything else) last."""
+    policies = list(dict.fromkeys(str(p) for p in policies))
+    fixed = sorted((p for p in policies if horizon_of(p) is not None), key=horizon_of)
+    return fixed + [p for p in policies if horizon_of(p) is None]
+
+
+def recording_name(labels: dict[str, Any], episode: int) -> str:
+    """File name of an episode's recording, e.g. ``N10_novf_ep03.rrd``, ``RL_vf_seed1_ep00.rrd``."""
+    tag = f"{labels.get('policy', 'policy')}_{'vf' if labels.get('vf') else 'novf'}".replace("=", "")
+    if labels.get("seed", -1) >= 0:
+        tag += f"_seed{labels['seed']}"
+    return f"{tag}_ep{episode:02d}.rrd"
+
+
+def as_bool(v: Any) -> bool:
+    """A flag as written by pandas (bool) or read back from CSV/text (``'True'``, ``'1'``, ``1.0``)."""
+    if isinstance(v, str):
+        return v.strip().lower() in ("true", "1", "1.0", "yes")
+    if isinstance(v, float) and math.isnan(v):
+        return False
+    return bool(v)
+
+
+def _typed(df: pd.DataFrame, flags: tuple[str, ...]) -> pd.DataFrame:
+    for col in flags:
+        if col in df:
+            df[col] = df[col].map(as_bool).astype(bool)
+    if "policy" in df:
+        df["policy"] = df["policy"].astype(str)
+    return df
+
+
+# -------------------------------------------------------------------------- loaders
+def require(path: Path, stage: str) -> Path:
+    """``path`` if it exists, else a FileNotFoundError naming the stage that writes it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: it is written by the pipeline stage `{stage}` "
+                                f"(run `dvc repro {stage}`)")
+    return path
+
+
+def load_episodes(root: str | Path, system: str, kinds: Iterable[str] = KINDS) -> pd.DataFrame:
+    """Episode rows of ``system`` (fixed horizons and RL by default) in one frame, flags as bool."""
+    rec = Records(root)
+    frames = [pd.read_csv(require(rec.episodes(system, k), WRITER[k].format(system=system))) for k in kinds]
+    return _typed(pd.concat(frames, ignore_index=True), EPISODE_FLAGS)
+
+
+def load_steps(root: str | Path, system: str, kinds: Iterable[str] = KINDS) -> pd.DataFrame:
+    """Step rows of ``system`` (fixed horizons and RL by default) in one frame, flags as bool."""
+    rec = Records(root)
+    frames = [pd.read_parquet(require(rec.steps(system, k), WRITER[k].format(system=system))) for k in kinds]
+    return _typed(pd.concat(frames, ignore_index=True), STEP_FLAGS)
+
+
+def load_curve(root: str | Path, system: str) -> pd.DataFrame:
+    """Test-set cost during SAC training, one row per (seed, evaluation step)."""
+    return pd.read_csv(require(Records(root).training_curve(system), "train_horizon_policy"))
+
+
+def load_ablations(root: str | Path, system: str = "collision_avoidance") -> pd.DataFrame:
+    """Episode rows of the stage ``ablations``, flags as bool."""
+    return _typed(pd.read_csv(require(Records(root).ablation_episodes(system), "ablations")), EPISODE_FLAGS)
+
+
+def available(root: str | Path) -> dict[str, list[str]]:
+    """Per system, which evaluation records exist under ``root`` (``'fixed'``, ``'rl'``)."""
+    rec = Records(root)
+    return {s: [k for k in KINDS if rec.episodes(s, k).is_file() and rec.steps(s, k).is_file()] for s in SYSTEMS}
+
+
+def missing(root: str | Path, systems: Iterable[str] = SYSTEMS) -> list[str]:
+    """One line per evaluation record that is not there, naming the stage that writes it."""
+    rec = Records(root)
+    out = []
+    for s in systems:
+        for k in KINDS:
+            for path in (rec.episodes(s, k), rec.steps(s, k)):
+                if not path.is_file():
+                    out.append(f"{path.relative_to(rec.root)} (stage `{WRITER[k].format(system=s)}`)")
+        if not rec.training_curve(s).is_file():
+            out.append(f"{rec.training_curve(s).relative_to(rec.root)} (stage `train_horizon_policy`)")
+    return out
 
 
 @dataclass(frozen=True)
@@ -19,6 +160,16 @@ class Records:
 
     def __init__(self, root: str | Path = "."):
         object.__setattr__(self, "root", Path(root))
+
+    @classmethod
+    def find(cls, start: str | Path = ".") -> "Records":
+        """The records of the project containing ``start``: the nearest folder upwards holding
+        ``dvc.yaml`` (so notebooks executed from ``notebooks/`` find the root themselves)."""
+        start = Path(start).resolve()
+        for folder in (start, *start.parents):
+            if (folder / "dvc.yaml").is_file():
+                return cls(folder)
+        raise FileNotFoundError(f"no dvc.yaml in {start} or any parent folder: not inside an ahmpc project")
 
     @property
     def data(self) -> Path:

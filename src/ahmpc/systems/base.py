@@ -48,6 +48,8 @@ class SystemModel:
         soft: ``s(x, p) + slack >= 0``, slack >= 0, cost ``slack_weight * slack`` (may be empty).
         slack_weight: weight of the soft-constraint slack.
         z: value-function input ``z(x, p)`` (dimension ``nz``).
+        state_names, input_names: one short name per state / input component (records,
+            recordings and plots label the components with them).
     """
 
     name: str
@@ -63,6 +65,13 @@ class SystemModel:
     soft: ca.Function
     slack_weight: float
     z: ca.Function
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for kind, names, n in (("state", self.state_names, self.nx), ("input", self.input_names, self.nu)):
+            if len(names) != n:
+                raise ValueError(f"{self.name}: {len(names)} {kind} names {names} for {n} components")
 
     @property
     def nx(self) -> int:

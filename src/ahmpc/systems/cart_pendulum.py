@@ -12,6 +12,8 @@ import numpy as np
 from ahmpc.config import CartPendulumConfig
 from ahmpc.systems.base import SystemModel
 
+STATE_NAMES = ("eta", "v", "beta", "omega")
+INPUT_NAMES = ("force",)
 FOUR_THIRDS = 4.0 / 3.0  # printed in eq. (10); the authors' code used 1 + 0.33
 
 
@@ -73,4 +75,6 @@ def model(cfg: CartPendulumConfig) -> SystemModel:
         soft=empty,
         slack_weight=0.0,
         z=z,
+        state_names=STATE_NAMES,
+        input_names=INPUT_NAMES,
     )

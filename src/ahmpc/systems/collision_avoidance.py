@@ -13,6 +13,9 @@ import numpy as np
 from ahmpc.config import CollisionAvoidanceConfig
 from ahmpc.systems.base import SystemModel
 
+STATE_NAMES = ("px", "py", "theta")
+INPUT_NAMES = ("speed", "turn_rate")
+
 
 def dynamics() -> ca.Function:
     x = ca.SX.sym("x", 3)
@@ -24,6 +27,12 @@ def dynamics() -> ca.Function:
 
 def stage_parameter_size(n_obstacles: int) -> int:
     return 4 + 3 * n_obstacles
+
+
+def unpack_stage_parameters(P: np.ndarray, n_obstacles: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of :func:`pack_stage_parameters`: ``(tau (K, 2), goal (K, 2), obstacles (K, n, 3))``."""
+    P = np.atleast_2d(P)
+    return P[:, 0:2], P[:, 2:4], P[:, 4:].reshape(P.shape[0], n_obstacles, 3)
 
 
 def pack_stage_parameters(tau: np.ndarray, goal: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
@@ -68,4 +77,6 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         soft=soft_f,
         slack_weight=cfg.slack_weight,
         z=z,
+        state_names=STATE_NAMES,
+        input_names=INPUT_NAMES,
     )

@@ -35,19 +35,28 @@ import platform
 import sys
 import time
 from collections import Counter
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ahmpc.config import Config, load_config, with_solver_options
+from ahmpc.agents import FixedHorizon
+from ahmpc.config import SYSTEMS, Config, load_config, with_solver_options
 from ahmpc.envs import HorizonEnv, make_horizon_env
+from ahmpc.evaluation.runner import RandomHorizon, closed_loop
+from ahmpc.seeding import episode_seeds, seed_sequence
+from ahmpc.stages.common import versions
 
-SYSTEMS = ("cart_pendulum", "collision_avoidance")
 FIXED_HORIZONS = (5, 10, 20, 30, 50)
 DEFAULT_EPISODES = 5
-DEFAULT_SEED = 12345  # episodes use seeds seed, seed + 1, ...; the switching draws seed + 10_000
+
+
+def bench_seeds(seed: int, system: str, episodes: int) -> tuple[list[int], np.random.Generator]:
+    """Reset seeds of the benchmark episodes (the same for every horizon) and the generator of
+    the switching run's horizons, from the root ``seed`` (default ``test.seed`` of params.yaml)
+    through :mod:`ahmpc.seeding` (purposes ``bench`` and ``bench-switching``)."""
+    return (episode_seeds(seed_sequence(seed, "bench", system), episodes),
+            np.random.default_rng(seed_sequence(seed, "bench-switching", system)))
 
 
 def machine_info() -> dict[str, Any]:
@@ -66,19 +75,9 @@ def machine_info() -> dict[str, Any]:
     }
 
 
-def versions() -> dict[str, str | None]:
-    out: dict[str, str | None] = {}
-    for pkg in ("ahmpc", "casadi", "numpy", "scipy", "gymnasium"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    return out
-
-
-def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
+def run_episodes(env: HorizonEnv, seeds: list[int], horizon: int | None,
                  rng: np.random.Generator | None = None) -> dict[str, Any]:
-    """Closed-loop episodes; returns the per-solve samples (cold first solves left out).
+    """Closed-loop episodes, one per reset seed; returns the per-solve samples (cold first solves left out).
 
     ``horizon=None`` redraws ``N ~ U{1..N_max}`` from ``rng`` every step.
     """
@@ -86,33 +85,28 @@ def run_episodes(env: HorizonEnv, episodes: int, seed: int, horizon: int | None,
     parts: dict[str, list[float]] = {k: [] for k in PROFILE_KEYS}
     violations = goals = steps = 0
     performance = 0.0  # closed-loop performance cost summed over all steps (a solver must not change it)
-    for ep in range(episodes):
-        env.reset(seed=seed + ep)
-        first = True
-        while True:
-            N = int(rng.integers(1, env.horizon_max + 1)) if horizon is None else horizon
-            _, _, terminated, truncated, info = env.step_horizon(N)
-            steps += 1
-            performance += info["cost_performance"]
-            if not first:
-                times.append(env.last_record.solve_time_s)
-                solver_times.append(env.last_record.solver_time_s)
-                iters.append(info["iterations"])
-                success.append(info["success"])
-                fallback.append(info["fallback_used"])
-                statuses.append(env.last_record.status)
-                if not info["fallback_used"]:  # the primary solver's own timing breakdown
-                    stats = env.mpc.ocp(env.last_record.N).solvers["primary"].stats()
-                    for k in PROFILE_KEYS:
-                        parts[k].append(float(stats.get(f"t_wall_{k}", np.nan)))
-            first = False
-            if terminated or truncated:
-                violations += bool(info["violation"])
-                goals += bool(info["goal_reached"])
-                break
+    policy = FixedHorizon(horizon) if horizon is not None else RandomHorizon(rng, env.horizon_max)
+    for step in closed_loop(env, policy, seeds=seeds):
+        info, rec = step.info, step.record
+        steps += 1
+        performance += info["cost_performance"]
+        if step.k > 0:
+            times.append(rec.solve_time_s)
+            solver_times.append(rec.solver_time_s)
+            iters.append(info["iterations"])
+            success.append(info["success"])
+            fallback.append(info["fallback_used"])
+            statuses.append(rec.status)
+            if not info["fallback_used"]:  # the primary solver's own timing breakdown
+                stats = env.mpc.ocp(rec.N).solvers["primary"].stats()
+                for k in PROFILE_KEYS:
+                    parts[k].append(float(stats.get(f"t_wall_{k}", np.nan)))
+        if step.done:
+            violations += bool(info["violation"])
+            goals += bool(info["goal_reached"])
     return {"times": np.array(times), "solver_times": np.array(solver_times), "iterations": np.array(iters), "success": np.array(success, bool),
             "fallback": np.array(fallback, bool), "statuses": statuses, "violations": violations, "goals": goals, "steps": steps,
-            "performance_per_episode": performance / episodes, "parts": {k: np.array(v) for k, v in parts.items()}}
+            "performance_per_episode": performance / len(seeds), "parts": {k: np.array(v) for k, v in parts.items()}}
 
 
 PROFILE_KEYS = ("total", "nlp_hess_l", "nlp_jac_g", "nlp_grad_f", "nlp_f", "nlp_g")
@@ -157,10 +151,11 @@ def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str,
     }
 
 
-def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
+def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int | None = None,
         horizons: tuple[int, ...] = FIXED_HORIZONS, systems: tuple[str, ...] = SYSTEMS,
         log=print) -> dict[str, Any]:
-    """The whole benchmark; returns the JSON-able result."""
+    """The whole benchmark; returns the JSON-able result (``seed``: default ``cfg.test.seed``)."""
+    seed = cfg.test.seed if seed is None else seed
     rows, build_s = [], {}
     for system in systems:
         env = make_horizon_env(cfg, system)
@@ -169,11 +164,11 @@ def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int = DEFAULT_SEED,
             env.mpc.ocp(N)
         build_s[system] = time.perf_counter() - t0
         log(f"{system}: built {env.horizon_max} NLPs in {build_s[system]:.1f} s")
+        seeds, rng = bench_seeds(seed, system, episodes)
         for N in horizons:
-            rows.append(summarise(system, "fixed", N, episodes, run_episodes(env, episodes, seed, N)))
+            rows.append(summarise(system, "fixed", N, episodes, run_episodes(env, seeds, N)))
             log(_format_row(rows[-1]))
-        rng = np.random.default_rng(seed + 10_000)
-        rows.append(summarise(system, "switching", None, episodes, run_episodes(env, episodes, seed, None, rng)))
+        rows.append(summarise(system, "switching", None, episodes, run_episodes(env, seeds, None, rng)))
         log(_format_row(rows[-1]))
     return {
         "machine": machine_info(),
@@ -216,7 +211,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=Path("reports/bench/mpc.json"), help="JSON output file")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per system and horizon")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
-    ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the first episode")
+    ap.add_argument("--seed", type=int, default=None, help="root seed of the episodes (default: test.seed of the params file)")
     ap.add_argument("--jit", action=argparse.BooleanOptionalAction, default=None,
                     help="compiled NLP functions on both systems (--jit) or CasADi's VM (--no-jit) instead "
                          "of params.yaml's mpc.<system>.jit; build_s includes compiling uncached horizons")
