@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from ahmpc.config import load_config
-from ahmpc.evaluation import report as rep
+from ahmpc.evaluation import markdown, records, report as rep, statistics
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -144,12 +144,12 @@ def _ablation_rows() -> list[dict]:
 
 
 def test_ablation_stats_match_hand_computation(project: Path):
-    st = rep.ablation_stats(rep.load_ablations(project)).set_index(["ablation", "variant", "N_fixed"])
+    st = statistics.ablation_stats(records.load_ablations(project)).set_index(["ablation", "variant", "N_fixed"])
     assert st.loc[("solver", "ipopt", 5), "total"] == pytest.approx(6.0)
     assert st.loc[("solver", "ipopt", 5), "total_sd"] == pytest.approx(math.sqrt(8.0))
     assert st.loc[("solver", "ipopt", 10), "solve_ms"] == pytest.approx(10.0)
     assert st.loc[("vf_features", "goal", 5), "goals"] == 1 and st.loc[("vf_features", "goal", 5), "episodes"] == 2
-    table = rep.ablation_table(rep.ablation_stats(rep.load_ablations(project)), "vf_features")
+    table = markdown.ablation_table(statistics.ablation_stats(records.load_ablations(project)), "vf_features")
     assert "| 5 | 200.0 ± 141.4 | 1/2 | 2.50 | 8.00 ± 1.41 | 1/2 | 2.50 |" in table  # 3 significant digits
     rep.write_report(load_config(PARAMS), project)
     text = (project / "reports" / "results.md").read_text()
@@ -157,15 +157,15 @@ def test_ablation_stats_match_hand_computation(project: Path):
 
 
 def test_convergence_step_on_made_up_curve():
-    assert rep.convergence_step(_curve()) == 300
+    assert statistics.convergence_step(_curve()) == 300
     # a curve that keeps moving at the end has not converged
     moving = pd.DataFrame({"step": [0, 1, 2], "seed": 0, "total": [10.0, 5.0, 1.0]})
-    assert rep.convergence_step(moving) is None
+    assert statistics.convergence_step(moving) is None
     flat = pd.DataFrame({"step": [0, 10, 20], "seed": 0, "total": [1.0, 1.0, 1.0]})
-    assert rep.convergence_step(flat) == 0
+    assert statistics.convergence_step(flat) == 0
     # a late excursion out of the band moves the convergence step past it
     late = pd.DataFrame({"step": [0, 1, 2, 3, 4], "seed": 0, "total": [10.0, 10.2, 13.0, 10.0, 10.0]})
-    assert rep.convergence_step(late) == 3
+    assert statistics.convergence_step(late) == 3
 
 
 def test_metrics_match_hand_computation(project: Path):
@@ -212,7 +212,7 @@ def test_metrics_json_is_plain(project: Path):
 
 def test_missing_file_names_the_stage(tmp_path: Path):
     with pytest.raises(FileNotFoundError, match="evaluate_fixed_horizons"):
-        rep.load_episodes(tmp_path, "cart_pendulum")
+        records.load_episodes(tmp_path, "cart_pendulum")
 
 
 def test_figures_stage_writes_pngs(project: Path):

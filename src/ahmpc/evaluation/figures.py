@@ -31,17 +31,20 @@ from matplotlib.patches import Circle, Patch  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from ahmpc.config import SYSTEMS, Config  # noqa: E402
-from ahmpc.evaluation import report as rep  # noqa: E402
+from ahmpc.evaluation import records as rec  # noqa: E402
+from ahmpc.evaluation import statistics  # noqa: E402
+from ahmpc.evaluation.markdown import FIGURES, SYSTEM_TITLES  # noqa: E402
+from ahmpc.evaluation.metrics import system_metrics  # noqa: E402
 
 RL_COLOR = "#d62728"
 PART_COLORS = {"performance": "#4c72b0", "computation": "#dd8452", "constraint": "#8c8c8c"}
 CLIP_FACTOR = 4.0  # test_costs: y axis cut at this multiple of the cheapest policy
 MIN_FIT_SOLVES = 5  # solve_time: horizons with fewer solves are shown but not fitted
 VF_CLIP = 100.0  # vf_improvement: y axis cut at -100 % (the value function doubled the cost)
-FIGURE_NAMES = tuple(rep.FIGURES)
+FIGURE_NAMES = tuple(FIGURES)
 FORMATS = ("png", "pdf")
 DPI = 150  # of the PNGs
-TITLES = rep.SYSTEM_TITLES
+TITLES = SYSTEM_TITLES
 
 
 def style() -> None:
@@ -57,44 +60,27 @@ def horizon_colors(horizons) -> dict[int, tuple]:
 
 
 def policy_color(policy: str, colors: dict[int, tuple]) -> Any:
-    n = rep.horizon_of(policy)
+    n = rec.horizon_of(policy)
     return RL_COLOR if n is None else colors.get(n, "grey")
 
 
 def _highlight_rl_ticks(ax) -> None:
     for lab in ax.get_xticklabels():
-        if lab.get_text() == rep.RL:
+        if lab.get_text() == rec.RL:
             lab.set_color(RL_COLOR)
             lab.set_fontweight("bold")
 
 
 # ---------------------------------------------------------------------------- data
-def steps_path(root: Path, system: str, kind: str) -> tuple[Path, str]:
-    stage = f"evaluate_fixed_horizons@{system}" if kind == "fixed" else "evaluate_horizon_policy"
-    return Path(root) / "data" / "eval" / system / f"{kind}_steps.parquet", stage
-
-
-def load_steps(root: Path, system: str) -> pd.DataFrame:
-    """Step records of ``system``, fixed horizons and RL together."""
-    frames = []
-    for kind in ("fixed", "rl"):
-        path, stage = steps_path(root, system, kind)
-        frames.append(pd.read_parquet(rep.require(path, stage)))
-    steps = pd.concat(frames, ignore_index=True)
-    steps["vf"] = steps["vf"].map(rep._as_bool)
-    steps["policy"] = steps["policy"].astype(str)
-    return steps
-
-
 def load_test_episodes(root: Path, system: str) -> list[dict]:
-    from ahmpc.evaluation.test_set import load_test_set, test_set_path
+    from ahmpc.evaluation.test_set import load_test_set
 
-    path = rep.require(test_set_path(root, system), "make_test_sets")
+    path = rec.require(rec.Records(root).test_set(system), "make_test_sets")
     return load_test_set(path, system)
 
 
 def _rl_seed(df: pd.DataFrame, seed: int = 0) -> int:
-    seeds = sorted(int(s) for s in df.loc[df.policy == rep.RL, "seed"].unique())
+    seeds = sorted(int(s) for s in df.loc[df.policy == rec.RL, "seed"].unique())
     if not seeds:
         raise ValueError("no RL records")
     return seed if seed in seeds else seeds[0]
@@ -107,15 +93,15 @@ def fig_test_costs(data: dict[str, dict], clip_factor: float = CLIP_FACTOR) -> p
     fig, axes = plt.subplots(1, len(systems), figsize=(6.2 * len(systems), 4.4), squeeze=False)
     for ax, system in zip(axes[0], systems):
         stats = data[system]["stats"].xs(True, level="vf")
-        policies = rep.policy_order(stats.index)
+        policies = rec.policy_order(stats.index)
         stats = stats.loc[policies]
         x = np.arange(len(policies))
         bottom = np.zeros(len(policies))
         for part in ("performance", "computation", "constraint"):
             vals = stats[f"{part}_mean"].to_numpy(dtype=float)
             ax.bar(x, vals, bottom=bottom, color=PART_COLORS[part], label=part, width=0.75,
-                   edgecolor=[RL_COLOR if p == rep.RL else "white" for p in policies],
-                   linewidth=[2.0 if p == rep.RL else 0.5 for p in policies])
+                   edgecolor=[RL_COLOR if p == rec.RL else "white" for p in policies],
+                   linewidth=[2.0 if p == rec.RL else 0.5 for p in policies])
             bottom += vals
         totals = stats["total_mean"].to_numpy(dtype=float)
         err = np.nan_to_num(stats["total_seed_std"].to_numpy(dtype=float), nan=0.0)
@@ -151,15 +137,15 @@ def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
     fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
     for ax, system in zip(axes[0], systems):
         stats, eps, colors = data[system]["stats"], data[system]["eps"], data[system]["colors"]
-        imp = rep.vf_improvement(stats)
-        policies = rep.policy_order(imp)
+        imp = statistics.vf_improvement(stats)
+        policies = rec.policy_order(imp)
         vals = np.array([imp[p] for p in policies], dtype=float)
         x = np.arange(len(policies))
         ax.bar(x, np.nan_to_num(vals), color=[policy_color(p, colors) for p in policies], width=0.75)
-        per_seed = rep.vf_improvement_per_seed(eps)
+        per_seed = statistics.vf_improvement_per_seed(eps)
         label_at, extremes = vals.copy(), vals.copy()
-        if len(per_seed) > 1 and rep.RL in policies:
-            i = policies.index(rep.RL)
+        if len(per_seed) > 1 and rec.RL in policies:
+            i = policies.index(rec.RL)
             sd = float(per_seed.std(ddof=1))
             ax.errorbar([i], [vals[i]], yerr=[sd], fmt="none", ecolor="black", capsize=4)
             ax.scatter(np.full(len(per_seed), i), per_seed.to_numpy(), s=12, color="black", zorder=3,
@@ -239,7 +225,7 @@ def fig_training_curves(data: dict[str, dict]) -> plt.Figure:
 
 def pick_ca_episode(eps: pd.DataFrame, best_fixed: str, seed: int) -> tuple[int, float, float]:
     """Test episode where RL (seed, with VF) and the best fixed horizon differ most in total cost."""
-    rl = eps[(eps.policy == rep.RL) & (eps.seed == seed) & eps.vf].set_index("episode").total
+    rl = eps[(eps.policy == rec.RL) & (eps.seed == seed) & eps.vf].set_index("episode").total
     fx = eps[(eps.policy == best_fixed) & eps.vf].set_index("episode").total
     common = rl.index.intersection(fx.index)
     if common.empty:
@@ -282,7 +268,7 @@ def fig_ca_episode(cfg: Config, data: dict, test_episodes: list[dict]) -> plt.Fi
                             ls="--", zorder=4))
     sel = steps[steps.episode == ep]
     for label, d, color, cost in (
-            (f"RL (seed {seed}, with VF)", sel[(sel.policy == rep.RL) & (sel.seed == seed) & sel.vf], RL_COLOR, rl_cost),
+            (f"RL (seed {seed}, with VF)", sel[(sel.policy == rec.RL) & (sel.seed == seed) & sel.vf], RL_COLOR, rl_cost),
             (f"best fixed {best} (with VF)", sel[(sel.policy == best) & sel.vf], colors.get(m["best_fixed_horizon"]),
              fx_cost)):
         d = d.sort_values("t")
@@ -386,7 +372,7 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
     for system in systems:
         steps = data[system]["steps"]
         seed = _rl_seed(steps)
-        rl = steps[(steps.policy == rep.RL) & (steps.seed == seed) & steps.vf]
+        rl = steps[(steps.policy == rec.RL) & (steps.seed == seed) & steps.vf]
         eps_lists[system] = (seed, rl, sorted(rl.episode.unique())[:n_episodes])
     ncol = max(len(v[2]) for v in eps_lists.values())
     fig, axes = plt.subplots(2 * len(systems), ncol, figsize=(4.2 * ncol, 2.4 * 2 * len(systems)), squeeze=False)
@@ -433,7 +419,7 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
 # ------------------------------------------------------------------------- driver
 def fig_ablations(abl: pd.DataFrame, default_solver: str, default_features: str) -> plt.Figure:
     """Unicycle design choices: episode cost and solve time per solver, cost per VF feature set."""
-    stats = rep.ablation_stats(abl)
+    stats = statistics.ablation_stats(abl)
     fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.0))
     panels = [("solver", "total", "mean episode cost (no value function)", default_solver),
               ("solver", "solve_ms", "mean solve time per step (ms)", default_solver),
@@ -466,13 +452,13 @@ def load_data(root: Path, systems=SYSTEMS) -> dict[str, dict]:
     """Episode tables, statistics, metrics, curves and step records of every system."""
     data = {}
     for system in systems:
-        eps = rep.load_episodes(root, system)
-        curve = rep.load_curve(root, system)
-        steps = load_steps(root, system)
-        stats = rep.policy_stats(eps)
-        horizons = [rep.horizon_of(p) for p in eps.policy.unique() if rep.horizon_of(p) is not None]
+        eps = rec.load_episodes(root, system)
+        curve = rec.load_curve(root, system)
+        steps = rec.load_steps(root, system)
+        stats = statistics.policy_stats(eps)
+        horizons = [rec.horizon_of(p) for p in eps.policy.unique() if rec.horizon_of(p) is not None]
         data[system] = {"eps": eps, "curve": curve, "steps": steps, "stats": stats,
-                        "metrics": rep.system_metrics(eps, curve, goals=system == "collision_avoidance"), "colors": horizon_colors(horizons)}
+                        "metrics": system_metrics(eps, curve, goals=system == "collision_avoidance"), "colors": horizon_colors(horizons)}
     return data
 
 
@@ -481,7 +467,7 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, d
     root = Path(root)
     style()
     data = load_data(root)
-    out = root / "reports" / "figures"
+    out = rec.Records(root).figures_dir
     makers = {
         "test_costs": lambda: fig_test_costs(data),
         "vf_improvement": lambda: fig_vf_improvement(data),
@@ -490,7 +476,7 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, d
                                              load_test_episodes(root, "collision_avoidance")),
         "solve_time": lambda: fig_solve_time({s: d["steps"] for s, d in data.items()}),
         "rl_horizons": lambda: fig_rl_horizons(data),
-        "ablations": lambda: fig_ablations(rep.load_ablations(root), cfg.mpc.collision_avoidance.solver,
+        "ablations": lambda: fig_ablations(rec.load_ablations(root), cfg.mpc.collision_avoidance.solver,
                                            cfg.collision_avoidance.vf_features),
     }
     written = []

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -130,6 +131,18 @@ def load_curve(root: str | Path, system: str) -> pd.DataFrame:
 def load_ablations(root: str | Path, system: str = "collision_avoidance") -> pd.DataFrame:
     """Episode rows of the stage ``ablations``, flags as bool."""
     return _typed(pd.read_csv(require(Records(root).ablation_episodes(system), "ablations")), EPISODE_FLAGS)
+
+
+def load_timings(root: str | Path) -> list[dict[str, Any]]:
+    """``{"stage", "wall_s"}`` of every ``reports/timings/*.json`` (unreadable files skipped)."""
+    rows = []
+    for path in sorted(Records(root).timings_dir.glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        rows.append({"stage": data.get("stage", path.stem), "wall_s": float(data.get("wall_s", math.nan))})
+    return rows
 
 
 def available(root: str | Path) -> dict[str, list[str]]:

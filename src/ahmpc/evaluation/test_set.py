@@ -10,6 +10,7 @@ import numpy as np
 
 from ahmpc.config import SYSTEMS, Config
 from ahmpc.envs import make_plant, spec_to_json
+from ahmpc.evaluation.records import Records
 from ahmpc.seeding import seed_sequence
 
 
@@ -38,5 +39,7 @@ def load_test_set(path: str | Path, system: str | None = None) -> list[dict[str,
 
 
 def test_set_path(root: Path, system: str) -> Path:
-    assert system in SYSTEMS
-    return Path(root) / "data" / "test_sets" / f"{system}.json"
+    """Where the test set of ``system`` lives under the project ``root`` (:class:`Records`)."""
+    if system not in SYSTEMS:
+        raise ValueError(f"unknown system {system!r}; expected one of {SYSTEMS}")
+    return Records(root).test_set(system)

@@ -1,0 +1,276 @@
+"""The generated results page ``reports/results.md`` (Markdown tables and text).
+
+Every number comes from :mod:`ahmpc.evaluation.metrics` / :mod:`ahmpc.evaluation.statistics`
+or from the records (:mod:`ahmpc.evaluation.records`); nothing here computes a statistic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ahmpc.config import SYSTEMS, Config
+from ahmpc.evaluation.records import RL, Records, horizon_of, load_ablations, load_timings, policy_order
+from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, PARTS, abrupt_change, ablation_stats, policy_totals,
+                                         short_long_split)
+
+SYSTEM_TITLES = {"cart_pendulum": "Cart-pendulum", "collision_avoidance": "Collision avoidance"}
+
+FIGURES = {  # name -> caption, in the order of the results page
+    "test_costs": "Test-set mean episode cost per policy, split into its parts, with the value function (paper Fig. 3).",
+    "vf_improvement": "Improvement of the total test cost from adding the value function as terminal cost (paper Fig. 2).",
+    "training_curves": "Test-set cost of the RL policy during training, mean and one std over seeds (paper Fig. 4).",
+    "ca_episode": "A collision-avoidance test episode: true and projected obstacles, RL and best fixed horizon (paper Fig. 1).",
+    "solve_time": "Measured MPC solve time against the horizon N, all test steps (not measured in the paper).",
+    "rl_horizons": "The horizon the RL policy chooses along test episodes, next to the state that explains it.",
+    "ablations": "Design choices of the unicycle MPC: NLP solver (cost and solve time) and value-function features.",
+}
+
+MAIN_FIGURE = "test_costs"
+
+
+
+def fmt(v: Any, digits: int = 3) -> str:
+    """A number for a table cell: 3 significant digits below 1, fewer above; NaN/None as ``–``."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    v = float(v)
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    if abs(v) >= 100:
+        return f"{v:.1f}"
+    return f"{v:.{digits}g}" if abs(v) < 1 else f"{v:.2f}"
+
+
+def pct(v: Any) -> str:
+    """A signed percentage, e.g. ``+4.2 %``."""
+    return "–" if v is None or not math.isfinite(v) else f"{v:+.1f} %"
+
+
+def _cost_cell(row: pd.Series, part: str) -> str:
+    cell = f"{fmt(row[f'{part}_mean'])} ± {fmt(row[f'{part}_std'])}"
+    if row.name[0] == RL and math.isfinite(row[f"{part}_seed_std"]):
+        cell += f" (± {fmt(row[f'{part}_seed_std'])})"
+    return cell
+
+
+def policy_table(stats: pd.DataFrame, system: str) -> str:
+    goals = system == "collision_avoidance"
+    head = ["policy", "VF", "performance", "computation", "constraint", "total", "violations"]
+    head += ["goals", "time-outs"] if goals else []
+    head += ["mean N", "solve ms"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (policy, vf), row in stats.iterrows():
+        n = int(row["episodes"])
+        cells = [f"**{policy}**" if policy == RL else policy, "yes" if vf else "no"]
+        cells += [_cost_cell(row, p) for p in PARTS]
+        cells.append(f"{int(row['violations'])}/{n}")
+        if goals:
+            cells += [f"{int(row['goals'])}/{n}", f"{int(row['timeouts'])}/{n}"]
+        cells += [fmt(row["mean_N_mean"]), fmt(row["mean_solve_time_ms_mean"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def ablation_table(stats: pd.DataFrame, ablation: str) -> str:
+    """Markdown: one row per horizon, per variant the mean total (± std), goals and solve time."""
+    st = stats[stats.ablation == ablation]
+    variants = list(dict.fromkeys(st.variant))
+    head = "| N | " + " | ".join(f"{v}: total | {v}: goals | {v}: solve ms" for v in variants) + " |"
+    lines = [head, "|---:|" + "---:|---:|---:|" * len(variants)]
+    for N in sorted(st.N_fixed.unique()):
+        cells = []
+        for v in variants:
+            r = st[(st.variant == v) & (st.N_fixed == N)]
+            if r.empty:
+                cells += ["–"] * 3
+                continue
+            r = r.iloc[0]
+            cells += [f"{fmt(r.total)} ± {fmt(r.total_sd)}", f"{int(r.goals)}/{int(r.episodes)}", fmt(r.solve_ms)]
+        lines.append(f"| {N} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[tuple[str, str, str]]:
+    """(paper finding, paper, ours) for every finding of SPEC section 5; 'ours' from the data."""
+    rows: list[tuple[str, str, str]] = []
+    names = [s for s in SYSTEMS if s in metrics]
+
+    def per_system(fn) -> str:
+        return "; ".join(f"{SYSTEM_TITLES[s]}: {fn(s, metrics[s], stats[s])}" for s in names)
+
+    def beats(s, m, st) -> str:
+        totals = policy_totals(st, True)
+        rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
+        verdict = "yes" if m["rl_beats_all_fixed"] else "no"
+        return f"{verdict} (RL rank {rank} of {len(totals)}, {fmt(m['rl_cost_mean'])} vs best fixed " \
+               f"N={m['best_fixed_horizon']} {fmt(m['best_fixed_cost'])})"
+
+    rows.append(("RL beats every fixed horizon (with value function)", "yes, both systems", per_system(beats)))
+
+    def gain(s, m, st) -> str:
+        return (f"{pct(m['rl_improvement_pct'])} over the best fixed N={m['best_fixed_horizon']}, "
+                f"{pct(m['rl_improvement_over_second_pct'])} over the second-best fixed "
+                f"N={m['second_best_fixed_horizon']}")
+
+    rows.append(("RL improvement over the second-best policy (= the best fixed horizon when RL wins)",
+                 "about 4 % (cart-pendulum), 8 % (collision avoidance)", per_system(gain)))
+
+    if "collision_avoidance" in metrics:
+        m, st = metrics["collision_avoidance"], stats["collision_avoidance"]
+        rows.append(("Best fixed horizon for collision avoidance", "N=10",
+                     f"N={m['best_fixed_horizon']} (cost {fmt(m['best_fixed_cost'])}; second N="
+                     f"{m['second_best_fixed_horizon']}, {fmt(m['second_best_fixed_cost'])})"))
+        cells = []
+        for vf in (True, False):
+            key = ("N=5", vf)
+            if key in st.index:
+                r = st.loc[key]
+                n = int(r["episodes"])
+                cells.append(f"{'with' if vf else 'without'} VF: goal {int(r['goals'])}/{n}, stuck (time-out) "
+                             f"{int(r['timeouts'])}/{n}, collisions {int(r['violations'])}/{n}")
+        rows.append(("N=5 gets stuck in front of large obstacles (collision avoidance); the value function "
+                     "mitigates it", "stays still in front of obstacles, VF helps somewhat",
+                     "; ".join(cells) if cells else "N=5 not evaluated"))
+
+    def vf_peak(s, m, st) -> str:
+        vf = {k: v for k, v in m["vf_improvement_pct"].items() if k != RL and v is not None and math.isfinite(v)}
+        if not vf:
+            return "–"
+        peak = max(vf, key=vf.get)
+        jump = abrupt_change(policy_totals(st, False))
+        where = f"; sharpest change of the cost without VF between N={jump[0]} and N={jump[1]} " \
+                f"({fmt(jump[2])})" if jump else ""
+        safe = [p for p in policy_order(st.xs(False, level="vf").index)
+                if horizon_of(p) is not None and int(st.loc[(p, False), "violations"]) == 0]
+        safe_txt = f"; shortest horizon without violations (no VF): {safe[0]}" if safe else \
+            "; every fixed horizon violates without VF"
+        return f"largest at N={peak} ({pct(vf[peak])}){where}{safe_txt}"
+
+    rows.append(("The value function helps most near the horizon where performance changes abruptly",
+                 "cart-pendulum: horizons near the minimum that stabilises; collision avoidance: the shortest",
+                 per_system(vf_peak)))
+
+    def short_long(s, m, st) -> str:
+        shorts, longs = short_long_split([int(k) for k in m["fixed_costs"]])
+        if not longs:
+            return "–"
+        return (f"N≤{max(shorts)}: {pct(m['vf_improvement_short_mean_pct'])} vs N≥{min(longs)}: "
+                f"{pct(m['vf_improvement_long_mean_pct'])} (mean VF improvement)")
+
+    rows.append(("Long horizons benefit least from the value function", "yes, both systems", per_system(short_long)))
+
+    def rl_vf(s, m, st) -> str:
+        totals = policy_totals(st, False)
+        rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
+        return f"VF improvement of RL {pct(m['vf_improvement_pct'].get(RL))}; RL without VF ranks {rank} of " \
+               f"{len(totals)} policies without VF"
+
+    rows.append(("RL benefits little from the value function, and is the best policy even without it",
+                 "yes", per_system(rl_vf)))
+
+    def conv(s, m, st) -> str:
+        c = m["convergence_steps"]
+        return ("not converged (last evaluations differ by more than "
+                f"{100 * m['convergence_tolerance']:.0f} %)") if c is None else f"{c:,} steps"
+
+    rows.append(("RL converges within about 15k steps", "about 15k steps, both systems", per_system(conv)))
+    return rows
+
+
+def _hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "–"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def timings_table(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "_No stage timings found in `reports/timings/`._"
+    lines = ["| stage | wall time (s) | h:mm:ss |", "|---|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['stage']} | {r['wall_s']:.1f} | {_hms(r['wall_s'])} |")
+    total = sum(r["wall_s"] for r in rows if math.isfinite(r["wall_s"]))
+    lines.append(f"| **total** | **{total:.1f}** | **{_hms(total)}** |")
+    return "\n".join(lines)
+
+
+def bench_table(path: Path) -> str | None:
+    if not Path(path).is_file():
+        return None
+    data = json.loads(Path(path).read_text())
+    cols = ["system", "mode", "N", "solves", "median_ms", "p90_ms", "iterations_median", "success_rate"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in data.get("rows", []):
+        lines.append("| " + " | ".join(fmt(r.get(c)) if isinstance(r.get(c), float) else str(r.get(c, "–"))
+                                       for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> str:
+    root = Path(root)
+    out = ["# Results", "",
+           "_This page is generated by the pipeline stage `report` (`python -m ahmpc.stages.report`) from the "
+           "saved evaluation records; do not edit it by hand. Every number below is computed from "
+           "`reports/eval/`, `reports/rl/` and `reports/timings/`._", "",
+           f"![{FIGURES[MAIN_FIGURE]}](figures/{MAIN_FIGURE}.png)", "",
+           "## Paper findings against this reproduction", "",
+           "| paper finding | paper | ours |", "|---|---|---|"]
+    out += [f"| {a} | {b} | {c} |" for a, b, c in findings(metrics, stats)]
+    out += ["", f"*Convergence steps*: with `c(s)` the mean over seeds of the test-set total cost at evaluation "
+            f"step `s` and `F` the mean of `c` over the last two evaluations, the first evaluation step `s` such "
+            f"that `|c(s') - F| <= {100 * CONVERGENCE_TOL:.0f} % · |F|` for every later evaluation `s'`. "
+            f"Improvements are `(reference - new) / reference · 100`, positive when the new policy is cheaper; "
+            f"the best and second-best fixed horizons are ranked by mean total cost with the value function.", ""]
+    for system in SYSTEMS:
+        if system not in metrics:
+            continue
+        m = metrics[system]
+        lam = getattr(cfg.horizon_policy, system).lambda_N
+        out += [f"## {SYSTEM_TITLES[system]}", "",
+                f"Test set: {_n_test_episodes(stats[system])} episodes; computation cost `lambda_N · sum N` with `lambda_N = {lam:g}`. "
+                "Cells are mean ± std over episodes; for RL the bracket is the std over seeds of the per-seed "
+                "means (the mean is the mean of the seed means). Counts are over all episodes (and seeds).", "",
+                policy_table(stats[system], system), "",
+                f"- Best fixed horizon (with VF): **N={m['best_fixed_horizon']}**, mean total "
+                f"{fmt(m['best_fixed_cost'])}; second best N={m['second_best_fixed_horizon']}, "
+                f"{fmt(m['second_best_fixed_cost'])}.",
+                f"- RL (with VF): {fmt(m['rl_cost_mean'])} ± {fmt(m['rl_cost_std'])} (std over seeds), mean "
+                f"horizon {fmt(m['rl_mean_horizon'])}; improvement over the best fixed horizon "
+                f"**{pct(m['rl_improvement_pct'])}**, over the second best {pct(m['rl_improvement_over_second_pct'])}.",
+                f"- RL without VF: {fmt(m['rl_cost_mean_novf'])}; VF improvement per policy: "
+                + ", ".join(f"{('N=' + k) if k != RL else k} {pct(v)}" for k, v in m["vf_improvement_pct"].items())
+                + ".",
+                "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
+                                                 else "not converged")
+                + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).", ""]
+    abl = ablation_stats(load_ablations(root))
+    ca = cfg.collision_avoidance
+    out += ["## Design choices of the unicycle MPC", "",
+            "Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the test set with fixed "
+            "horizons, one design choice changed at a time. Cells: mean ± std of the episode total over the "
+            "test episodes, goals reached, mean solve time per step.", "",
+            f"**NLP solver**, without value function, so only the solver differs (this study uses "
+            f"`{cfg.mpc.collision_avoidance.solver}`):", "", ablation_table(abl, "solver"), "",
+            f"**Value-function features** `z` (`collision_avoidance.vf_features`; this study uses `{ca.vf_features}`), "
+            f"each value function learned from {cfg.ablations.steps:,} closed-loop steps at its horizon:", "",
+            ablation_table(abl, "vf_features"), ""]
+    out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
+            timings_table(load_timings(root)), ""]
+    bench = bench_table(Records(root).bench)
+    if bench:
+        out += ["## MPC benchmark", "", "From `reports/bench/mpc.json` (times per solve).", "", bench, ""]
+    out += ["## Figures", ""]
+    out += [f"- [{name}](figures/{name}.png) ([pdf](figures/{name}.pdf)): {cap}" for name, cap in FIGURES.items()]
+    out.append("")
+    return "\n".join(out)
+
+
+def _n_test_episodes(stats: pd.DataFrame) -> int:
+    row = stats.iloc[0]
+    return int(row["episodes"] // max(1, int(row["seeds"])))

@@ -1,0 +1,140 @@
+"""Statistics of the evaluation records: per-policy costs, improvements, rankings, convergence.
+
+Conventions, used everywhere:
+
+* a policy's mean cost is the mean over its test episodes; for the RL policy the mean over
+  seeds of the per-seed means (identical when every seed has the same episodes);
+* std over episodes and std over seeds are sample standard deviations (``ddof = 1``);
+* improvements are ``(reference - new) / reference * 100``: positive when ``new`` is cheaper;
+* ``convergence_steps``: see :func:`convergence_step`.
+
+Input frames are those of :mod:`ahmpc.evaluation.records` (flags already bool).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ahmpc.evaluation.records import RL, horizon_of, policy_order
+
+PARTS = ("performance", "computation", "constraint", "total")
+
+CONVERGENCE_TOL = 0.05
+
+
+
+def sd(values) -> float:
+    """Sample standard deviation (``ddof = 1``); NaN for fewer than two values."""
+    values = np.asarray(values, dtype=float)
+    return float(np.std(values, ddof=1)) if values.size > 1 else math.nan
+
+
+def policy_stats(eps: pd.DataFrame) -> pd.DataFrame:
+    """One row per (policy, vf): cost parts (mean, std over episodes, std over seed means), counts.
+
+    Columns: ``<part>_mean``, ``<part>_std`` (over all episodes), ``<part>_seed_std`` (std of the
+    seed means; NaN for fixed horizons), ``episodes``, ``seeds``, ``violations``, ``goals``,
+    ``timeouts`` (neither goal nor violation), ``mean_N``, ``solve_ms``, ``solver_failures``.
+    """
+    rows = []
+    for policy in policy_order(eps.policy.unique()):
+        for vf in (True, False):
+            d = eps[(eps.policy == policy) & (eps.vf == vf)]
+            if d.empty:
+                continue
+            by_seed = d.groupby("seed")
+            row: dict[str, Any] = {"policy": policy, "vf": vf, "N_fixed": horizon_of(policy),
+                                   "episodes": len(d), "seeds": d.seed.nunique()}
+            for part in PARTS + ("mean_N", "mean_solve_time_ms"):
+                seed_means = by_seed[part].mean()
+                row[f"{part}_mean"] = float(seed_means.mean())
+                row[f"{part}_std"] = sd(d[part])
+                row[f"{part}_seed_std"] = sd(seed_means) if policy == RL else math.nan
+            row["violations"] = int(d.violation.sum())
+            row["goals"] = int(d.goal_reached.sum())
+            row["timeouts"] = int((~d.violation & ~d.goal_reached).sum())
+            row["solver_failures"] = int(d.solver_failures.sum()) if "solver_failures" in d else 0
+            rows.append(row)
+    return pd.DataFrame(rows).set_index(["policy", "vf"])
+
+
+def policy_totals(stats: pd.DataFrame, vf: bool) -> pd.Series:
+    """Mean total cost per policy (fixed ascending, then RL) with or without the value function."""
+    s = stats.xs(vf, level="vf")["total_mean"]
+    return s.reindex([p for p in policy_order(s.index)])
+
+
+def improvement_pct(reference: float, new: float) -> float:
+    """``(reference - new) / reference * 100``: positive when ``new`` costs less."""
+    if reference is None or new is None or not np.isfinite(reference) or not np.isfinite(new) or reference == 0:
+        return math.nan
+    return float((reference - new) / abs(reference) * 100.0)
+
+
+def ranked_fixed(stats: pd.DataFrame, vf: bool = True) -> list[tuple[str, float]]:
+    """Fixed horizons by mean total cost, cheapest first (ties: shorter horizon first)."""
+    totals = policy_totals(stats, vf)
+    fixed = [(p, float(c)) for p, c in totals.items() if horizon_of(p) is not None and np.isfinite(c)]
+    return sorted(fixed, key=lambda pc: (pc[1], horizon_of(pc[0])))
+
+
+def vf_improvement(stats: pd.DataFrame) -> dict[str, float]:
+    """Per policy: improvement in percent of the mean total from adding the value function."""
+    with_vf, without = policy_totals(stats, True), policy_totals(stats, False)
+    return {p: improvement_pct(without.get(p, math.nan), with_vf[p]) for p in with_vf.index}
+
+
+def vf_improvement_per_seed(eps: pd.DataFrame) -> pd.Series:
+    """RL only: the value-function improvement of every seed (for error bars)."""
+    d = eps[eps.policy == RL].groupby(["seed", "vf"]).total.mean().unstack("vf")
+    if True not in d or False not in d:
+        return pd.Series(dtype=float)
+    return pd.Series({s: improvement_pct(r[False], r[True]) for s, r in d.iterrows()})
+
+
+def convergence_step(curve: pd.DataFrame, tol: float = CONVERGENCE_TOL, column: str = "total") -> int | None:
+    """First evaluation step after which the mean-over-seeds test cost stays within ``tol``.
+
+    ``c(s)`` is the mean over seeds of ``column`` at evaluation step ``s``; the final value
+    ``F`` is the mean of ``c`` at the last two evaluation steps; the result is the smallest
+    ``s`` with ``|c(s') - F| <= tol * |F|`` for every evaluation step ``s' >= s``. ``None``
+    when there are fewer than two evaluations or the last one is itself off by more than ``tol``.
+    """
+    c = curve.groupby("step")[column].mean().sort_index()
+    if len(c) < 2:
+        return None
+    final = float(c.iloc[-2:].mean())
+    inside = (c - final).abs() <= tol * abs(final)
+    if not inside.iloc[-1]:
+        return None
+    outside = np.flatnonzero(~inside.to_numpy())
+    first = 0 if outside.size == 0 else int(outside[-1]) + 1
+    return int(c.index[first])
+
+
+def abrupt_change(totals: pd.Series) -> tuple[int, int, float] | None:
+    """Adjacent fixed horizons (a, b) whose mean totals differ most, and that difference."""
+    fixed = [(horizon_of(p), float(c)) for p, c in totals.items() if horizon_of(p) is not None]
+    if len(fixed) < 2:
+        return None
+    best = max(zip(fixed[:-1], fixed[1:]), key=lambda ab: abs(ab[1][1] - ab[0][1]))
+    return best[0][0], best[1][0], best[1][1] - best[0][1]
+
+
+def short_long_split(horizons: list[int]) -> tuple[list[int], list[int]]:
+    """Lower and upper half of the horizon sweep (the middle one, if odd, counts as short)."""
+    horizons = sorted(horizons)
+    k = math.ceil(len(horizons) / 2)
+    return horizons[:k], horizons[k:]
+
+
+def ablation_stats(df: pd.DataFrame) -> pd.DataFrame:
+    """Per (ablation, variant, horizon): mean and std of the episode total, counts, solve time."""
+    g = df.groupby(["ablation", "variant", "N_fixed"], sort=False)
+    return g.agg(total=("total", "mean"), total_sd=("total", sd), violations=("violation", "sum"),
+                 goals=("goal_reached", "sum"), solve_ms=("mean_solve_time_ms", "mean"),
+                 episodes=("total", "size")).reset_index()
