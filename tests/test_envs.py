@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import copy
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium
@@ -12,9 +15,9 @@ import pytest
 import yaml
 from gymnasium.utils.env_checker import check_env
 
-import ahmpc.envs  # noqa: F401  (registers the env ids)
+import ahmpc  # noqa: F401  (registers the env ids)
 from ahmpc.config import config_from_dict, load_config
-from ahmpc.envs import HorizonEnv, make_horizon_env, make_plant, spec_to_json
+from ahmpc.envs import HorizonEnv, horizon_to_action, make_horizon_env, make_plant, spec_to_json
 from ahmpc.mpc import make_mpc
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -43,19 +46,86 @@ def _rollout(env: HorizonEnv, seed: int, horizons) -> dict:
 # ------------------------------------------------------------------ env checker
 
 
-@pytest.mark.parametrize("env_id", ["ahmpc/CartPendulum-v0", "ahmpc/CollisionAvoidance-v0"])
-def test_check_env_plants(cfg, env_id):
-    env = gymnasium.make(env_id, cfg=cfg).unwrapped
+ENV_IDS = ["ahmpc/CartPendulum-v0", "ahmpc/CollisionAvoidance-v0", "ahmpc/CartPendulumHorizon-v0",
+           "ahmpc/CollisionAvoidanceHorizon-v0"]
+
+
+def _make(env_id: str, cfg, mpcs, **kwargs):
+    if "Horizon" in env_id:  # share the session's MPCs: no NLP is built twice
+        system = "cart_pendulum" if "CartPendulum" in env_id else "collision_avoidance"
+        kwargs["mpc"] = mpcs[system]
+    return gymnasium.make(env_id, cfg=cfg, **kwargs)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_check_env_all_ids(cfg, mpcs, env_id):
+    """Gymnasium's own checker; the horizon env's info holds only deterministic entries (the wall
+    time lives in ``env.last_record``), so its same-seed determinism check passes too."""
+    env = _make(env_id, cfg, mpcs).unwrapped
+    assert isinstance(env, HorizonEnv) == ("Horizon" in env_id)
     check_env(env, skip_render_check=True)
 
 
-def test_check_env_horizon_env(cfg, mpcs):
-    """Info holds only deterministic entries (the wall time lives in ``env.last_record``)."""
-    env = gymnasium.make("ahmpc/CartPendulumHorizon-v0", cfg=cfg, mpc=mpcs["cart_pendulum"]).unwrapped
-    assert isinstance(env, HorizonEnv)
-    check_env(env, skip_render_check=True)
+def test_import_ahmpc_registers_the_ids_without_casadi(tmp_path):
+    """``import ahmpc`` alone registers every id (string entry points: no CasADi import), from
+    any working directory; ``gym.make`` then builds the env."""
+    code = (
+        "import sys, gymnasium, ahmpc\n"
+        f"ids = {ENV_IDS!r}\n"
+        "missing = [i for i in ids if i not in gymnasium.registry]\n"
+        "assert not missing, missing\n"
+        "assert 'casadi' not in sys.modules, 'registration imported casadi'\n"
+        "from ahmpc.config import load_config\n"
+        f"env = gymnasium.make('ahmpc/CollisionAvoidance-v0', cfg=load_config({str(PARAMS)!r}))\n"
+        "obs, info = env.reset(seed=0)\n"
+        "assert env.observation_space.contains(obs)\n"
+        "print('ok')\n"
+    )
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_unknown_render_mode_is_an_error(cfg, mpcs, env_id):
+    with pytest.raises(ValueError, match="render_mode 'human' is not supported"):
+        _make(env_id, cfg, mpcs, render_mode="human")
+    env = _make(env_id, cfg, mpcs, render_mode="rgb_array").unwrapped
+    assert env.render_mode == "rgb_array" and env.metadata["render_modes"] == ["rgb_array"]
+
+
+def test_reset_info_leaves_episode_to_record_episode_statistics(cfg):
+    """``info["episode"]`` belongs to RecordEpisodeStatistics: reset must not write it."""
+    env = gymnasium.wrappers.RecordEpisodeStatistics(make_plant(cfg, "cart_pendulum"))
+    _, info = env.reset(seed=0)
+    assert "episode" not in info
+    rewards = []
+    for _ in range(cfg.cart_pendulum.max_steps):
+        _, r, terminated, truncated, info = env.step(env.action_space.high)  # full force: the pole falls
+        rewards.append(r)
+        if terminated or truncated:
+            break
+    assert terminated and info["episode"]["l"] == len(rewards)
+    assert info["episode"]["r"] == pytest.approx(sum(rewards))
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_horizon_env_vectorises_with_different_horizons(cfg, mpcs, system):
+    """SyncVectorEnv stacks info entries: they must not change shape with N (P_stage is on the env)."""
+    envs = gymnasium.vector.SyncVectorEnv([lambda: make_horizon_env(cfg, system, mpc=mpcs[system])] * 2)
+    envs.reset(seed=[1, 1])
+    H = cfg.mpc.horizon_max
+    actions = np.array([[horizon_to_action(2, H)], [horizon_to_action(7, H)]], dtype=np.float32)
+    for _ in range(3):
+        obs, rewards, terminated, truncated, info = envs.step(actions)
+    assert obs.shape == (2, envs.single_observation_space.shape[0])
+    np.testing.assert_array_equal(info["N"], [2, 7])
+    assert info["x"].shape == (2, make_plant(cfg, system).model.nx)
+    shapes = [e.P_stage.shape[0] for e in envs.envs]
+    assert shapes == [3, 8]  # N + 1 rows each, kept off info
+    assert "P_stage" not in info
+    envs.close()
 
 
 # -------------------------------------------------------------- reproducibility
@@ -80,7 +150,7 @@ def test_same_seed_same_episode_bit_for_bit(cfg, mpcs, system):
 def test_stored_episode_spec_reproduces_the_episode(cfg, system):
     env = make_plant(cfg, system)
     obs, info = env.reset(seed=7)
-    stored = json.loads(json.dumps(spec_to_json(info["episode"])))  # through a JSON file's format
+    stored = json.loads(json.dumps(spec_to_json(env.episode)))  # through a JSON file's format
     params = env.stage_parameters(0, 51)
     other = make_plant(cfg, system)
     other.reset(seed=999)  # a different state first: the spec must overwrite everything
@@ -88,9 +158,9 @@ def test_stored_episode_spec_reproduces_the_episode(cfg, system):
     np.testing.assert_array_equal(obs, obs2)
     np.testing.assert_array_equal(env.x, other.x)
     np.testing.assert_array_equal(params, other.stage_parameters(0, 51))
-    assert info["episode"].keys() == info2["episode"].keys()
-    for k, v in info["episode"].items():
-        np.testing.assert_array_equal(v, info2["episode"][k], err_msg=k)
+    assert env.episode.keys() == other.episode.keys()
+    for k, v in env.episode.items():
+        np.testing.assert_array_equal(v, other.episode[k], err_msg=k)
     # and the plant steps identically
     u = (env.action_space.low + env.action_space.high) / 2
     np.testing.assert_array_equal(env.step(u)[0], other.step(u)[0])

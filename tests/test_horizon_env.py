@@ -6,13 +6,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from ahmpc.config import HorizonCostConfig
 from ahmpc.envs import make_horizon_env
 from ahmpc.mpc import make_mpc
 from ahmpc.envs.horizon import action_to_horizon, horizon_cost, horizon_to_action
-from ahmpc.value_function import ValueFunctionLearner
+from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 N_MAX = 50
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")  # gymnasium's advisory warnings
@@ -174,10 +173,22 @@ def test_step_maps_the_action_and_rejects_bad_horizons(cfg, cp_mpc):
             env.step_horizon(bad)
 
 
-def test_check_env_cart_pendulum_horizon_env(cfg, cp_mpc):
-    """gymnasium's checker on the factory's env as it is (info must be deterministic)."""
+def test_spaces_and_the_one_terminal_cost(cfg, cp_mpc):
+    """Spaces (check_env of every id: tests/test_envs.py); the terminal cost is set one way,
+    ``terminal_cost`` (factory argument or attribute), and ``theta`` follows it."""
     env = make_horizon_env(cfg, "cart_pendulum", mpc=cp_mpc)
-    check_env(env, skip_render_check=True)
+    assert env.terminal_cost is None and env.theta is None and env.learner is None
+    vf = QuadraticValueFunction(P=np.eye(5), q=np.arange(5.0), c=2.0)
+    env.terminal_cost = vf
+    np.testing.assert_array_equal(env.theta, vf.theta)
+    learner = ValueFunctionLearner(5, cfg.value_function, cfg.mpc.gamma)
+    env = make_horizon_env(cfg, "cart_pendulum", mpc=cp_mpc, terminal_cost=learner)
+    assert env.learner is learner
+    np.testing.assert_array_equal(env.theta, learner.vf.theta)
+    with pytest.raises(TypeError, match="terminal_cost must be None"):
+        env.terminal_cost = vf.theta  # raw weights are not a terminal cost
+    with pytest.raises(TypeError):
+        make_horizon_env(cfg, "cart_pendulum", mpc=cp_mpc, value_function=vf)  # the old spelling is gone
     assert env.observation_space.shape == (env.plant.observation_space.shape[0] + 1,)
     assert env.action_space.shape == (1,) and env.action_space.low[0] == -1 and env.action_space.high[0] == 1
 
@@ -189,7 +200,7 @@ def test_learner_gets_every_transition_and_theta_updates_without_rebuilding(cfg)
     mpc = make_mpc(cfg, "cart_pendulum")  # a fresh MPC: count its solvers
     vcfg = dataclasses.replace(cfg.value_function, refit_every=25, min_samples=25, iterations=1)
     learner = ValueFunctionLearner(mpc.model.nz, vcfg, cfg.mpc.gamma)
-    env = make_horizon_env(cfg, "cart_pendulum", mpc=mpc, learner=learner)
+    env = make_horizon_env(cfg, "cart_pendulum", mpc=mpc, terminal_cost=learner)
     env.reset(seed=3)
     N = 8
     thetas, refits = [], []

@@ -14,6 +14,7 @@ import yaml
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon
 from ahmpc.config import SYSTEMS, ConfigError, load_config
+from ahmpc.value_function import QuadraticValueFunction
 from ahmpc.envs import make_horizon_env, make_plant
 from ahmpc.mpc import make_mpc
 from ahmpc.evaluation.rollout import evaluate_policy, run_episode
@@ -131,8 +132,8 @@ def test_test_stream_is_disjoint_from_data_collection(cfg):
         plant = make_plant(c, system)
         for N in c.collect.horizons[:3]:
             for s in episode_seeds(seed_sequence(seed, "collect", system, N), 5):
-                _, info = plant.reset(seed=s)
-                flat = _flat(info["episode"])
+                plant.reset(seed=s)
+                flat = _flat(plant.episode)
                 continuous = flat[flat != np.round(flat)]  # integer draws (lengths) may coincide by chance
                 assert continuous.size > 0
                 assert not any(np.isin(continuous, t).any() for t in tests), (system, N)  # no shared draw
@@ -198,8 +199,11 @@ def test_stage_collect_fixed_horizon(pipeline, system):
         summary = json.loads((d / "summary.json").read_text())
         assert summary["N"] == N and summary["steps"] == TINY["collect"]["steps"]
         assert summary["fits"] == 3  # at 100 and 200 transitions, then the final fit
-        theta = json.loads((d / "value_function.json").read_text())
-        assert theta  # a stored fit
+        vf = QuadraticValueFunction.load(d / "value_function.json")  # validates symmetry and PSD
+        nz = sum(1 for c in df.columns if c.startswith("z") and not c.startswith("z_next"))
+        assert vf.nz == nz
+        assert np.any(vf.theta != 0), "three fits on real data cannot leave the zero function"
+        assert np.all(np.isfinite(vf(df[[f"z{i}" for i in range(nz)]].to_numpy())))
 
 
 @pytest.mark.parametrize("system", SYSTEMS)

@@ -1,62 +1,40 @@
-"""Episode recordings: write synthetic 7-step episodes, read them back."""
+"""Episode recordings: the plants describe their drawing, rerun.py writes it; read files back."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
 
+from ahmpc.envs import make_plant
 from ahmpc.logging.rerun import read_entity_counts, read_static_entities, record_episode
+from ahmpc.logging.scene import Lines, Scene
 
 T = 7
 
 
-def _common(rng: np.random.Generator, t: int, nx: int, nu: int, n: int) -> dict:
-    return {
-        "t": t,
-        "x": rng.normal(size=nx),
-        "u": rng.normal(size=nu),
-        "N": n,
-        "x_pred": rng.normal(size=(n + 1, nx)),
-        "stage_cost": float(rng.random()),
-        "cost_performance": float(rng.random()),
-        "cost_computation": 0.01 * n,
-        "cost_constraint": 0.0,
-        "solve_time_s": 1e-3 * (1 + n),
-        "success": t != 3,
-        "unknown_key": "ignored",
-    }
-
-
-def _cart_pendulum_steps() -> tuple[list[dict], dict]:
-    rng = np.random.default_rng(0)
+def _steps(plant, seed: int, horizons) -> list[dict]:
+    """``T`` plant steps with synthetic predictions, framed as the runner frames them."""
+    rng = np.random.default_rng(seed)
+    plant.reset(seed=seed)
     steps = []
-    for t in range(T):
-        n = 1 + 3 * t  # horizon changes over the episode
-        step = _common(rng, t, 4, 1, n)
-        step["reference"] = 0.3
-        if t % 2 == 0:  # optional key
-            step["reference_pred"] = np.full(n + 1, 0.3)
-        steps.append(step)
-    return steps, {"references": [0.3, -0.5, 0.8], "something_else": 1}
+    for t, N in zip(range(T), horizons):
+        x, P = plant.x.copy(), plant.mpc_parameters(N)
+        x_pred = x + 0.01 * rng.normal(size=(N + 1, plant.model.nx))
+        u = (plant.action_space.low + plant.action_space.high) / 2
+        plant.step(u)
+        steps.append({"t": t, "x": x, "u": u, "N": N, "stage_cost": float(rng.random()),
+                      "cost_performance": float(rng.random()), "cost_computation": 0.01 * N, "cost_constraint": 0.0,
+                      "solve_time_s": 1e-3 * (1 + N), "success": t != 3, "unknown_key": "ignored",
+                      "drawing": plant.recording_frame(x, x_pred, P)})
+    return steps
 
 
-def _collision_avoidance_steps() -> tuple[list[dict], dict]:
-    rng = np.random.default_rng(1)
-    obstacles = np.array([[3.0, 0.5, 0.7], [6.0, -0.4, 0.5], [9.0, 1.0, 0.9]])
-    reference = np.c_[np.linspace(0, 12, 41), np.linspace(0, 2, 41)]
-    steps = []
-    for t in range(T):
-        n = 2 + t
-        step = _common(rng, t, 3, 2, n)
-        step["projected_obstacles"] = obstacles[None] + 0.1 * rng.normal(size=(n + 1, 3, 3))
-        step["reference_point"] = reference[t]
-        steps.append(step)
-    return steps, {"obstacles": obstacles, "reference": reference, "goal": reference[-1]}
-
-
-def test_cart_pendulum_recording(tmp_path):
-    steps, episode = _cart_pendulum_steps()
-    out = record_episode(tmp_path / "sub" / "cp.rrd", "cart_pendulum", steps, episode, title="cart test")
+def test_cart_pendulum_recording(cfg, tmp_path):
+    plant = make_plant(cfg, "cart_pendulum")
+    steps = _steps(plant, 0, [1 + 3 * t for t in range(T)])  # the horizon changes over the episode
+    out = record_episode(tmp_path / "sub" / "cp.rrd", plant.recording_scene(), steps, title="cart test")
     assert out == tmp_path / "sub" / "cp.rrd" and out.is_file()
     assert [p.name for p in out.parent.iterdir()] == ["cp.rrd"]  # no temporary file left
 
@@ -66,20 +44,20 @@ def test_cart_pendulum_recording(tmp_path):
         "plant/input/force", "plant/reference/eta_r",
         "mpc/N", "mpc/solve_time_ms", "mpc/success",
         "cost/stage", "cost/performance", "cost/computation", "cost/constraint",
-        "mpc/prediction/eta", "mpc/prediction/beta",
-        "world/cart", "world/pole", "world/prediction/pole_tip",
+        "mpc/prediction/eta", "mpc/prediction/beta", "mpc/prediction/eta_r",
+        "world/cart", "world/pole", "world/prediction/pole_tip", "world/reference",
     ]
     for entity in per_step:
         assert counts.get(entity) == T, (entity, counts.get(entity))
-    assert counts["mpc/prediction/eta_r"] == 4  # only logged where reference_pred was given
     assert {"title", "world/track"} <= read_static_entities(out)
     assert counts["title"] == 0
     assert not any(e.startswith("__") for e in counts)
 
 
-def test_collision_avoidance_recording(tmp_path):
-    steps, episode = _collision_avoidance_steps()
-    out = record_episode(tmp_path / "ca.rrd", "collision_avoidance", steps, episode, title="ca test")
+def test_collision_avoidance_recording(cfg, tmp_path):
+    plant = make_plant(cfg, "collision_avoidance")
+    steps = _steps(plant, 1, [2 + t for t in range(T)])
+    out = record_episode(tmp_path / "ca.rrd", plant.recording_scene(), steps, title="ca test")
     counts = read_entity_counts(out)
     per_step = [
         "plant/state/px", "plant/state/py", "plant/state/theta",
@@ -96,24 +74,55 @@ def test_collision_avoidance_recording(tmp_path):
         assert counts[entity] == 0
 
 
-def test_two_recordings_in_one_process_are_independent(tmp_path):
-    cp_steps, cp_episode = _cart_pendulum_steps()
-    ca_steps, ca_episode = _collision_avoidance_steps()
-    a = record_episode(tmp_path / "a.rrd", "cart_pendulum", cp_steps[:3], cp_episode)
-    b = record_episode(tmp_path / "b.rrd", "collision_avoidance", ca_steps, ca_episode)
-    ca, cb = read_entity_counts(a), read_entity_counts(b)
-    assert ca["mpc/N"] == 3 and cb["mpc/N"] == T
-    assert "world/obstacles/true" not in ca and "world/pole" not in cb
+def test_the_drawing_follows_the_config(cfg):
+    """Pole length and track bounds come from params (a hard-coded 0.25 / 1.5 drifted before)."""
+    cp = dataclasses.replace(cfg.cart_pendulum, l=0.4, eta_max=2.2)
+    plant = make_plant(dataclasses.replace(cfg, cart_pendulum=cp), "cart_pendulum")
+    plant.reset(seed=0)
+    x = np.array([0.3, 0.0, 0.5, 0.0])
+    frame = plant.recording_frame(x, np.tile(x, (4, 1)), plant.mpc_parameters(3))
+    pivot, tip = frame.drawing["world/pole"].strips[0]
+    assert np.linalg.norm(tip - pivot) == pytest.approx(2 * 0.4)
+    assert tip[0] == pytest.approx(0.3 + 0.8 * np.sin(0.5))
+    track = plant.recording_scene().static["world/track"]
+    assert isinstance(track, Lines) and np.abs(track.strips[0][:, 0]).max() == pytest.approx(2.2)
+    assert frame.series["plant/reference/eta_r"] == plant.reference(0)
 
 
-def test_failed_solve_without_prediction_and_unknown_system(tmp_path):
-    steps, episode = _collision_avoidance_steps()
-    steps[2]["x_pred"] = np.full_like(steps[2]["x_pred"], np.nan)  # failed solve: no plan drawn
-    del steps[4]["projected_obstacles"]
-    counts = read_entity_counts(record_episode(tmp_path / "f.rrd", "collision_avoidance", steps, episode))
+def test_names_come_from_the_system(cfg):
+    for system, names in (("cart_pendulum", ("eta", "v", "beta", "omega")), ("collision_avoidance", ("px", "py", "theta"))):
+        plant = make_plant(cfg, system)
+        plant.reset(seed=0)
+        scene = plant.recording_scene()
+        assert scene.system == system and scene.state_names == names == plant.model.state_names
+        assert len(scene.input_names) == plant.model.nu
+
+
+def test_two_recordings_in_one_process_are_independent(cfg, tmp_path):
+    cp, ca = make_plant(cfg, "cart_pendulum"), make_plant(cfg, "collision_avoidance")
+    cp_steps = _steps(cp, 0, [3] * T)
+    a = record_episode(tmp_path / "a.rrd", cp.recording_scene(), cp_steps[:3])
+    ca_steps = _steps(ca, 1, [3] * T)
+    b = record_episode(tmp_path / "b.rrd", ca.recording_scene(), ca_steps)
+    counts_a, counts_b = read_entity_counts(a), read_entity_counts(b)
+    assert counts_a["mpc/N"] == 3 and counts_b["mpc/N"] == T
+    assert "world/obstacles/true" not in counts_a and "world/pole" not in counts_b
+
+
+def test_failed_solve_draws_no_prediction_and_bad_scene_is_an_error(cfg, tmp_path):
+    plant = make_plant(cfg, "collision_avoidance")
+    plant.reset(seed=1)
+    steps = []
+    for t in range(T):
+        x, P = plant.x.copy(), plant.mpc_parameters(4)
+        x_pred = np.full((5, 3), np.nan) if t == 2 else np.tile(x, (5, 1))  # a failed solve: NaN plan
+        plant.step(np.array([0.5, 0.0]))
+        steps.append({"t": t, "x": x, "N": 4, "drawing": plant.recording_frame(x, x_pred, P)})
+    counts = read_entity_counts(record_episode(tmp_path / "f.rrd", plant.recording_scene(), steps))
     assert counts["world/prediction"] == T - 1
-    assert counts["world/obstacles/projected"] == T - 1
+    assert counts["world/obstacles/projected"] == T
     assert counts["mpc/N"] == T
-    with pytest.raises(ValueError):
-        record_episode(tmp_path / "x.rrd", "quadrotor", steps, episode)
+    with pytest.raises(TypeError, match="recording_scene"):
+        record_episode(tmp_path / "x.rrd", "quadrotor", steps)
     assert not (tmp_path / "x.rrd").exists()
+    assert isinstance(plant.recording_scene(), Scene)
