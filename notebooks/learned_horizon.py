@@ -26,10 +26,12 @@
 #    the fixed horizon that did best?
 #
 # Only pipeline outputs are read: `data/eval/<system>/{rl,fixed}_steps.parquet`,
-# `reports/eval/<system>_{rl,fixed}_episodes.csv` and `params.yaml` (reference period).
+# `reports/eval/<system>_{rl,fixed}_episodes.csv` and `params.yaml` (reference period), found from
+# the project root (the `ROOT` parameter, else the folder above the working directory holding
+# `dvc.yaml`). The Inputs list below says which records are missing and which stage writes them.
 
 # %% tags=["parameters"]
-ROOT = "."
+ROOT = None  # project root; None: found from the working directory (the folder holding dvc.yaml)
 RL_VF = True  # analyse the RL runs with (True) or without (False) the value function; fixed horizons alike
 
 # %%
@@ -41,41 +43,44 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import seaborn as sns
-import yaml
 from IPython.display import Markdown, display
 
-root = Path(ROOT).resolve()
-SYSTEMS = ["cart_pendulum", "collision_avoidance"]
+from ahmpc.config import SYSTEMS, load_config
+from ahmpc.evaluation import records
+from ahmpc.evaluation.notebook import inputs_report, project_root, skip_remaining_cells
+
+root = project_root(ROOT)
+rec = records.Records(root)
 TITLES = {"cart_pendulum": "cart-pendulum", "collision_avoidance": "collision avoidance"}
 sns.set_theme(style="whitegrid", context="notebook")
 plt.rcParams["figure.dpi"] = 90
 pd.set_option("display.precision", 3)
 
-params = yaml.safe_load((root / "params.yaml").read_text()) if (root / "params.yaml").is_file() else {}
-PERIOD = int(params.get("cart_pendulum", {}).get("reference_period", 40))
-N_MAX = int(params.get("mpc", {}).get("horizon_max", 50))
+cfg = load_config(root / "params.yaml")  # the parameters the records were made with
+PERIOD, N_MAX = cfg.cart_pendulum.reference_period, cfg.mpc.horizon_max
 print(f"ROOT = {root}\nkernel python = {sys.executable}\nreference period {PERIOD} steps, N_max {N_MAX}")
 
 
 # %%
+needed = [(p, records.WRITER[kind].format(system=system)) for system in SYSTEMS for kind in records.KINDS
+          for p in (rec.steps(system, kind), rec.episodes(system, kind))]
+text, missing = inputs_report(root, needed)
+display(Markdown("**Inputs**\n\n" + text))
+
+
 def load(kind: str, what: str) -> pd.DataFrame:
-    frames = []
-    for system in SYSTEMS:
-        path = (root / "data" / "eval" / system / f"{kind}_steps.parquet" if what == "steps"
-                else root / "reports" / "eval" / f"{system}_{kind}_episodes.csv")
-        if path.is_file():
-            f = pd.read_parquet(path) if what == "steps" else pd.read_csv(path)
-            frames.append(f.assign(system=system))
-    f = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    if not f.empty:
-        f["vf"] = f["vf"].astype(str).str.lower().isin(["true", "1", "1.0"])
-    return f
+    """Records of ``kind`` of every system that has them (``what``: steps | episodes), flags as bool."""
+    loader = records.load_steps if what == "steps" else records.load_episodes
+    path = rec.steps if what == "steps" else rec.episodes
+    frames = [loader(root, s, kinds=[kind]).assign(system=s) for s in SYSTEMS if path(s, kind).is_file()]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["system", "vf"])
 
 
 rl_all, fx_all = load("rl", "steps"), load("fixed", "steps")
 rl_ep_all, fx_ep_all = load("rl", "episodes"), load("fixed", "episodes")
 if rl_all.empty:
-    raise SystemExit(f"no RL step records under {root}/data/eval; run evaluate_horizon_policy first")
+    skip_remaining_cells(f"skipped: no RL step records under {root} (see Inputs above); "
+                         "run `dvc repro evaluate_horizon_policy` first")
 rl = rl_all[rl_all.vf == RL_VF].copy()
 fx = fx_all[fx_all.vf == RL_VF].copy() if not fx_all.empty else fx_all
 fx_ep = fx_ep_all[fx_ep_all.vf == RL_VF].copy() if not fx_ep_all.empty else fx_ep_all
@@ -198,6 +203,10 @@ if systems_present:
 # of the reference, otherwise as *shorter* or *longer*.
 
 # %%
+if fx.empty or fx_ep.empty:
+    display(Markdown("**The comparison with the fixed horizons is empty**: it needs the fixed-horizon records "
+                     "(`data/eval/<system>/fixed_steps.parquet`, `reports/eval/<system>_fixed_episodes.csv`, "
+                     f"with vf={RL_VF}), written by `evaluate_fixed_horizons`; see Inputs above."))
 horizons = sorted(int(n) for n in (fx.N_fixed.unique() if not fx.empty else
                                    fx_ep.N_fixed.unique() if not fx_ep.empty else []))
 TOL = 0.5 * float(np.min(np.diff(horizons))) if len(horizons) >= 2 else 0.0

@@ -29,10 +29,12 @@
 # long horizons.
 #
 # This notebook only reads pipeline outputs (`reports/eval/*_episodes.csv`,
-# `data/eval/<system>/*_steps.parquet`, `data/{fixed,rl}/<system>/*/value_function.json`).
+# `data/eval/<system>/*_steps.parquet`, `data/{fixed,rl}/<system>/*/value_function.json`), found
+# from the project root (the `ROOT` parameter, else the folder above the working directory holding
+# `dvc.yaml`). The Inputs list below says which are missing and which stage writes them.
 
 # %% tags=["parameters"]
-ROOT = "."
+ROOT = None  # project root; None: found from the working directory (the folder holding dvc.yaml)
 
 # %%
 # %matplotlib inline
@@ -46,13 +48,16 @@ import pandas as pd
 import seaborn as sns
 from IPython.display import Markdown, display
 
+from ahmpc.config import SYSTEMS, load_config
+from ahmpc.evaluation import records
+from ahmpc.evaluation.notebook import inputs_report, project_root, skip_remaining_cells
 from ahmpc.value_function import QuadraticValueFunction
 
-root = Path(ROOT).resolve()
-SYSTEMS = ["cart_pendulum", "collision_avoidance"]
+root = project_root(ROOT)
+rec = records.Records(root)
 TITLES = {"cart_pendulum": "cart-pendulum", "collision_avoidance": "collision avoidance"}
 N_BOOT = 10_000
-BOOT_SEED = 20210101
+BOOT_SEED = load_config(root / "params.yaml").test.seed  # the bootstrap resamples test episodes
 sns.set_theme(style="whitegrid", context="notebook")
 plt.rcParams["figure.dpi"] = 90
 pd.set_option("display.precision", 3)
@@ -90,25 +95,26 @@ def maybe_symlog(ax, values, axis: str = "y") -> None:
         ax.autoscale_view()
 
 
-episodes, steps = [], []
-for system in SYSTEMS:
-    for kind in ("fixed", "rl"):
-        e = read_csv(root / "reports" / "eval" / f"{system}_{kind}_episodes.csv")
-        if not e.empty:
-            episodes.append(e.assign(system=system))
-        s = read_parquet(root / "data" / "eval" / system / f"{kind}_steps.parquet")
-        if not s.empty:
-            steps.append(s.assign(system=system))
+needed = [(p, records.WRITER[kind].format(system=system)) for system in SYSTEMS for kind in records.KINDS
+          for p in (rec.episodes(system, kind), rec.steps(system, kind))]
+needed += [(rec.fixed_dir(system), f"collect_fixed_horizon@{system}") for system in SYSTEMS]
+needed += [(rec.rl_dir(system), "train_horizon_policy") for system in SYSTEMS]
+text, missing = inputs_report(root, needed)
+display(Markdown("**Inputs**\n\n" + text))
+
+episodes = [records.load_episodes(root, s, kinds=[k]).assign(system=s) for s in SYSTEMS for k in records.KINDS
+            if rec.episodes(s, k).is_file()]
+steps = [records.load_steps(root, s, kinds=[k]).assign(system=s) for s in SYSTEMS for k in records.KINDS
+         if rec.steps(s, k).is_file()]
 episodes = pd.concat(episodes, ignore_index=True) if episodes else pd.DataFrame()
 steps = pd.concat(steps, ignore_index=True) if steps else pd.DataFrame()
 if episodes.empty:
-    raise SystemExit(f"no evaluation results under {root}/reports/eval; run the evaluation stages first")
-episodes["vf"] = episodes["vf"].astype(str).str.lower().isin(["true", "1"])
-episodes["label"] = episodes.apply(label, axis=1)
-if not steps.empty:
-    steps["vf"] = steps["vf"].astype(bool)
-counts = episodes.groupby(["system", "kind", "vf"]).agg(policies=("label", "nunique"), episodes=("episode", "nunique"))
-counts
+    skip_remaining_cells(f"skipped: no evaluation records under {root}/reports/eval (see Inputs above); "
+                         "run `dvc repro evaluate_fixed_horizons evaluate_horizon_policy` first")
+else:
+    episodes["label"] = episodes.apply(label, axis=1)
+    display(episodes.groupby(["system", "kind", "vf"]).agg(policies=("label", "nunique"),
+                                                            episodes=("episode", "nunique")))
 
 # %% [markdown]
 # ## Paired differences
@@ -124,9 +130,6 @@ COLS = ["total", "performance", "computation", "constraint", "violation", "goal_
 paired = (episodes[~episodes.vf][KEYS + COLS]
           .merge(episodes[episodes.vf][KEYS + COLS], on=KEYS, suffixes=("_novf", "_vf"))
           .dropna(subset=["total_vf", "total_novf"]).reset_index(drop=True))
-for c in ("violation", "goal_reached"):
-    for s in ("vf", "novf"):
-        paired[f"{c}_{s}"] = paired[f"{c}_{s}"].astype(str).str.lower().isin(["true", "1", "1.0"])
 paired["diff"] = paired.total_novf - paired.total_vf
 for c in ("performance", "computation", "constraint"):
     paired[f"diff_{c}"] = paired[f"{c}_novf"] - paired[f"{c}_vf"]
@@ -270,7 +273,11 @@ def episode_features(steps: pd.DataFrame) -> pd.DataFrame:
 
 feats = episode_features(steps)
 paired_f = paired.copy()
-if not feats.empty:
+if feats.empty:
+    display(Markdown("**No per-step features** (minimum clearance, initial state): the step records "
+                     "`data/eval/<system>/{fixed,rl}_steps.parquet` are missing (see Inputs above), so the "
+                     "tables below show the episode costs only."))
+else:
     nov = feats[~feats.vf].drop(columns="vf").add_suffix("_novf").rename(columns={f"{k}_novf": k for k in
                                                                                    ["system", "kind", "N_fixed", "seed", "episode"]})
     paired_f = paired_f.merge(nov, on=["system", "kind", "N_fixed", "seed", "episode"], how="left")
@@ -288,7 +295,7 @@ if not feats.empty:
 # %%
 cart = paired_f[paired_f.system == "cart_pendulum"]
 if cart.empty:
-    print("no cart-pendulum pairs")
+    print("no cart-pendulum pairs: needs its evaluation records with and without the value function (see Inputs)")
 else:
     viol = (cart.groupby("label", observed=True)
             .agg(episodes=("diff", "size"),
@@ -331,7 +338,7 @@ else:
 # %%
 una = paired_f[paired_f.system == "collision_avoidance"]
 if una.empty:
-    print("no collision-avoidance pairs")
+    print("no collision-avoidance pairs: needs its evaluation records with and without the value function (see Inputs)")
 else:
     goal = (una.groupby("label", observed=True)
             .agg(episodes=("diff", "size"),
@@ -377,7 +384,7 @@ else:
 fx = ablation[ablation.kind == "fixed"].copy()
 abrupt = {}
 if fx.empty:
-    print("no fixed-horizon pairs")
+    print("no fixed-horizon pairs: needs reports/eval/<system>_fixed_episodes.csv with and without the value function (stage evaluate_fixed_horizons)")
 else:
     fig, axes = plt.subplots(1, len(systems_present), figsize=(6.5 * len(systems_present), 3.8), squeeze=False)
     for j, system in enumerate(systems_present):
@@ -409,9 +416,9 @@ else:
 # %%
 vf_rows = []
 for system in SYSTEMS:
-    for path in sorted((root / "data" / "fixed" / system).glob("N*/value_function.json")):
+    for path in sorted(rec.fixed_dir(system).glob("N*/value_function.json")):
         vf_rows.append({"system": system, "label": f"N={int(path.parent.name[1:])}", "path": path})
-    for path in sorted((root / "data" / "rl" / system).glob("seed*/value_function.json")):
+    for path in sorted(rec.rl_dir(system).glob("seed*/value_function.json")):
         vf_rows.append({"system": system, "label": f"RL s{int(path.parent.name[4:])}", "path": path})
 eig_rows = []
 for r in vf_rows:
@@ -425,7 +432,7 @@ for r in vf_rows:
         eig_rows.append({"system": r["system"], "label": r["label"], "rank": i + 1, "eigenvalue": float(e)})
 eigs = pd.DataFrame(eig_rows)
 if eigs.empty:
-    print("no value_function.json files found")
+    print(f"no value_function.json under {rec.data}/fixed or {rec.data}/rl: written by collect_fixed_horizon and train_horizon_policy")
 else:
     summary_P = (eigs.groupby(["system", "label"]).eigenvalue
                  .agg(largest="max", smallest="min", trace="sum",

@@ -1,32 +1,66 @@
-"""The MPC benchmark on a tiny budget: the rows the foundation issue asks for, and a timing
-breakdown that is consistent with the totals (no speed is asserted: machines are shared)."""
+"""The MPC benchmark on a tiny budget: its rows, its episodes (seeded through ahmpc.seeding, the
+same closed loop as the evaluation) and a timing breakdown consistent with the totals. No speed
+is asserted: machines are shared."""
 
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
+import numpy as np
 import pytest
 
+from ahmpc.agents import FixedHorizon
+from ahmpc.config import SYSTEMS
+from ahmpc.envs import make_horizon_env
+from ahmpc.evaluation.runner import closed_loop
+from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.tools import bench
-from ahmpc.config import load_config
 
-PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+DETERMINISTIC = ("system", "mode", "N", "solves", "iterations_median", "success_rate", "fallback_rate",
+                 "failure_statuses", "episodes", "steps", "violations", "goals_reached", "performance_per_episode")
 
 
-@pytest.mark.parametrize("system", bench.SYSTEMS)
-def test_bench_rows_and_profile(cfg, system):
-    cfg = replace(cfg, mpc=replace(cfg.mpc, horizon_max=6))  # 6 NLPs instead of 50
-    result = bench.run(cfg, episodes=1, horizons=(3, 6), systems=(system,), log=lambda s: None)
+@pytest.fixture(scope="module")
+def small(cfg):
+    return replace(cfg, mpc=replace(cfg.mpc, horizon_max=6))  # 6 NLPs instead of 50
+
+
+@pytest.mark.parametrize("system", SYSTEMS)
+def test_bench_rows_and_profile(small, system):
+    result = bench.run(small, episodes=2, horizons=(3, 6), systems=(system,), log=lambda s: None)
     rows = result["rows"]
     assert [(r["mode"], r["N"]) for r in rows] == [("fixed", 3), ("fixed", 6), ("switching", None)]
+    assert result["settings"]["seed"] == small.test.seed  # the root seed comes from params
+    env = make_horizon_env(small, system)
+    seeds = episode_seeds(seed_sequence(small.test.seed, "bench", system), 2)
     for r in rows:
         assert {"system", "mode", "N", "solves", "median_ms", "p90_ms", "iterations_median", "success_rate"} <= set(r)
-        assert r["system"] == system and r["solves"] > 0 and 0.0 <= r["success_rate"] <= 1.0
-        assert r["median_ms"] <= r["p90_ms"]
+        assert r["system"] == system and r["episodes"] == 2
+        assert r["solves"] == r["steps"] - r["episodes"]  # every episode's cold first solve is left out
         assert sum(r["failure_statuses"].values()) == round((1 - r["success_rate"]) * r["solves"])
         # the solver's own time is part of the whole call; its parts are non-negative
         assert 0.0 < r["solver_median_ms"] <= r["median_ms"]
         prof = r["profile_ms"]
         assert all(v >= 0.0 for v in prof.values()), prof
-        assert prof["nlp_hess_l"] <= r["solver_median_ms"] * 1.5  # medians of parts, not exact sums
+        if r["mode"] == "fixed":
+            # the same episodes (seeds from ahmpc.seeding) in the same closed loop as the evaluation
+            steps = list(closed_loop(env, FixedHorizon(r["N"]), seeds=seeds))
+            assert r["steps"] == len(steps)
+            assert r["violations"] == sum(s.info["violation"] for s in steps if s.done)
+            perf = 0.0
+            for s in steps:
+                perf += s.info["cost_performance"]
+            assert r["performance_per_episode"] == perf / 2
+
+
+def test_bench_is_deterministic_and_its_seeds_flow_from_the_root_seed(small):
+    a = bench.run(small, episodes=1, horizons=(4,), systems=("cart_pendulum",), log=lambda s: None)
+    b = bench.run(small, episodes=1, horizons=(4,), systems=("cart_pendulum",), log=lambda s: None)
+    for ra, rb in zip(a["rows"], b["rows"]):
+        assert {k: ra[k] for k in DETERMINISTIC} == {k: rb[k] for k in DETERMINISTIC}
+    seeds, rng = bench.bench_seeds(7, "cart_pendulum", 3)
+    seeds2, rng2 = bench.bench_seeds(7, "cart_pendulum", 3)
+    assert seeds == seeds2 and rng.integers(1 << 30) == rng2.integers(1 << 30)
+    assert seeds != bench.bench_seeds(8, "cart_pendulum", 3)[0]
+    assert seeds != bench.bench_seeds(7, "collision_avoidance", 3)[0]
+    assert len(set(seeds)) == 3 and not np.array_equal(seeds, [7, 8, 9])  # not seed, seed + 1, ...
