@@ -81,6 +81,8 @@ rl_ep_all, fx_ep_all = load("rl", "episodes"), load("fixed", "episodes")
 if rl_all.empty:
     skip_remaining_cells(f"skipped: no RL step records under {root} (see Inputs above); "
                          "run `dvc repro evaluate_horizon_policy` first")
+
+# %%
 rl = rl_all[rl_all.vf == RL_VF].copy()
 fx = fx_all[fx_all.vf == RL_VF].copy() if not fx_all.empty else fx_all
 fx_ep = fx_ep_all[fx_ep_all.vf == RL_VF].copy() if not fx_ep_all.empty else fx_ep_all

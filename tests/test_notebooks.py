@@ -8,6 +8,7 @@ policy with 2 seeds, 2 episodes each, with and without the value function, a few
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import pytest
 
 from ahmpc.stages.notebooks import NOTEBOOKS_DIR, run_notebooks
 
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 HORIZONS = (5, 20)
 SEEDS = (0, 1)
 EPISODES = 2
@@ -68,6 +70,8 @@ def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEED
                         steps: tuple[int, int] = (4, 8)) -> Path:
     """Write a miniature ``data/`` + ``reports/`` tree as the evaluation stages would."""
     rng = np.random.default_rng(seed)
+    root.mkdir(parents=True, exist_ok=True)
+    shutil.copy(PARAMS, root / "params.yaml")  # the notebooks read the parameters of the records
     for system in ("cart_pendulum", "collision_avoidance"):
         for kind in ("fixed", "rl"):
             step_rows, ep_rows = [], []
@@ -122,3 +126,41 @@ def test_failing_notebook_fails_the_stage(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="boom in cell"):
         run_notebooks(tmp_path, tmp_path / "html", nb_dir)
     assert not (tmp_path / "html" / "broken.html").exists()
+
+
+def test_notebooks_read_what_the_runner_writes_and_say_what_is_missing(evaluation_root: Path, tmp_path: Path) -> None:
+    """On the real rollout's records (shared fixture) every section runs; on a fresh project
+    (no records) both notebooks still finish and list what is missing and which stage writes it."""
+    written = run_notebooks(evaluation_root, tmp_path / "html", NOTEBOOKS_DIR)
+    assert sorted(p.stem for p in written) == sorted(HEADINGS)
+    for name in HEADINGS:
+        html = (tmp_path / "html" / f"{name}.html").read_text()
+        assert "Traceback" not in html, name
+        assert f"skipped: no" not in html.replace('"skipped: no', ""), name  # source lines aside, never printed
+        assert "<strong>missing</strong>" not in html, name
+
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    shutil.copy(evaluation_root / "params.yaml", fresh / "params.yaml")
+    (fresh / "dvc.yaml").write_text("stages: {}\n")
+    run_notebooks(fresh, tmp_path / "fresh_html", NOTEBOOKS_DIR)
+    for name in HEADINGS:
+        html = (tmp_path / "fresh_html" / f"{name}.html").read_text()
+        assert "Traceback" not in html, name
+        assert "<strong>missing</strong>, written by the stage <code>evaluate_horizon_policy</code>" in html, name
+        assert f"skipped: no {'RL step' if name == 'learned_horizon' else 'evaluation'} records under {fresh.resolve()}" \
+            in html, name  # the later cells say why they do not run
+
+
+def test_notebooks_find_the_project_root_from_a_subfolder(tmp_path: Path, monkeypatch) -> None:
+    """``jupyter nbconvert --execute notebooks/X.ipynb`` runs in ``notebooks/``: ROOT=None climbs to dvc.yaml."""
+    from ahmpc.evaluation.notebook import project_root
+
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    (tmp_path / "notebooks").mkdir()
+    monkeypatch.chdir(tmp_path / "notebooks")
+    assert project_root(None) == tmp_path.resolve()
+    assert project_root(str(tmp_path / "notebooks")) == (tmp_path / "notebooks").resolve()  # an explicit ROOT wins
+    monkeypatch.chdir(tmp_path.parent)
+    with pytest.raises(FileNotFoundError, match="no dvc.yaml"):
+        project_root(None)

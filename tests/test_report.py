@@ -224,3 +224,37 @@ def test_figures_stage_writes_pngs(project: Path):
         png = project / "reports" / "figures" / f"{name}.png"
         assert png.is_file() and png.stat().st_size > 5_000, name
     assert (project / "reports" / "timings" / "figures.json").is_file()
+
+
+# ------------------------------------------------ the schema the runner really writes
+
+
+def test_report_and_figures_read_what_the_runner_writes(evaluation_root: Path, tmp_path: Path):
+    """The records of the real rollout code (shared fixture) go through report and figures;
+    the metrics match numbers recomputed from the episode rows."""
+    from ahmpc.evaluation.figures import FIGURE_NAMES, make_figures
+
+    root = tmp_path / "root"
+    shutil.copytree(evaluation_root, root)
+    cfg = load_config(root / "params.yaml")
+    rep.write_report(cfg, root)
+    metrics = json.loads((root / "reports" / "metrics.json").read_text())
+    for system in ("cart_pendulum", "collision_avoidance"):
+        eps = records.load_episodes(root, system)
+        assert set(records.EPISODE_COLUMNS) <= set(eps.columns)
+        assert set(records.LABELS) <= set(eps.columns) and eps.vf.dtype == bool
+        rl = eps[(eps.policy == records.RL) & eps.vf]
+        m = metrics[system]
+        assert m["rl_cost_mean"] == pytest.approx(rl.groupby("seed").total.mean().mean())
+        fixed = eps[(eps.kind == "fixed") & eps.vf].groupby("N_fixed").total.mean()
+        assert m["best_fixed_horizon"] == int(fixed.idxmin())
+        assert m["best_fixed_cost"] == pytest.approx(fixed.min())
+        assert m["episodes"] == {"N=3": 2, "N=6": 2, "RL": 4}
+        steps = records.load_steps(root, system)
+        assert {"t", "x0", "u0", *records.STEP_SCALARS} <= set(steps.columns)
+        # episode rows summarise their step rows
+        per_ep = steps.groupby(["policy", "seed", "vf", "episode"]).cost_total.sum()
+        joined = eps.set_index(["policy", "seed", "vf", "episode"]).total
+        np.testing.assert_allclose(per_ep.sort_index().to_numpy(), joined.sort_index().to_numpy(), rtol=1e-12)
+    written = make_figures(cfg, root, formats=("png",), dpi=40)
+    assert sorted(p.stem for p in written) == sorted(FIGURE_NAMES)

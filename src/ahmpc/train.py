@@ -22,6 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from ahmpc.agents import SACHorizon
 from ahmpc.config import Config
 from ahmpc.envs import HorizonEnv, make_horizon_env
+from ahmpc.evaluation.records import curve_row
 from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.seeding import seed_sequence
 from ahmpc.value_function import ValueFunctionLearner
@@ -66,12 +67,8 @@ class TestSetCurve(BaseCallback):
         self.eval_env.terminal_cost = self.learner.vf  # the value function as learned so far (fixed)
         policy = SACHorizon(self.model, self.cfg.mpc.horizon_max)
         _, eps = evaluate_policy(self.eval_env, policy, self.episodes, {"seed": self.seed})
-        row = {"step": int(self.num_timesteps), "gradient_steps": int(self.model._n_updates),
-               "seed": self.seed, "total": eps.total.mean(),
-               "performance": eps.performance.mean(), "computation": eps.computation.mean(),
-               "constraint": eps.constraint.mean(), "mean_N": eps.mean_N.mean(),
-               "violations": int(eps.violation.sum()), "vf_fits": self.learner.n_fits,
-               "wall_s": time.perf_counter() - self.t0}
+        row = curve_row(self.num_timesteps, self.model._n_updates, self.seed, eps, self.learner.n_fits,
+                        time.perf_counter() - self.t0)
         self.rows.append(row)
         if self.progress:
             print(f"[train {self.system} seed={self.seed}] step {row['step']}: test total {row['total']:.3f} "

@@ -60,7 +60,28 @@ def episode_summary(steps: pd.DataFrame) -> dict[str, Any]:
     }
 
 
+def curve_row(step: int, gradient_steps: int, seed: int, episodes: pd.DataFrame, vf_fits: int,
+              wall_s: float) -> dict[str, Any]:
+    """One row of the training curve (``reports/rl/<system>_curve.csv``): the test-set episode
+    rows ``episodes`` of the policy at environment step ``step``, averaged."""
+    return {"step": int(step), "gradient_steps": int(gradient_steps), "seed": seed, "total": episodes.total.mean(),
+            "performance": episodes.performance.mean(), "computation": episodes.computation.mean(),
+            "constraint": episodes.constraint.mean(), "mean_N": episodes.mean_N.mean(),
+            "violations": int(episodes.violation.sum()), "vf_fits": vf_fits, "wall_s": wall_s}
+
+
 # ------------------------------------------------------------------------- policies
+def fixed_labels(N: int) -> dict[str, Any]:
+    """``LABELS`` (without ``vf``) of the fixed horizon ``N``'s evaluation rows."""
+    return {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}
+
+
+def rl_labels(seed: int) -> dict[str, Any]:
+    """``LABELS`` (without ``vf``) of the RL policy of run ``seed``."""
+    return {"policy": RL, "kind": "rl", "N_fixed": -1, "seed": seed}
+
+
+
 def horizon_of(policy: str) -> int | None:
     """``'N=10'`` -> 10, ``'RL'`` -> None."""
     return int(policy.split("=", 1)[1]) if policy.startswith("N=") else None
