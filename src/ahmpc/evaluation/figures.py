@@ -87,11 +87,17 @@ def _rl_seed(df: pd.DataFrame, seed: int = 0) -> int:
 
 
 # ------------------------------------------------------------------------- figures
+def system_panels(data: dict[str, dict], width: float, height: float) -> tuple[plt.Figure, list[tuple[Any, str]]]:
+    """A figure with one axis per system side by side, each ``width`` x ``height`` inches: (fig, [(ax, system)])."""
+    systems = list(data)
+    fig, axes = plt.subplots(1, len(systems), figsize=(width * len(systems), height), squeeze=False)
+    return fig, list(zip(axes[0], systems))
+
+
 def fig_test_costs(data: dict[str, dict], clip_factor: float = CLIP_FACTOR) -> plt.Figure:
     """Stacked mean episode cost per policy with the value function, one panel per system."""
-    systems = list(data)
-    fig, axes = plt.subplots(1, len(systems), figsize=(6.2 * len(systems), 4.4), squeeze=False)
-    for ax, system in zip(axes[0], systems):
+    fig, panels = system_panels(data, 6.2, 4.4)
+    for ax, system in panels:
         stats = data[system]["stats"].xs(True, level="vf")
         policies = rec.policy_order(stats.index)
         stats = stats.loc[policies]
@@ -133,9 +139,8 @@ def fig_test_costs(data: dict[str, dict], clip_factor: float = CLIP_FACTOR) -> p
 
 def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
     """Percent improvement of the total from adding the value function, per policy and system."""
-    systems = list(data)
-    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
-    for ax, system in zip(axes[0], systems):
+    fig, panels = system_panels(data, 6.0, 4.0)
+    for ax, system in panels:
         stats, eps, colors = data[system]["stats"], data[system]["eps"], data[system]["colors"]
         imp = statistics.vf_improvement(stats)
         policies = rec.policy_order(imp)
@@ -187,9 +192,8 @@ def fig_vf_improvement(data: dict[str, dict]) -> plt.Figure:
 
 def fig_training_curves(data: dict[str, dict]) -> plt.Figure:
     """Mean test cost during training ± one std over seeds, best fixed horizon as reference."""
-    systems = list(data)
-    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.0), squeeze=False)
-    for ax, system in zip(axes[0], systems):
+    fig, panels = system_panels(data, 6.0, 4.0)
+    for ax, system in panels:
         curve, m, colors = data[system]["curve"], data[system]["metrics"], data[system]["colors"]
         g = curve.groupby("step")["total"]
         mean, std = g.mean(), g.std(ddof=1).fillna(0.0)
@@ -331,9 +335,8 @@ def solve_time_fit(stats: pd.DataFrame, min_count: int = MIN_FIT_SOLVES) -> tupl
 
 def fig_solve_time(steps_by_system: dict[str, pd.DataFrame]) -> plt.Figure:
     """Measured solve time against N (median, IQR) with a least-squares line through the medians."""
-    systems = list(steps_by_system)
-    fig, axes = plt.subplots(1, len(systems), figsize=(6.0 * len(systems), 4.2), squeeze=False)
-    for ax, system in zip(axes[0], systems):
+    fig, panels = system_panels(steps_by_system, 6.0, 4.2)
+    for ax, system in panels:
         steps = steps_by_system[system]
         pooled = solve_time_stats(steps)
         top = pooled["count"].max()
