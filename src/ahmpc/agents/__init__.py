@@ -1,7 +1,7 @@
 """Horizon policies behind one interface: fixed horizons and the learned SAC policy.
 
 A policy maps the horizon env's observation to a horizon ``N``; every policy goes
-through the same rollout code (:mod:`ahmpc.evaluation.rollout`) on the same test set.
+through the same closed loop (:func:`ahmpc.evaluation.runner.closed_loop`) on the same test set.
 """
 
 from __future__ import annotations

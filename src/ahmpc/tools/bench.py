@@ -1,8 +1,9 @@
 """Benchmark of the variable-horizon MPC in closed loop: ``python -m ahmpc.tools.bench``.
 
-Warm closed-loop episodes of the horizon env (``HorizonEnv.step_horizon``) on both systems,
-for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the
-horizon is redrawn uniformly in ``[1, N_max]`` every step (what an RL horizon policy does to
+Warm closed-loop episodes of the horizon env (the study's one closed loop,
+:func:`ahmpc.evaluation.runner.closed_loop`) on both systems, the same episodes for every
+horizon (reset seeds from ``test.seed`` through :mod:`ahmpc.seeding`, purpose ``bench``),
+for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the horizon is redrawn uniformly in ``[1, N_max]`` every step (what an RL horizon policy does to
 the warm start). Timed is ``env.last_record.solve_time_s`` of every solve, i.e. the whole MPC call
 (all attempts, parameter packing and warm-start shifting); excluded are
 
