@@ -293,10 +293,17 @@ else:
 # ### Cart-pendulum: constraint violations and the initial pole angle
 
 # %%
-cart = paired_f[paired_f.system == "cart_pendulum"]
-if cart.empty:
-    print("no cart-pendulum pairs: needs its evaluation records with and without the value function (see Inputs)")
-else:
+def pairs_of(system: str) -> pd.DataFrame:
+    """The paired rows of ``system``; when there are none, says so (and what would provide them)."""
+    d = paired_f[paired_f.system == system]
+    if d.empty:
+        print(f"no {TITLES[system]} pairs: needs its evaluation records with and without the value function "
+              "(see Inputs)")
+    return d
+
+
+cart = pairs_of("cart_pendulum")
+if not cart.empty:
     viol = (cart.groupby("label", observed=True)
             .agg(episodes=("diff", "size"),
                  violated_without_V=("violation_novf", "sum"),
@@ -336,10 +343,8 @@ else:
 # ### Collision avoidance: clearance, goal and episode length
 
 # %%
-una = paired_f[paired_f.system == "collision_avoidance"]
-if una.empty:
-    print("no collision-avoidance pairs: needs its evaluation records with and without the value function (see Inputs)")
-else:
+una = pairs_of("collision_avoidance")
+if not una.empty:
     goal = (una.groupby("label", observed=True)
             .agg(episodes=("diff", "size"),
                  goal_without_V=("goal_reached_novf", "sum"), goal_with_V=("goal_reached_vf", "sum"),
