@@ -188,7 +188,11 @@ def test_spaces_and_the_one_terminal_cost(cfg, cp_mpc):
     with pytest.raises(TypeError, match="terminal_cost must be None"):
         env.terminal_cost = vf.theta  # raw weights are not a terminal cost
     with pytest.raises(TypeError):
-        make_horizon_env(cfg, "cart_pendulum", mpc=cp_mpc, value_function=vf)  # the old spelling is gone
+        make_horizon_env(cfg, "cart_pendulum", mpc=cp_mpc, value_function=vf)  # the old spellings are gone,
+    for old in ("value_function", "learner"):
+        with pytest.raises(AttributeError, match="set env.terminal_cost"):  # and fail loudly, not silently
+            setattr(env, old, vf)
+    assert env.learner is learner
     assert env.observation_space.shape == (env.plant.observation_space.shape[0] + 1,)
     assert env.action_space.shape == (1,) and env.action_space.low[0] == -1 and env.action_space.high[0] == 1
 

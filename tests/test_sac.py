@@ -85,7 +85,7 @@ def test_training_runs_end_to_end(tiny, two_runs):
     N = SACHorizon(model, H_MAX).horizon(obs)
     assert 1 <= N <= H_MAX
     # the curve's last point scores exactly what was saved (the evaluation stage's numbers)
-    env.value_function = vf
+    env.terminal_cost = vf
     _, eps = evaluate_policy(env, SACHorizon(model, H_MAX), episodes, {"seed": 0})
     assert eps.total.mean() == curve.total.iloc[-1]
 

@@ -113,6 +113,12 @@ class HorizonEnv(gym.Env):
                             f"got {type(value).__name__}")
         self._terminal_cost = value
 
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in ("value_function", "learner"):  # the two former spellings: fail loudly, never silently
+            raise AttributeError(f"HorizonEnv.{name} is gone: set env.terminal_cost (None, a value function or a "
+                                 f"learner) instead")
+        super().__setattr__(name, value)
+
     @property
     def learner(self) -> ValueFunctionLearner | None:
         """The terminal cost if it is being learned, else ``None`` (read-only view)."""

@@ -49,7 +49,7 @@ class SystemModel:
         slack_weight: weight of the soft-constraint slack.
         z: value-function input ``z(x, p)`` (dimension ``nz``).
         state_names, input_names: one short name per state / input component (records,
-            recordings and plots label the components with them).
+            recordings and plots label the components with them); empty: ``x0, x1, ...`` / ``u0, ...``.
     """
 
     name: str
@@ -69,9 +69,11 @@ class SystemModel:
     input_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        for kind, names, n in (("state", self.state_names, self.nx), ("input", self.input_names, self.nu)):
+        for kind, attr, prefix, n in (("state", "state_names", "x", self.nx), ("input", "input_names", "u", self.nu)):
+            names = tuple(getattr(self, attr)) or tuple(f"{prefix}{i}" for i in range(n))  # unnamed: x0, x1, ...
             if len(names) != n:
                 raise ValueError(f"{self.name}: {len(names)} {kind} names {names} for {n} components")
+            object.__setattr__(self, attr, names)
 
     @property
     def nx(self) -> int:
