@@ -391,3 +391,16 @@ def test_horizon_action_mapping_in_the_env(cfg, mpcs):
         assert reward == pytest.approx(-cfg.horizon_policy.cart_pendulum.reward_scale * info["cost_total"])
     with pytest.raises(ValueError, match=r"horizon N must be an integer in \[1, 50\]"):
         env.step_horizon(0)
+
+
+def test_episode_drawn_with_other_parameters_is_a_clear_error(cfg):
+    """A stored collision-avoidance episode must match max_steps / n_obstacles of the config."""
+    import dataclasses
+
+    plant = make_plant(cfg, "collision_avoidance")
+    plant.reset(seed=0)
+    spec = spec_to_json(plant.episode)
+    shorter = make_plant(dataclasses.replace(cfg, collision_avoidance=dataclasses.replace(
+        cfg.collision_avoidance, max_steps=cfg.collision_avoidance.max_steps - 1)), "collision_avoidance")
+    with pytest.raises(ValueError, match="episode 'bias' has shape .* drawn with other parameters"):
+        shorter.reset(options={"episode": spec})

@@ -96,9 +96,18 @@ class CollisionAvoidanceEnv(PlantEnv):
     def _start(self, episode: dict[str, Any]) -> np.ndarray:
         self.path = self._path(float(episode["heading"]), int(episode["length"]))
         self.goal = self.path[-1]
-        self.obstacles = np.asarray(episode["obstacles"], dtype=float).reshape(self.cfg.n_obstacles, 3)
-        self.bias = np.asarray(episode["bias"], dtype=float).reshape(self.cfg.max_steps, self.cfg.n_obstacles, 3)
+        c = self.cfg
+        self.obstacles = self._episode_array(episode, "obstacles", (c.n_obstacles, 3))
+        self.bias = self._episode_array(episode, "bias", (c.max_steps, c.n_obstacles, 3))
         return np.zeros(3)
+
+    @staticmethod
+    def _episode_array(episode: dict[str, Any], key: str, shape: tuple[int, ...]) -> np.ndarray:
+        a = np.asarray(episode[key], dtype=float)
+        if a.size != int(np.prod(shape)):
+            raise ValueError(f"episode {key!r} has shape {a.shape}, expected {shape} (collision_avoidance.max_steps, "
+                             f"n_obstacles): the episode was drawn with other parameters")
+        return a.reshape(shape)
 
     # -------------------------------------------------------------- parameters
     def projected_obstacles(self, K: int, t: int | None = None, pos: np.ndarray | None = None) -> np.ndarray:
