@@ -7,7 +7,7 @@ continuous dynamics ``f`` more finely than the MPC model.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -67,33 +67,23 @@ class SystemModel:
     z: ca.Function
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
+    # dimensions, read off the functions: state, input, value-function input, hard and soft rows
+    nx: int = field(init=False)
+    nu: int = field(init=False)
+    nz: int = field(init=False)
+    n_hard: int = field(init=False)
+    n_soft: int = field(init=False)
 
     def __post_init__(self) -> None:
+        sizes = {"nx": self.f.size1_in(0), "nu": self.f.size1_in(1), "nz": self.z.size1_out(0),
+                 "n_hard": self.hard.size1_out(0), "n_soft": self.soft.size1_out(0)}
+        for name, size in sizes.items():
+            object.__setattr__(self, name, size)
         for kind, attr, prefix, n in (("state", "state_names", "x", self.nx), ("input", "input_names", "u", self.nu)):
             names = tuple(getattr(self, attr)) or tuple(f"{prefix}{i}" for i in range(n))  # unnamed: x0, x1, ...
             if len(names) != n:
                 raise ValueError(f"{self.name}: {len(names)} {kind} names {names} for {n} components")
             object.__setattr__(self, attr, names)
-
-    @property
-    def nx(self) -> int:
-        return self.f.size1_in(0)
-
-    @property
-    def nu(self) -> int:
-        return self.f.size1_in(1)
-
-    @property
-    def nz(self) -> int:
-        return self.z.size1_out(0)
-
-    @property
-    def n_hard(self) -> int:
-        return self.hard.size1_out(0)
-
-    @property
-    def n_soft(self) -> int:
-        return self.soft.size1_out(0)
 
     def discrete(self, substeps: int = 1) -> ca.Function:
         """RK4 discretisation with ``substeps`` steps per ``dt`` (MPC: 1; plant: more)."""
