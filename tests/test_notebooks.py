@@ -1,8 +1,9 @@
 """The analysis notebooks run headless against a tiny synthetic pipeline output.
 
-The data directory is hand-made in the formats the evaluation stages write (see
-``ahmpc.evaluation.rollout`` and ``ahmpc.stages.evaluate_*``): 2 fixed horizons and the RL
-policy with 2 seeds, 2 episodes each, with and without the value function, a few steps.
+The synthetic data directory is hand-made in the formats the evaluation stages write (episode
+rows by ``ahmpc.evaluation.records.episode_summary``): 2 fixed horizons and the RL policy with
+2 seeds, 2 episodes each, with and without the value function, a few steps, with crafted
+violations and goals. The shared fixture ``evaluation_root`` holds what the real rollout writes.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ahmpc.evaluation.records import episode_summary
 from ahmpc.stages.notebooks import NOTEBOOKS_DIR, run_notebooks
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -51,15 +53,6 @@ def _steps(system: str, rng: np.random.Generator, labels: dict, n_steps: int, N_
     return rows
 
 
-def _summary(steps: pd.DataFrame) -> dict:
-    return {"steps": len(steps), "performance": float(steps.cost_performance.sum()),
-            "computation": float(steps.cost_computation.sum()), "constraint": float(steps.cost_constraint.sum()),
-            "total": float(steps.cost_total.sum()), "violation": bool(steps.violation.any()),
-            "goal_reached": bool(steps.goal_reached.any()),
-            "solver_failures": int((~steps.success.astype(bool)).sum()), "fallback_used": int(steps.fallback_used.sum()),
-            "mean_solve_time_ms": float(1e3 * steps.solve_time_s.mean()), "mean_N": float(steps.N.mean())}
-
-
 def _vf(path: Path, rng: np.random.Generator, nz: int = 5) -> None:
     A = rng.normal(size=(nz, nz))
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -87,7 +80,7 @@ def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEED
                         lab = {**labels, "vf": vf, "episode": ep}
                         rows = _steps(system, rng, lab, int(rng.integers(*steps)), N_of_t)
                         step_rows += rows
-                        ep_rows.append({**lab, **_summary(pd.DataFrame(rows))})
+                        ep_rows.append({**lab, **episode_summary(pd.DataFrame(rows))})
             out = root / "data" / "eval" / system
             out.mkdir(parents=True, exist_ok=True)
             pd.DataFrame(step_rows).to_parquet(out / f"{kind}_steps.parquet")
