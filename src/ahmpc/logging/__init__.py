@@ -1,1 +1,1 @@
-"""Recording of episodes (rerun .rrd files)."""
+"""Episode recordings: ``scene`` (what a plant draws, library-free primitives) and ``rerun`` (the only rerun writer)."""
