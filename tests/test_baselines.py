@@ -161,7 +161,7 @@ def _cart_pendulum_lqr_value_function(mpc: MPC) -> QuadraticValueFunction:
 @pytest.fixture(scope="module")
 def cp_env(cfg):
     mpc = make_mpc(cfg, "cart_pendulum")
-    return make_horizon_env(cfg, "cart_pendulum", mpc=mpc, value_function=_cart_pendulum_lqr_value_function(mpc))
+    return make_horizon_env(cfg, "cart_pendulum", mpc=mpc, terminal_cost=_cart_pendulum_lqr_value_function(mpc))
 
 
 def test_iterative_deepening_runs_in_the_cart_pendulum_loop(cp_env):
