@@ -1,9 +1,9 @@
 # ahmpc: every entry point of the study. See README.md.
 PY ?= .venv/bin/python
-export OMP_NUM_THREADS := 1
-export MKL_NUM_THREADS := 1
+# threads: one per process, set by `import ahmpc` (ahmpc.pin_threads, the only place)
 export MPLBACKEND := Agg
-export OPENBLAS_NUM_THREADS := 1
+# scratch folder of `make quick`: one per project (override: make quick QUICK_DIR=...)
+QUICK_DIR ?= $(or $(TMPDIR),/tmp)/ahmpc-quick-$(notdir $(CURDIR))-$(shell printf '%s' '$(CURDIR)' | sha256sum | cut -c1-8)
 # dvc stage commands call `python`: the project's venv
 export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
@@ -22,8 +22,10 @@ install: .venv/bin/python
 compile: install
 	$(PY) -m ahmpc.tools.compile_mpc
 
-# Install and reproduce every result of the study (paper scale).
+# Install and reproduce every result of the study (paper scale). The params are checked
+# first: dvc deletes a stage's outputs before its command could reject them.
 study: compile
+	$(PY) -m ahmpc.config --check --params params.yaml
 	.venv/bin/dvc repro
 
 # Install and run the tests (the command CI runs).
@@ -39,4 +41,4 @@ bench-vm: install
 
 # Every stage with tiny budgets, in a scratch copy; committed results are untouched.
 quick: install
-	$(PY) -m ahmpc.tools.quick
+	$(PY) -m ahmpc.tools.quick --dir "$(QUICK_DIR)"

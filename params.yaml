@@ -123,3 +123,7 @@ ablations:
   steps: 5000
   solvers: [fatrop, ipopt]
   vf_features: [goal, reference]
+
+# Where the jobs of a stage run; never changes a result (docs/cluster.md).
+workers:
+  backend: process  # process: local pool of collect.workers / sac.workers processes; ray: Ray tasks at RAY_ADDRESS or a local Ray

@@ -1,14 +1,24 @@
 """Strict configuration: ``params.yaml`` mirrored as frozen, typed dataclasses.
 
 Every number of the study lives in ``params.yaml``. :func:`load_config` builds a
-:class:`Config` from it and fails at once, with one message naming the key, on an
-unknown key, a missing key, a wrong type or an out-of-range value.
+:class:`Config` from it and fails at once, with one message naming the file and the key,
+on an unknown, missing or duplicate key, a wrong type or an out-of-range value.
+
+Without a path, :func:`load_config` reads ``params.yaml`` of the working directory (where
+the pipeline runs) and otherwise the copy shipped inside the package
+(``ahmpc/params.yaml``, kept equal to the project's file by ``tests/test_config.py``), so
+``gym.make("ahmpc/CartPendulum-v0")`` works from any directory.
+
+``python -m ahmpc.config --check [--params FILE]`` checks a params file (``make study``
+runs it before ``dvc repro``, which deletes a stage's outputs before running it).
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
+import sys
 import types
 import typing
 from dataclasses import dataclass, field
@@ -21,8 +31,12 @@ import yaml
 SYSTEMS = ("cart_pendulum", "collision_avoidance")
 
 
+PARAMS_FILE = "params.yaml"  # the study's parameters, in the working directory
+DEFAULT_PARAMS = Path(__file__).with_name("params.yaml")  # the copy shipped with the package
+
+
 class ConfigError(ValueError):
-    """A bad ``params.yaml``: the message names the offending key."""
+    """A bad params file: the message names the file (once loaded from one) and the key."""
 
 
 def _positive(v: float) -> bool:
@@ -35,7 +49,7 @@ def _nonneg(v: float) -> bool:
 
 def check(cond: bool, key: str, expected: str, value: Any) -> None:
     if not cond:
-        raise ConfigError(f"params.yaml: '{key}' must be {expected}, got {value!r}")
+        raise ConfigError(f"'{key}' must be {expected}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -71,6 +85,8 @@ class CartPendulumConfig:
         for name in ("position_weight", "input_weight", "init_eta", "init_v", "init_beta", "init_omega"):
             check(_nonneg(getattr(self, name)), f"{key}.{name}", ">= 0", getattr(self, name))
         check(self.reference_low <= self.reference_high, f"{key}.reference_low", "<= reference_high", self.reference_low)
+        check(-self.eta_max < self.reference_low, f"{key}.reference_low", f"> -eta_max = {-self.eta_max}", self.reference_low)
+        check(self.reference_high < self.eta_max, f"{key}.reference_high", f"< eta_max = {self.eta_max}", self.reference_high)
         check(self.init_eta < self.eta_max, f"{key}.init_eta", "< eta_max", self.init_eta)
         check(self.init_beta < self.beta_max, f"{key}.init_beta", "< beta_max", self.init_beta)
 
@@ -162,6 +178,10 @@ class ValueFunctionConfig:
         for name in ("n_step", "refit_every", "iterations", "min_samples"):
             check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
         check(self.ridge >= 0, f"{key}.ridge", ">= 0", self.ridge)
+        import cvxpy  # the solvers this machine has; the fit needs one of them
+
+        installed = cvxpy.installed_solvers()
+        check(self.solver in installed, f"{key}.solver", f"a cvxpy solver installed here, one of {installed}", self.solver)
 
 
 @dataclass(frozen=True)
@@ -175,6 +195,7 @@ class CollectConfig:
         check(len(self.horizons) > 0, f"{key}.horizons", "a non-empty list", list(self.horizons))
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
         check(self.workers >= 1, f"{key}.workers", ">= 1", self.workers)
+        check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
         check(len(set(self.horizons)) == len(self.horizons), f"{key}.horizons", "without duplicates", list(self.horizons))
 
 
@@ -219,6 +240,16 @@ class SACConfig:
         check(0 < self.tau <= 1, f"{key}.tau", "in (0, 1]", self.tau)
         check(0 < self.gamma < 1, f"{key}.gamma", "in (0, 1)", self.gamma)
         check(self.learning_starts >= 0, f"{key}.learning_starts", ">= 0", self.learning_starts)
+        check(self.learning_starts < self.total_steps, f"{key}.learning_starts",
+              f"< total_steps = {self.total_steps} (else no gradient step is taken)", self.learning_starts)
+        check(self.batch_size <= self.buffer_size, f"{key}.batch_size", f"<= buffer_size = {self.buffer_size}",
+              self.batch_size)
+        check(all(s >= 0 for s in self.seeds), f"{key}.seeds", "seeds >= 0", list(self.seeds))
+        check(len(set(self.seeds)) == len(self.seeds), f"{key}.seeds", "without duplicates", list(self.seeds))
+        for name in ("policy_layers", "critic_layers"):
+            layers = getattr(self, name)
+            check(len(layers) > 0 and all(n >= 1 for n in layers), f"{key}.{name}",
+                  "a non-empty list of layer widths >= 1", list(layers))
 
 
 @dataclass(frozen=True)
@@ -228,11 +259,24 @@ class TestConfig:
 
     def validate(self, key: str) -> None:
         check(self.episodes >= 1, f"{key}.episodes", ">= 1", self.episodes)
+        check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
 
 
 @dataclass(frozen=True)
 class EvaluationConfig:
     record_rerun: bool
+
+
+@dataclass(frozen=True)
+class WorkersConfig:
+    """Where a stage's jobs run (``ahmpc.stages.common.run_pool``); never changes a result.
+
+    ``process``: a local pool of ``collect.workers`` / ``sac.workers`` processes. ``ray``: every
+    job is a Ray task (one CPU, one thread) on the cluster at ``RAY_ADDRESS``, or on a local
+    Ray instance when that is unset (``docs/cluster.md``).
+    """
+
+    backend: Literal["process", "ray"]
 
 
 @dataclass(frozen=True)
@@ -264,6 +308,7 @@ class Config:
     test: TestConfig
     evaluation: EvaluationConfig
     ablations: AblationsConfig
+    workers: WorkersConfig
 
     def system(self, name: str) -> CartPendulumConfig | CollisionAvoidanceConfig:
         check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
@@ -285,15 +330,15 @@ def with_solver_options(cfg: Config, systems: Iterable[str], **changes: Any) -> 
 def _build(cls: type, data: Any, key: str) -> Any:
     """Build dataclass ``cls`` from ``data`` with exact key and type checks."""
     if not isinstance(data, dict):
-        raise ConfigError(f"params.yaml: '{key or '<root>'}' must be a mapping, got {data!r}")
+        raise ConfigError(f"'{key or '<root>'}' must be a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(data) - set(names))
     if unknown:
-        raise ConfigError(f"params.yaml: unknown key '{_join(key, unknown[0])}' (expected one of {names})")
+        raise ConfigError(f"unknown key '{_join(key, unknown[0])}' (expected one of {names})")
     missing = [n for n in names if n not in data]
     if missing:
-        raise ConfigError(f"params.yaml: missing key '{_join(key, missing[0])}'")
+        raise ConfigError(f"missing key '{_join(key, missing[0])}'")
     values = {n: _coerce(hints[n], data[n], _join(key, n)) for n in names}
     obj = cls(**values)
     if hasattr(obj, "validate"):
@@ -333,19 +378,55 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
     raise TypeError(f"unsupported config type {tp!r} at {key}")  # programming error
 
 
-def config_from_dict(data: dict) -> Config:
-    """Build and validate a :class:`Config` from a parsed ``params.yaml``."""
-    return _build(Config, data, "")
+def config_from_dict(data: dict, source: str | None = None) -> Config:
+    """Build and validate a :class:`Config` from a parsed params file named ``source``."""
+    try:
+        return _build(Config, data, "")
+    except ConfigError as exc:
+        if source is None:
+            raise
+        raise ConfigError(f"{source}: {exc}") from None
 
 
-def load_config(path: str | Path = "params.yaml") -> Config:
-    """Load ``params.yaml`` strictly; raises :class:`ConfigError` naming the bad key."""
+class _StrictLoader(yaml.SafeLoader):
+    """YAML loader that refuses a key given twice in one mapping (plain YAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ConfigError(f"duplicate key '{key}' (line {seen[key]} and line {key_node.start_mark.line + 1})")
+            seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file strictly (duplicate keys are errors); :class:`ConfigError` names the file."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"params file not found: {path}")
-    with path.open() as fh:
-        data = yaml.safe_load(fh)
-    return config_from_dict(data)
+    try:
+        with path.open() as fh:
+            return yaml.load(fh, Loader=_StrictLoader)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark else ""
+        raise ConfigError(f"{path}: not valid YAML{where}: {getattr(exc, 'problem', None) or exc}") from None
+
+
+def default_params_path() -> Path:
+    """``params.yaml`` of the working directory if there is one, else the package's copy."""
+    return Path(PARAMS_FILE) if Path(PARAMS_FILE).is_file() else DEFAULT_PARAMS
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a params file strictly (default: :func:`default_params_path`); :class:`ConfigError`
+    names the file and the bad key."""
+    path = default_params_path() if path is None else Path(path)
+    return config_from_dict(read_yaml(path), str(path))
 
 
 def to_dict(obj: Any) -> Any:
@@ -355,3 +436,22 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, tuple):
         return [to_dict(v) for v in obj]
     return obj
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m ahmpc.config --check [--params FILE]``: exit 0 if the file is a valid config."""
+    p = argparse.ArgumentParser(prog="python -m ahmpc.config", description="Check a params file strictly.")
+    p.add_argument("--check", action="store_true", required=True, help="validate the params file and exit")
+    p.add_argument("--params", default=PARAMS_FILE, help=f"params file (default: {PARAMS_FILE})")
+    args = p.parse_args(argv)
+    try:
+        load_config(args.params)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.params}: ok")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -9,12 +9,12 @@
 
 Writes ``reports/ablations/collision_avoidance_episodes.csv`` (one row per episode, columns
 ``ablation``, ``variant`` plus the usual episode record) and the value functions under
-``data/ablations/collision_avoidance/<features>/N<N>/value_function.json``.
+``data/ablations/collision_avoidance/<features>/N<N>/value_function.json`` (the folder is
+built aside and swapped in whole once every job has finished; the test set is checked first).
 """
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,8 +24,9 @@ from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon
 from ahmpc.config import Config, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
-from ahmpc.evaluation.test_set import load_test_set, test_set_path
-from ahmpc.stages.common import Timer, load, parser, pin_threads, run_pool
+from ahmpc.evaluation.records import Records
+from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads, read_test_set,
+                                 replace_dir_with_files, run_pool)
 
 SYSTEM = "collision_avoidance"
 
@@ -39,14 +40,12 @@ def variant_config(cfg: Config, ablation: str, variant: str) -> Config:
     raise ValueError(f"unknown ablation {ablation!r}")
 
 
-def _job(cfg: Config, ablation: str, variant: str, N: int, episodes: list, vf_dir: str) -> pd.DataFrame:
-    pin_threads()
+def _ablate(folder: Path, cfg: Config, ablation: str, variant: str, N: int, episodes: list) -> pd.DataFrame:
     vcfg = variant_config(cfg, ablation, variant)
     vf_path = None
     if ablation == "vf_features":
         result = collect_fixed_horizon(vcfg, SYSTEM, N, steps=cfg.ablations.steps, progress=False)
-        vf_path = Path(vf_dir) / variant / f"N{N}" / "value_function.json"
-        vf_path.parent.mkdir(parents=True, exist_ok=True)
+        vf_path = folder / variant / f"N{N}" / "value_function.json"
         result.value_function.save(vf_path)
     labels = {"ablation": ablation, "variant": variant, "policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}
     _, eps = evaluate_job(vcfg, SYSTEM, FixedHorizon(N), str(vf_path) if vf_path else None, vf_path is not None,
@@ -56,23 +55,27 @@ def _job(cfg: Config, ablation: str, variant: str, N: int, episodes: list, vf_di
     return eps
 
 
+def _job(*args) -> tuple[pd.DataFrame, dict[str, bytes]]:
+    pin_threads()
+    return in_scratch(_ablate, *args)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parser(__doc__).parse_args(argv)
     cfg = load(args)
-    root = Path(args.root)
-    episodes = load_test_set(test_set_path(root, SYSTEM), SYSTEM)
-    vf_dir = root / "data" / "ablations" / SYSTEM
+    records = Records(args.root)
+    episodes = read_test_set(cfg, args.root, SYSTEM)
     a = cfg.ablations
-    jobs = [(cfg, "vf_features", f, N, episodes, str(vf_dir)) for f in a.vf_features for N in a.horizons]
-    jobs += [(cfg, "solver", s, N, episodes, str(vf_dir)) for s in a.solvers for N in a.horizons]
-    shutil.rmtree(vf_dir, ignore_errors=True)
-    with Timer(root, "ablations"):
-        eps = pd.concat(run_pool(_job, jobs, cfg.collect.workers, "ablations"), ignore_index=True)
-        out = root / "reports" / "ablations" / f"{SYSTEM}_episodes.csv"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        eps.to_csv(out, index=False)
+    jobs = [(cfg, "vf_features", f, N, episodes) for f in a.vf_features for N in a.horizons]
+    jobs += [(cfg, "solver", s, N, episodes) for s in a.solvers for N in a.horizons]
+    with Timer(args.root, "ablations"):
+        results = run_pool(_job, jobs, cfg.collect.workers, "ablations", cfg.workers.backend)
+        eps = pd.concat([r[0] for r in results], ignore_index=True)
+        with atomic_file(records.ablation_episodes(SYSTEM)) as tmp:
+            eps.to_csv(tmp, index=False)
+        replace_dir_with_files(records.ablation_dir(SYSTEM), [files for _, files in results])
         print(eps.groupby(["ablation", "variant", "N_fixed"], sort=False)[["total", "mean_solve_time_ms"]].mean().to_string())
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -1,35 +1,69 @@
-"""Helpers shared by the stage CLIs: arguments, provenance, progress, worker pools."""
+"""Helpers shared by the stage CLIs.
+
+* arguments and config: :func:`parser`, :func:`load`, :func:`cli` (user errors end in one
+  line on stderr naming the file and key, exit status 2; an interrupt exits 128 + signal);
+* input checks run before a stage deletes or writes anything: :func:`read_test_set`,
+  :func:`check_value_function`, :func:`check_model` (they raise :class:`InputError`);
+* atomic outputs: :func:`write_json`, :func:`atomic_file`, :func:`replace_dir`;
+* resumable many-job stages: :class:`Partial` (the ``<out>.partial`` folder keeps finished
+  jobs while :func:`fingerprint` of config, inputs and code is unchanged), :func:`in_scratch`
+  (a job writes into a private folder and returns its files, so it may run on any node);
+* :func:`run_pool`: the jobs of a stage on local processes or Ray tasks
+  (``workers.backend`` in ``params.yaml``), interruptible;
+* provenance and :class:`Timer` (``reports/timings/<stage>.json``).
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import hashlib
 import json
+import multiprocessing
 import os
 import platform
+import shutil
+import signal
 import subprocess
 import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
-from ahmpc.config import Config, load_config, to_dict
+import ahmpc
+from ahmpc.config import PARAMS_FILE, SYSTEMS, Config, ConfigError, load_config, to_dict
+
+
+class InputError(Exception):
+    """A missing or malformed input of a stage (test set, value function, model); the message
+    names the file and, where one is at fault, the field."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached a stage; queued jobs are cancelled and workers stopped."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
 
 
 def pin_threads() -> None:
-    """One thread per process: BLAS/OpenMP/torch threads contend badly on 2 shared cores."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
+    """One thread in this job's process (the single place is :func:`ahmpc.pin_threads`)."""
+    ahmpc.pin_threads(force=True)
+
+
+# --------------------------------------------------------------------------------------------
+# arguments, config, errors
+# --------------------------------------------------------------------------------------------
 
 
 def parser(description: str, systems: str | None = None) -> argparse.ArgumentParser:
     """Common stage arguments; ``systems="one"`` adds ``--system``, ``"many"`` adds ``--systems``."""
-    from ahmpc.config import SYSTEMS
-
     p = argparse.ArgumentParser(description=description)
-    p.add_argument("--params", default="params.yaml", help="params file (default: params.yaml)")
+    p.add_argument("--params", default=PARAMS_FILE, help=f"params file (default: {PARAMS_FILE})")
     p.add_argument("--root", default=".", help="project root holding data/ and reports/")
     if systems == "one":
         p.add_argument("--system", required=True, choices=list(SYSTEMS))
@@ -40,6 +74,414 @@ def parser(description: str, systems: str | None = None) -> argparse.ArgumentPar
 
 def load(args: argparse.Namespace) -> Config:
     return load_config(args.params)
+
+
+def cli(main: Callable[[], Any]) -> None:
+    """Run a stage's ``main``: user errors (config, inputs) end in one line naming the file and
+    key on stderr with exit status 2, no traceback; an interrupt exits with 128 + signal."""
+    try:
+        main()
+    except (ConfigError, InputError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except Interrupted as exc:
+        print(f"interrupted ({signal.Signals(exc.signum).name}): queued jobs cancelled, workers stopped; "
+              "finished jobs are kept in *.partial and resumed by a rerun", file=sys.stderr)
+        raise SystemExit(128 + exc.signum) from None
+
+
+# --------------------------------------------------------------------------------------------
+# input checks (before anything is deleted or written)
+# --------------------------------------------------------------------------------------------
+
+
+def read_test_set(cfg: Config, root: Path, system: str) -> list[dict]:
+    """The stored test set of ``system``, checked: readable JSON of that system, a non-empty
+    episode list, every episode with the fields a freshly drawn one has."""
+    import numpy as np
+
+    from ahmpc.envs import make_plant, spec_to_json
+    from ahmpc.evaluation.records import Records
+    from ahmpc.evaluation.test_set import load_test_set
+    from ahmpc.seeding import seed_sequence
+
+    path = Records(root).test_set(system)
+    remedy = "run `dvc repro make_test_sets`"
+    if not path.is_file():
+        raise InputError(f"{path}: test set not found; {remedy}")
+    try:
+        episodes = load_test_set(path, system)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno} column {exc.colno}); {remedy}") from None
+    except KeyError as exc:
+        raise InputError(f"{path}: missing field {exc}; {remedy}") from None
+    except (ValueError, AttributeError, TypeError) as exc:
+        raise InputError(f"{path}: {exc}; {remedy}") from None
+    if not isinstance(episodes, list) or not episodes:
+        raise InputError(f"{path}: 'episodes' must be a non-empty list, got {episodes!r}; {remedy}")
+    # the fields of an episode spec, taken from one drawn as make_test_sets draws them
+    rng = np.random.default_rng(seed_sequence(cfg.test.seed, "test", system))
+    fields = set(spec_to_json(make_plant(cfg, system).sample_episode(rng)))
+    for i, episode in enumerate(episodes):
+        missing = sorted(fields - set(episode)) if isinstance(episode, dict) else sorted(fields)
+        if missing:
+            raise InputError(f"{path}: 'episodes[{i}]' misses field '{missing[0]}'; {remedy}")
+    return episodes
+
+
+def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> None:
+    """``path`` holds a value function whose ``z`` has the dimension ``system``'s MPC uses."""
+    from ahmpc.systems import make_model
+    from ahmpc.value_function import QuadraticValueFunction
+
+    remedy = f"run `dvc repro {stage}`"
+    if not Path(path).is_file():
+        raise InputError(f"{path}: value function not found; {remedy}")
+    try:
+        vf = QuadraticValueFunction.load(path)
+    except (ValueError, KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a value function ({exc}); {remedy}") from None
+    nz = make_model(cfg, system).nz
+    if vf.nz != nz:
+        raise InputError(f"{path}: value function of a {vf.nz}-dimensional z, but {system} has nz = {nz} "
+                         f"(a file of another system?); {remedy}")
+
+
+def check_model(cfg: Config, system: str, path: Path) -> None:
+    """``path`` is a saved SAC model whose observations are ``system``'s horizon-env observations."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from ahmpc.envs import make_plant
+
+    remedy = "run `dvc repro train_horizon_policy`"
+    if not Path(path).is_file():
+        raise InputError(f"{path}: model not found; {remedy}")
+    try:
+        data, _, _ = load_from_zip_file(path, load_data=True, device="cpu")
+    except Exception as exc:  # SB3 raises ValueError/BadZipFile/pickle errors: all mean "not a model"
+        raise InputError(f"{path}: not a saved SAC model ({type(exc).__name__}: {exc}); {remedy}") from None
+    plant = make_plant(cfg, system)
+    # the horizon env observes the plant observation followed by the last input (envs.horizon)
+    expected = (plant.observation_space.shape[0] + plant.model.nu,)
+    got = tuple(getattr(data.get("observation_space"), "shape", ()) or ()) if data else ()
+    if got != expected:
+        raise InputError(f"{path}: model observes shape {got}, {system}'s horizon env has {expected} "
+                         f"(a model of another system?); {remedy}")
+
+
+# --------------------------------------------------------------------------------------------
+# atomic outputs
+# --------------------------------------------------------------------------------------------
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON atomically (temporary file, then rename)."""
+    with atomic_file(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1, default=float))
+
+
+@contextlib.contextmanager
+def atomic_file(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path``, renamed onto it when the block ends without error."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def replace_dir(new: Path, out: Path) -> None:
+    """Put the finished folder ``new`` at ``out``: the old ``out`` is moved aside first and
+    deleted last, so ``out`` is never half-written."""
+    new, out = Path(new), Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    old = out.with_name(f".{out.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if out.exists():
+        out.rename(old)
+    new.rename(out)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def replace_dir_with_files(out: Path, file_sets: Iterable[dict[str, bytes]]) -> None:
+    """Replace the folder ``out`` by one holding ``file_sets`` (built beside it, then swapped in)."""
+    new = Path(out).with_name(f".{Path(out).name}.new")
+    shutil.rmtree(new, ignore_errors=True)
+    new.mkdir(parents=True)
+    for files in file_sets:
+        write_files(new, files)
+    replace_dir(new, out)
+
+
+def read_files(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` by relative path (how a job hands its outputs back)."""
+    folder = Path(folder)
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def write_files(folder: Path, files: dict[str, bytes]) -> None:
+    for rel, data in files.items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
+
+
+def in_scratch(fn: Callable[..., Any], *args: Any) -> tuple[Any, dict[str, bytes]]:
+    """``fn(folder, *args)`` in a private temporary folder; its result and the files it wrote.
+
+    Jobs write through this, so a job on a Ray node without the project's file system works
+    the same as a local one: the stage process writes every output.
+    """
+    with tempfile.TemporaryDirectory(prefix="ahmpc-job-") as d:
+        result = fn(Path(d), *args)
+        return result, read_files(Path(d))
+
+
+def write_evaluation(records: Any, system: str, kind: str, results: list) -> Any:
+    """Outputs of an evaluate stage from its jobs' ``((steps, episodes), files)``: the step
+    table (parquet), the episode table (CSV) and the recordings folder, each replaced whole."""
+    import pandas as pd
+
+    steps = pd.concat([r[0][0] for r in results], ignore_index=True)
+    eps = pd.concat([r[0][1] for r in results], ignore_index=True)
+    with atomic_file(records.steps(system, kind)) as tmp:
+        steps.to_parquet(tmp)
+    with atomic_file(records.episodes(system, kind)) as tmp:
+        eps.to_csv(tmp, index=False)
+    replace_dir_with_files(records.recordings(system, kind), [files for _, files in results])
+    return eps
+
+
+# --------------------------------------------------------------------------------------------
+# resumable stages
+# --------------------------------------------------------------------------------------------
+
+
+def fingerprint(cfg: Config, inputs: Iterable[Path] = ()) -> str:
+    """Hash of the resolved config, the bytes of the input files (folders: every file) and the
+    package's source: a finished job kept in ``.partial`` is reused only if all are unchanged."""
+    h = hashlib.sha256(json.dumps(to_dict(cfg), sort_keys=True, default=str).encode())
+    package = Path(ahmpc.__file__).parent
+    files = [*(("src", p) for p in sorted(package.rglob("*.py")))]
+    for path in inputs:
+        path = Path(path)
+        files += [("input", p) for p in (sorted(path.rglob("*")) if path.is_dir() else [path]) if p.is_file()]
+    for kind, p in files:
+        rel = p.relative_to(package) if kind == "src" else p
+        h.update(f"{kind}:{rel}:".encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+class Partial:
+    """``<out>.partial``: the finished jobs of a stage, kept across runs with the same fingerprint.
+
+    A job's outputs land in ``<partial>/<name>`` only once complete (written to
+    ``.<name>.tmp`` and renamed), so :meth:`done` never sees half a job. A different
+    fingerprint (config, inputs or code changed) clears the folder.
+    """
+
+    STAMP = "fingerprint.txt"
+
+    def __init__(self, out: Path, stamp: str):
+        self.out = Path(out)
+        self.path = self.out.with_name(self.out.name + ".partial")
+        stamp_file = self.path / self.STAMP
+        if self.path.exists() and not (stamp_file.is_file() and stamp_file.read_text() == stamp):
+            shutil.rmtree(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        for leftover in self.path.glob(".*.tmp"):
+            shutil.rmtree(leftover, ignore_errors=True)
+        with atomic_file(stamp_file) as tmp:
+            tmp.write_text(stamp)
+
+    def job(self, name: str) -> Path:
+        return self.path / name
+
+    def done(self, name: str) -> bool:
+        return self.job(name).is_dir()
+
+    def finish(self, name: str, files: dict[str, bytes]) -> Path:
+        """Store a finished job's files under ``name`` (complete or not at all)."""
+        tmp = self.path / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        write_files(tmp, files)
+        tmp.mkdir(parents=True, exist_ok=True)
+        tmp.rename(self.job(name))
+        return self.job(name)
+
+    def publish(self) -> None:
+        """Move the complete result to ``out`` (the old one is replaced, never half-written)."""
+        (self.path / self.STAMP).unlink()
+        replace_dir(self.path, self.out)
+
+
+# --------------------------------------------------------------------------------------------
+# worker pools
+# --------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _interruptible() -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`Interrupted` in the stage process while jobs run."""
+    def handler(signum, frame):
+        raise Interrupted(signum)
+
+    if multiprocessing.current_process().name != "MainProcess" or not _in_main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _in_main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _worker_init(parent: int) -> None:
+    """Pool worker: the stage process handles Ctrl-C (it stops the workers), SIGTERM kills, the
+    worker dies with its parent (Linux ``PR_SET_PDEATHSIG``), one thread."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+    pin_threads()
+
+
+def _stop_children(grace_s: float = 3.0) -> None:
+    """Terminate every worker process of this process, then kill those still alive."""
+    children = multiprocessing.active_children()
+    for p in children:
+        p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in children:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
+
+
+def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, backend: str = "process",
+             on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
+    """``fn(*job)`` for every job, results in job order; ``on_done(i, result)`` runs in the stage
+    process as soon as job ``i`` finishes (a resumable stage stores the job there).
+
+    ``backend="process"``: ``workers`` local processes (one thread each; in this process if
+    ``workers`` is 1). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
+    cluster at ``RAY_ADDRESS`` or a local Ray instance of ``workers`` CPUs. On SIGINT/SIGTERM
+    the queued jobs are cancelled, the running ones stopped and :class:`Interrupted` raised
+    within seconds. If a job fails, the queued ones are cancelled, the running ones finish
+    (their results are not lost to a resuming stage) and the job's error is raised.
+    """
+    jobs = list(jobs)
+    on_done = on_done or (lambda i, result: None)
+    if backend == "ray":
+        return _run_ray(fn, jobs, workers, label, on_done)
+    if backend != "process":
+        raise ValueError(f"unknown backend {backend!r}; expected 'process' or 'ray'")
+    t0 = time.perf_counter()
+    with _interruptible():
+        if workers <= 1 or len(jobs) <= 1:
+            results = []
+            for i, job in enumerate(jobs):
+                results.append(fn(*job))
+                on_done(i, results[-1])
+                print(f"[{label}] {i + 1}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+            return results
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_worker_init,
+                                   initargs=(os.getpid(),))
+        try:
+            futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
+            results: dict[int, Any] = {}
+            pending = set(futures)
+            error: BaseException | None = None
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    if fut.cancelled():
+                        continue
+                    if fut.exception() is not None:
+                        if error is None:  # cancel the queued jobs, let the running ones finish
+                            error = fut.exception()
+                            for other in pending:
+                                other.cancel()
+                        continue
+                    i = futures[fut]
+                    results[i] = fut.result()
+                    on_done(i, results[i])
+                    print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+            if error is not None:
+                pool.shutdown(wait=True)
+                raise error
+        except Interrupted:
+            pool.shutdown(wait=False, cancel_futures=True)
+            _stop_children()
+            raise
+        pool.shutdown(wait=True)
+    return [results[i] for i in range(len(jobs))]
+
+
+def _ray_task(fn: Callable, job: tuple) -> Any:
+    pin_threads()
+    return fn(*job)
+
+
+def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
+             on_done: Callable[[int, Any], None]) -> list[Any]:
+    """Every job a Ray task; connects to ``RAY_ADDRESS`` or starts a local instance for this call."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        address = os.environ.get("RAY_ADDRESS")
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=True, configure_logging=False)
+    # thread variables in the task's environment before its first import; code is imported by
+    # name on the node (the package must be installed there, docs/cluster.md)
+    env = {"env_vars": {v: "1" for v in ahmpc.THREAD_VARS}}
+    task = ray.remote(num_cpus=1, max_retries=0)(_ray_task).options(runtime_env=env)
+    t0 = time.perf_counter()
+    refs: list = []
+    try:
+        with _interruptible():
+            refs = [task.remote(fn, job) for job in jobs]
+            index = {ref: i for i, ref in enumerate(refs)}
+            results: dict[int, Any] = {}
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                try:
+                    results[index[ready[0]]] = ray.get(ready[0])
+                except ray.exceptions.RayTaskError as exc:
+                    for ref in pending:
+                        ray.cancel(ref)
+                    raise exc.as_instanceof_cause() from None
+                on_done(index[ready[0]], results[index[ready[0]]])
+                print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    except Interrupted:
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+    return [results[i] for i in range(len(jobs))]
+
+
+# --------------------------------------------------------------------------------------------
+# provenance and timings
+# --------------------------------------------------------------------------------------------
 
 
 def versions() -> dict[str, str]:
@@ -63,43 +505,20 @@ def git_revision() -> str:
 
 def write_provenance(out_dir: Path, cfg: Config, extra: dict[str, Any] | None = None) -> None:
     """Resolved config, git revision, versions and machine next to a stage's outputs."""
-    out_dir.mkdir(parents=True, exist_ok=True)
     info = {"config": to_dict(cfg), "git_revision": git_revision(), "versions": versions(),
             "machine": {"platform": platform.platform(), "cpus": os.cpu_count()}, **(extra or {})}
-    (out_dir / "provenance.json").write_text(json.dumps(info, indent=1, default=str))
-
-
-def write_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=float))
-    tmp.replace(path)
-
-
-def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str) -> list[Any]:
-    """Run ``fn(*job)`` for every job on ``workers`` processes (one thread each), in order."""
-    jobs = list(jobs)
-    t0 = time.perf_counter()
-    if workers <= 1 or len(jobs) <= 1:
-        results = []
-        for i, job in enumerate(jobs):
-            results.append(fn(*job))
-            print(f"[{label}] {i + 1}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-        return results
-    with ProcessPoolExecutor(max_workers=workers, initializer=pin_threads) as pool:
-        futures = [pool.submit(fn, *job) for job in jobs]
-        results = []
-        for i, fut in enumerate(futures):
-            results.append(fut.result())
-            print(f"[{label}] {i + 1}/{len(jobs)} collected ({time.perf_counter() - t0:.0f} s)", flush=True)
-    return results
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_file(out_dir / "provenance.json") as tmp:
+        tmp.write_text(json.dumps(info, indent=1, default=str))
 
 
 class Timer:
     """Wall time of a stage, written to ``reports/timings/<stage>.json``."""
 
     def __init__(self, root: Path, stage: str):
-        self.path = Path(root) / "reports" / "timings" / f"{stage}.json"
+        from ahmpc.evaluation.records import Records
+
+        self.path = Records(root).timing(stage)
         self.stage = stage
 
     def __enter__(self) -> "Timer":

@@ -3,66 +3,61 @@
 With and without its jointly learned value function, through the same rollout code and
 record format as the fixed horizons: ``data/eval/<system>/rl_steps.parquet``,
 ``reports/eval/<system>_rl_episodes.csv``, recordings under ``data/recordings/<system>/rl``.
+Every test set, model and value function is checked before anything is written; each
+output is replaced whole.
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
-import pandas as pd
-
 from ahmpc.config import Config
-from ahmpc.evaluation.test_set import load_test_set, test_set_path
-from ahmpc.stages.common import Timer, load, parser, pin_threads, run_pool
+from ahmpc.evaluation.records import Records
+from ahmpc.stages.common import (Timer, check_model, check_value_function, cli, in_scratch, load, parser,
+                                 pin_threads, read_test_set, run_pool, write_evaluation)
 
 
-def _job(cfg: Config, system: str, seed: int, use_vf: bool, run_dir: str, episodes: list, record_dir: str | None):
-    pin_threads()
-    import torch
+def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, run_dir: str, episodes: list,
+              record: bool):
     from stable_baselines3 import SAC
 
     from ahmpc.agents import SACHorizon
     from ahmpc.evaluation.jobs import evaluate_job
 
-    torch.set_num_threads(1)
-    model_path = Path(run_dir) / "model.zip"
-    if not model_path.is_file():
-        raise FileNotFoundError(f"missing {model_path}; run `dvc repro train_horizon_policy`")
-    policy = SACHorizon(SAC.load(model_path, device="cpu"), cfg.mpc.horizon_max)
+    policy = SACHorizon(SAC.load(Path(run_dir) / "model.zip", device="cpu"), cfg.mpc.horizon_max)
     steps, eps = evaluate_job(cfg, system, policy, str(Path(run_dir) / "value_function.json"), use_vf, episodes,
-                              {"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": seed}, record_dir)
+                              {"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": seed},
+                              str(folder) if record else None)
     print(f"[evaluate {system}] RL seed={seed} vf={use_vf}: mean total {eps.total.mean():.3f}, "
           f"mean N {eps.mean_N.mean():.1f}", flush=True)
     return steps, eps
 
 
+def _job(*args):
+    pin_threads()
+    return in_scratch(_evaluate, *args)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parser(__doc__, systems="many").parse_args(argv)
     cfg = load(args)
-    root = Path(args.root)
+    records = Records(args.root)
     jobs = []
     for system in args.systems:
-        episodes = load_test_set(test_set_path(root, system), system)
-        rec = root / "data" / "recordings" / system / "rl"
-        shutil.rmtree(rec, ignore_errors=True)
-        jobs += [(cfg, system, s, use_vf, str(root / "data" / "rl" / system / f"seed{s}"), episodes,
-                  str(rec) if cfg.evaluation.record_rerun else None)
-                 for s in cfg.sac.seeds for use_vf in (True, False)]
-    with Timer(root, "evaluate_horizon_policy"):
-        results = run_pool(_job, jobs, cfg.sac.workers, "evaluate RL")
+        episodes = read_test_set(cfg, args.root, system)
+        for s in cfg.sac.seeds:
+            run_dir = records.rl_seed_dir(system, s)
+            check_model(cfg, system, run_dir / "model.zip")
+            check_value_function(cfg, system, run_dir / "value_function.json", "train_horizon_policy")
+            jobs += [(cfg, system, s, use_vf, str(run_dir), episodes, cfg.evaluation.record_rerun)
+                     for use_vf in (True, False)]
+    with Timer(args.root, "evaluate_horizon_policy"):
+        results = run_pool(_job, jobs, cfg.sac.workers, "evaluate RL", cfg.workers.backend)
         for system in args.systems:
-            mine = [r for job, r in zip(jobs, results) if job[1] == system]
-            steps = pd.concat([r[0] for r in mine], ignore_index=True)
-            eps = pd.concat([r[1] for r in mine], ignore_index=True)
-            out = root / "data" / "eval" / system
-            out.mkdir(parents=True, exist_ok=True)
-            steps.to_parquet(out / "rl_steps.parquet")
-            (root / "reports" / "eval").mkdir(parents=True, exist_ok=True)
-            eps.to_csv(root / "reports" / "eval" / f"{system}_rl_episodes.csv", index=False)
+            eps = write_evaluation(records, system, "rl", [r for job, r in zip(jobs, results) if job[1] == system])
             print(system)
             print(eps.groupby(["seed", "vf"])[["performance", "computation", "constraint", "total", "mean_N"]].mean().to_string())
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -1,18 +1,25 @@
 """Quick profile: the whole pipeline with tiny budgets in a scratch copy of the project.
 
 ``python -m ahmpc.tools.quick [--dir DIR]`` copies the project's sources (not ``data/``,
-``reports/``, caches or the venv) to ``DIR`` (default ``/tmp/ahmpc-quick``), applies the
+``reports/``, caches or the venv) to ``DIR`` (default: :func:`default_dir`, one folder per
+project under the temporary directory; ``make quick QUICK_DIR=...``), applies the
 overrides of ``params_quick.yaml`` to ``params.yaml``, initialises git and DVC there and
 runs ``dvc repro``. The committed results of the real project are never touched.
+
+``DIR`` is recreated only if it is empty or holds the marker file :data:`MARKER` that this
+tool wrote when it created it; never the project, a folder inside or above it, or the home
+folder or one above it.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,6 +29,31 @@ from ahmpc.config import config_from_dict
 
 COPY = ["src", "notebooks", "dvc.yaml", "params.yaml", "params_quick.yaml", "pyproject.toml", "Makefile",
         "reports/bench"]  # the benchmark is an input of the report stage, not a stage output
+
+
+MARKER = ".ahmpc-quick"  # written into every folder this tool creates; only such folders are recreated
+
+
+def default_dir(project: Path) -> Path:
+    """``<tmp>/ahmpc-quick-<project name>-<hash of its path>``: two projects or users never share one."""
+    project = Path(project).resolve()
+    tag = hashlib.sha256(str(project).encode()).hexdigest()[:8]
+    return Path(tempfile.gettempdir()) / f"ahmpc-quick-{project.name}-{tag}"
+
+
+def check_target(project: Path, target: Path) -> None:
+    """Refuse (``SystemExit`` with one line) a ``target`` whose deletion could lose anything."""
+    project, target = Path(project).resolve(), Path(target).resolve()
+    home = Path.home().resolve()
+    if target == project or target in project.parents or project in target.parents:
+        raise SystemExit(f"error: --dir {target} is the project {project}, inside it or above it; choose another folder")
+    if target == home or target in home.parents:
+        raise SystemExit(f"error: --dir {target} is the home folder or above it; choose another folder")
+    if target.exists() and not target.is_dir():
+        raise SystemExit(f"error: --dir {target} is a file; choose another folder")
+    if target.is_dir() and any(target.iterdir()) and not (target / MARKER).is_file():
+        raise SystemExit(f"error: --dir {target} is not empty and was not created by the quick profile "
+                         f"(no {MARKER} in it); choose an empty or new folder")
 
 
 def merge(base: dict, override: dict, key: str = "") -> dict:
@@ -35,9 +67,12 @@ def merge(base: dict, override: dict, key: str = "") -> dict:
 
 
 def prepare(project: Path, target: Path) -> Path:
+    check_target(project, target)
     if target.exists():
         shutil.rmtree(target)
     target.mkdir(parents=True)
+    (target / MARKER).write_text(f"scratch copy of {Path(project).resolve()} made by ahmpc.tools.quick; "
+                                 "deleted and recreated by its next run\n")
     for name in COPY:
         src = project / name
         if src.is_dir():
@@ -56,12 +91,12 @@ def prepare(project: Path, target: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--dir", default="/tmp/ahmpc-quick", help="scratch directory (recreated)")
+    p.add_argument("--dir", default=None, help="scratch directory, recreated if it is empty or made by this tool "
+                                                "(default: one per project under the temporary directory)")
     p.add_argument("--project", default=".", help="project root to copy")
     args = p.parse_args(argv)
-    project, target = Path(args.project).resolve(), Path(args.dir).resolve()
-    if target == project or project in target.parents and target.name in {"data", "reports", "src"}:
-        raise SystemExit("refusing to run the quick profile inside the project")
+    project = Path(args.project).resolve()
+    target = Path(args.dir).resolve() if args.dir else default_dir(project)
     prepare(project, target)
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"

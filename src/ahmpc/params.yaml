@@ -1,0 +1,129 @@
+# Every number of the study. Loaded strictly by ahmpc.config (unknown/missing keys fail).
+# Units in comments; symbols as in the paper in brackets.
+
+cart_pendulum:
+  m: 0.2            # kg, pole mass [m]
+  M: 0.8            # kg, total mass of cart and pole [M]
+  l: 0.25           # m, half length of the pole [l]
+  g: 9.81           # m/s^2
+  dt: 0.04          # s, control interval
+  max_steps: 100    # steps per episode [t_max]
+  plant_substeps: 10  # RK4 substeps of the plant per dt (the MPC uses 1)
+  u_max: 5.0        # N, |u| <= u_max
+  eta_max: 1.5      # m, |eta| <= eta_max
+  beta_max: 1.5707963267948966  # rad, |beta| <= beta_max (90 deg)
+  position_weight: 10.0  # weight of (eta - eta_r)^2
+  input_weight: 0.1      # weight of u^2
+  reference_low: -1.0    # m, eta_r ~ U(low, high)
+  reference_high: 1.0
+  reference_period: 40   # steps between reference switches
+  # half-widths of the uniform initial-state box around the upright rest at eta = 0
+  init_eta: 0.5     # m
+  init_v: 0.5       # m/s
+  init_beta: 0.3    # rad
+  init_omega: 0.5   # rad/s
+
+collision_avoidance:
+  dt: 0.1           # s
+  max_steps: 150
+  plant_substeps: 4
+  us_max: 5.0       # m/s, 0 <= u_s <= us_max
+  uw_max: 4.0       # rad/s, |u_w| <= uw_max
+  ref_heading_max_deg: 45.0   # theta_r ~ U(-max, max)
+  ref_length_min: 60          # steps, length ~ randint(min, max)
+  ref_length_max: 100
+  ref_step: 0.3               # m per step along the reference
+  goal_tolerance: 0.5         # m
+  n_obstacles: 3
+  obstacle_radius_min: 0.5    # m
+  obstacle_radius_max: 1.0    # m
+  obstacle_clearance: 1.75    # centres farther than this times r from start and goal
+  bias_xy_min: 0.5            # m, |b_x|, |b_y| ~ U(min, max)
+  bias_xy_max: 2.0
+  bias_r_min: 0.01            # m, |b_r| ~ U(min, max)
+  bias_r_max: 0.1
+  bias_distance_scale: 12.0   # m, error grows as min(d / scale, 1)
+  bias_mode: episode          # episode: bias drawn once per episode [authors' code]; step: redrawn every step [paper text]
+  soft_radius_factor: 1.5     # soft constraint dist >= factor * r_hat
+  slack_weight: 1000.0        # cost per metre of slack
+  # value-function input z (5 numbers either way): goal = [px, py, theta, gx, gy] (SPEC 3);
+  # reference = [px - tx, py - ty, theta, gx - tx, gy - ty] relative to the step's reference
+  # point tau, which the stage cost measures against. Both are scored by the stage
+  # `ablations` (reports/results.md, "Design choices"): goal is better at N = 10, 20, 30.
+  vf_features: goal
+
+mpc:
+  gamma: 0.97             # discount [gamma]
+  horizon_max: 50         # [N_max]
+  cart_pendulum:
+    solver: fatrop        # fatrop | ipopt
+    fallback: ipopt
+    input_change_weight: 0.0   # [D]
+    max_iter: 200
+    tol: 1.0e-6
+    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
+  collision_avoidance:
+    solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
+    fallback: ipopt
+    input_change_weight: 0.0
+    max_iter: 300
+    tol: 1.0e-6
+    jit: true
+
+value_function:
+  n_step: 32            # Bellman bootstrap length [n]
+  refit_every: 1000     # steps between refits [K]
+  iterations: 3         # fitted-value-iteration sweeps per refit
+  ridge: 1.0e-6         # Tikhonov weight on normalised coefficients
+  min_samples: 200      # no fit before this many transitions
+  solver: CLARABEL      # cvxpy solver for the PSD-constrained least squares
+
+collect:
+  horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+  steps: 15000          # closed-loop steps of data per horizon
+  seed: 1000            # root seed of data collection (disjoint from test.seed)
+  workers: 2            # processes (one thread each)
+
+horizon_policy:
+  cart_pendulum:
+    lambda_N: 3.0e-3    # computation weight [lambda_N]
+    lambda_C: 10.0      # constraint weight [lambda_C]
+    reward_scale: 0.6   # reward = -reward_scale * R
+  collision_avoidance:
+    lambda_N: 1.0e-3
+    lambda_C: 2.0
+    reward_scale: 0.3
+
+sac:
+  seeds: [0, 1, 2]
+  total_steps: 30000     # paper scale
+  eval_every: 2000      # steps between test-set evaluations (training curve)
+  learning_rate: 3.0e-4
+  batch_size: 256
+  buffer_size: 100000
+  tau: 0.005
+  gamma: 0.97
+  learning_starts: 256
+  policy_layers: [32, 32]
+  critic_layers: [256, 256]
+  workers: 2
+
+test:
+  episodes: 10
+  seed: 20210101
+
+evaluation:
+  record_rerun: true
+
+# Design choices of the unicycle MPC, measured on its test set (stage `ablations`):
+# the NLP solver (no value function) and the value-function features (each learned
+# from `steps` closed-loop steps at that horizon, as in collect_fixed_horizon).
+ablations:
+  horizons: [5, 10, 20, 30]
+  steps: 5000
+  solvers: [fatrop, ipopt]
+  vf_features: [goal, reference]
+
+# Where the jobs of a stage run; never changes a result (docs/cluster.md).
+workers:
+  backend: process  # process: local pool of collect.workers / sac.workers processes; ray: Ray tasks at RAY_ADDRESS or a local Ray
