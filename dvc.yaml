@@ -1,13 +1,22 @@
-# The study as a DAG. Each stage lists exactly the params sections and source it reads.
+# The study as a DAG. Each stage lists exactly the params sections and source it reads
+# (the source deps are the import closure of its module: tests/test_dvc_deps.py checks them).
 # dvc runs stages one after another; stages with heavy work use both cores internally.
 stages:
   make_test_sets:
     cmd: python -m ahmpc.stages.make_test_sets
     deps:
-      - src/ahmpc/stages/make_test_sets.py
-      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/__init__.py
+      - src/ahmpc/config.py
       - src/ahmpc/envs
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/mpc
       - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/make_test_sets.py
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
     params:
       - cart_pendulum
       - collision_avoidance
@@ -22,13 +31,18 @@ stages:
       system: [cart_pendulum, collision_avoidance]
     cmd: python -m ahmpc.stages.collect_fixed_horizon --system ${item.system}
     deps:
-      - src/ahmpc/stages/collect_fixed_horizon.py
+      - src/ahmpc/__init__.py
       - src/ahmpc/collect.py
+      - src/ahmpc/config.py
       - src/ahmpc/envs
+      - src/ahmpc/evaluation/records.py
       - src/ahmpc/mpc
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/collect_fixed_horizon.py
+      - src/ahmpc/stages/common.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
-      - src/ahmpc/seeding.py
     params:
       - ${item.system}
       - mpc
@@ -46,14 +60,23 @@ stages:
       system: [cart_pendulum, collision_avoidance]
     cmd: python -m ahmpc.stages.evaluate_fixed_horizons --system ${item.system}
     deps:
-      - src/ahmpc/stages/evaluate_fixed_horizons.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/__init__.py
       - src/ahmpc/agents
+      - src/ahmpc/config.py
       - src/ahmpc/envs
-      - src/ahmpc/mpc
-      - src/ahmpc/systems
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/test_set.py
       - src/ahmpc/logging
+      - src/ahmpc/mpc
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/evaluate_fixed_horizons.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
       - data/test_sets/${item.system}.json
       - data/fixed/${item.system}
     params:
@@ -73,16 +96,24 @@ stages:
   ablations:
     cmd: python -m ahmpc.stages.ablations
     deps:
-      - src/ahmpc/stages/ablations.py
-      - src/ahmpc/collect.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/__init__.py
       - src/ahmpc/agents
+      - src/ahmpc/collect.py
+      - src/ahmpc/config.py
       - src/ahmpc/envs
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/ablations.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
-      - src/ahmpc/seeding.py
       - data/test_sets
     params:
       - collision_avoidance
@@ -102,15 +133,23 @@ stages:
     # one stage for both systems: its 6 runs share both cores (see the stage docstring)
     cmd: python -m ahmpc.stages.train_horizon_policy
     deps:
-      - src/ahmpc/stages/train_horizon_policy.py
-      - src/ahmpc/train.py
+      - src/ahmpc/__init__.py
       - src/ahmpc/agents
-      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/config.py
       - src/ahmpc/envs
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
-      - src/ahmpc/systems
-      - src/ahmpc/value_function.py
       - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/stages/train_horizon_policy.py
+      - src/ahmpc/systems
+      - src/ahmpc/train.py
+      - src/ahmpc/value_function.py
       - data/test_sets
     params:
       - cart_pendulum
@@ -130,14 +169,23 @@ stages:
   evaluate_horizon_policy:
     cmd: python -m ahmpc.stages.evaluate_horizon_policy
     deps:
-      - src/ahmpc/stages/evaluate_horizon_policy.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/__init__.py
       - src/ahmpc/agents
+      - src/ahmpc/config.py
       - src/ahmpc/envs
-      - src/ahmpc/mpc
-      - src/ahmpc/systems
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/test_set.py
       - src/ahmpc/logging
+      - src/ahmpc/mpc
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/evaluate_horizon_policy.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
       - data/test_sets
       - data/rl/cart_pendulum
       - data/rl/collision_avoidance
@@ -164,6 +212,11 @@ stages:
     # executes the analysis notebooks headlessly; they read pipeline outputs only
     cmd: python -m ahmpc.stages.notebooks
     deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/config.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/notebooks.py
       - src/ahmpc/value_function.py
       - notebooks/vf_ablation.py
@@ -192,12 +245,20 @@ stages:
   figures:
     cmd: python -m ahmpc.stages.figures
     deps:
-      - src/ahmpc/stages/figures.py
+      - src/ahmpc/__init__.py
+      - src/ahmpc/config.py
+      - src/ahmpc/envs
       - src/ahmpc/evaluation/figures.py
+      - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/report.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/envs
+      - src/ahmpc/mpc
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/figures.py
       - src/ahmpc/systems
+      - src/ahmpc/value_function.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv
@@ -223,8 +284,13 @@ stages:
   report:
     cmd: python -m ahmpc.stages.report
     deps:
-      - src/ahmpc/stages/report.py
+      - src/ahmpc/__init__.py
+      - src/ahmpc/config.py
+      - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/report.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/report.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv

@@ -25,8 +25,9 @@ from ahmpc.collect import collect_fixed_horizon
 from ahmpc.config import Config, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads, read_test_set,
+from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads,
                                  replace_dir_with_files, run_pool)
+from ahmpc.stages.inputs import read_test_set
 
 SYSTEM = "collision_avoidance"
 

@@ -16,8 +16,8 @@ from ahmpc.agents import FixedHorizon
 from ahmpc.config import Config
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import (Timer, check_value_function, cli, in_scratch, load, parser, pin_threads,
-                                 read_test_set, run_pool, write_evaluation)
+from ahmpc.stages.common import Timer, cli, in_scratch, load, parser, pin_threads, run_pool, write_evaluation
+from ahmpc.stages.inputs import check_value_function, read_test_set
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, N: int, use_vf: bool, vf_path: str, episodes: list,

@@ -13,8 +13,8 @@ from pathlib import Path
 
 from ahmpc.config import Config
 from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import (Timer, check_model, check_value_function, cli, in_scratch, load, parser,
-                                 pin_threads, read_test_set, run_pool, write_evaluation)
+from ahmpc.stages.common import Timer, cli, in_scratch, load, parser, pin_threads, run_pool, write_evaluation
+from ahmpc.stages.inputs import check_model, check_value_function, read_test_set
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, run_dir: str, episodes: list,

@@ -19,7 +19,8 @@ import pandas as pd
 from ahmpc.config import Config
 from ahmpc.evaluation.records import Records
 from ahmpc.stages.common import (Partial, Timer, atomic_file, cli, fingerprint, in_scratch, load, parser,
-                                 pin_threads, read_test_set, run_pool, write_json, write_provenance)
+                                 pin_threads, run_pool, write_json, write_provenance)
+from ahmpc.stages.inputs import read_test_set
 
 
 def _train(folder: Path, cfg: Config, system: str, seed: int, episodes: list) -> dict:

@@ -1,0 +1,90 @@
+"""Input checks of the stages, run before a stage deletes or writes anything.
+
+:func:`read_test_set` (a stored test set), :func:`check_value_function` (a stored value
+function of the right size), :func:`check_model` (a saved SAC model of the right system)
+raise :class:`ahmpc.stages.common.InputError` with one line naming the file and field.
+Kept apart from ``stages.common`` so the stages that read only tables (figures, report)
+do not depend on the envs and the MPC.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ahmpc.config import Config
+from ahmpc.stages.common import InputError
+
+
+def read_test_set(cfg: Config, root: Path, system: str) -> list[dict]:
+    """The stored test set of ``system``, checked: readable JSON of that system, a non-empty
+    episode list, every episode with the fields a freshly drawn one has."""
+    import numpy as np
+
+    from ahmpc.envs import make_plant, spec_to_json
+    from ahmpc.evaluation.records import Records
+    from ahmpc.evaluation.test_set import load_test_set
+    from ahmpc.seeding import seed_sequence
+
+    path = Records(root).test_set(system)
+    remedy = "run `dvc repro make_test_sets`"
+    if not path.is_file():
+        raise InputError(f"{path}: test set not found; {remedy}")
+    try:
+        episodes = load_test_set(path, system)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno} column {exc.colno}); {remedy}") from None
+    except KeyError as exc:
+        raise InputError(f"{path}: missing field {exc}; {remedy}") from None
+    except (ValueError, AttributeError, TypeError) as exc:
+        raise InputError(f"{path}: {exc}; {remedy}") from None
+    if not isinstance(episodes, list) or not episodes:
+        raise InputError(f"{path}: 'episodes' must be a non-empty list, got {episodes!r}; {remedy}")
+    # the fields of an episode spec, taken from one drawn as make_test_sets draws them
+    rng = np.random.default_rng(seed_sequence(cfg.test.seed, "test", system))
+    fields = set(spec_to_json(make_plant(cfg, system).sample_episode(rng)))
+    for i, episode in enumerate(episodes):
+        missing = sorted(fields - set(episode)) if isinstance(episode, dict) else sorted(fields)
+        if missing:
+            raise InputError(f"{path}: 'episodes[{i}]' misses field '{missing[0]}'; {remedy}")
+    return episodes
+
+
+def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> None:
+    """``path`` holds a value function whose ``z`` has the dimension ``system``'s MPC uses."""
+    from ahmpc.systems import make_model
+    from ahmpc.value_function import QuadraticValueFunction
+
+    remedy = f"run `dvc repro {stage}`"
+    if not Path(path).is_file():
+        raise InputError(f"{path}: value function not found; {remedy}")
+    try:
+        vf = QuadraticValueFunction.load(path)
+    except (ValueError, KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a value function ({exc}); {remedy}") from None
+    nz = make_model(cfg, system).nz
+    if vf.nz != nz:
+        raise InputError(f"{path}: value function of a {vf.nz}-dimensional z, but {system} has nz = {nz} "
+                         f"(a file of another system?); {remedy}")
+
+
+def check_model(cfg: Config, system: str, path: Path) -> None:
+    """``path`` is a saved SAC model whose observations are ``system``'s horizon-env observations."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from ahmpc.envs import make_plant
+
+    remedy = "run `dvc repro train_horizon_policy`"
+    if not Path(path).is_file():
+        raise InputError(f"{path}: model not found; {remedy}")
+    try:
+        data, _, _ = load_from_zip_file(path, load_data=True, device="cpu")
+    except Exception as exc:  # SB3 raises ValueError/BadZipFile/pickle errors: all mean "not a model"
+        raise InputError(f"{path}: not a saved SAC model ({type(exc).__name__}: {exc}); {remedy}") from None
+    plant = make_plant(cfg, system)
+    # the horizon env observes the plant observation followed by the last input (envs.horizon)
+    expected = (plant.observation_space.shape[0] + plant.model.nu,)
+    got = tuple(getattr(data.get("observation_space"), "shape", ()) or ()) if data else ()
+    if got != expected:
+        raise InputError(f"{path}: model observes shape {got}, {system}'s horizon env has {expected} "
+                         f"(a model of another system?); {remedy}")

@@ -1,0 +1,114 @@
+"""``dvc.yaml`` lists every source file a stage runs: the import closure of its module inside ``ahmpc``.
+
+The closure is computed from the code (every ``import`` statement, also those inside
+functions, and the ``__init__`` of every package on the way), so a module added or
+imported later is caught without editing this test. A dep that is a folder covers every
+file below it.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
+
+
+def module_file(name: str) -> Path | None:
+    """Source file of module ``name`` under ``src/`` (``None`` if it is not an ahmpc module)."""
+    base = SRC.joinpath(*name.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _package_inits(name: str) -> list[Path]:
+    """``__init__.py`` of every package that importing ``name`` runs."""
+    parts = name.split(".")
+    files = [SRC.joinpath(*parts[:i], "__init__.py") for i in range(1, len(parts) + 1)]
+    return [f for f in files if f.is_file()]
+
+
+def imported_modules(path: Path, name: str) -> set[str]:
+    """ahmpc modules named by the import statements of ``path`` (module ``name``)."""
+    is_package = path.name == "__init__.py"
+    package = name if is_package else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                anchor = package.split(".")
+                base = ".".join(anchor[: len(anchor) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            found.add(base)
+            found |= {f"{base}.{alias.name}" for alias in node.names}  # `from pkg import submodule`
+    return {m for m in found if m.split(".")[0] == "ahmpc" and module_file(m) is not None}
+
+
+def import_closure(module: str) -> set[Path]:
+    """Every source file of ``ahmpc`` that running ``python -m module`` can import."""
+    seen: set[str] = set()
+    files: set[Path] = set()
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        path = module_file(name)
+        files.add(path)
+        files.update(_package_inits(name))
+        todo += sorted(imported_modules(path, name))
+    return files
+
+
+def stage_modules() -> dict[str, tuple[str, list[str]]]:
+    """Stage name -> (module its ``cmd`` runs, its deps) for every stage of ``dvc.yaml``."""
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    out = {}
+    for name, stage in stages.items():
+        match = re.search(r"python -m ([\w.]+)", stage["cmd"])
+        assert match, f"dvc.yaml: stage {name!r} does not run `python -m <module>`"
+        out[name] = (match.group(1), [str(d) if isinstance(d, str) else next(iter(d)) for d in stage.get("deps", [])])
+    return out
+
+
+def uncovered(files: set[Path], deps: list[str]) -> list[str]:
+    """Files of ``files`` (relative to the project) that no dep equals or contains."""
+    rel = sorted(str(f.relative_to(ROOT)) for f in files)
+    covers = [d.rstrip("/") for d in deps]
+    return [f for f in rel if not any(f == d or f.startswith(d + "/") for d in covers)]
+
+
+def test_closure_follows_imports_inside_functions_and_packages():
+    # known answers: stages.train_horizon_policy imports ahmpc.train inside its job function;
+    # ahmpc.config is imported by every stage; the package __init__ runs on every import
+    closure = {str(f.relative_to(SRC)) for f in import_closure("ahmpc.stages.train_horizon_policy")}
+    assert {"ahmpc/train.py", "ahmpc/config.py", "ahmpc/__init__.py", "ahmpc/stages/common.py"} <= closure
+    # and nothing outside the package (numpy, torch...) nor an unrelated stage
+    assert all(f.startswith("ahmpc/") for f in closure)
+    assert "ahmpc/stages/report.py" not in closure
+
+
+def test_uncovered_finds_a_missing_file():
+    files = {ROOT / "src/ahmpc/config.py", ROOT / "src/ahmpc/mpc/ocp.py"}
+    assert uncovered(files, ["src/ahmpc/mpc"]) == ["src/ahmpc/config.py"]
+    assert uncovered(files, ["src/ahmpc"]) == []  # the package as a whole
+    assert uncovered(files, ["src/ahmpc/mp"]) == ["src/ahmpc/config.py", "src/ahmpc/mpc/ocp.py"]  # no prefix match
+
+
+@pytest.mark.parametrize("stage", sorted(stage_modules()))
+def test_dvc_yaml_lists_the_import_closure_of_every_stage(stage):
+    module, deps = stage_modules()[stage]
+    assert module_file(module) is not None, f"dvc.yaml: stage {stage!r} runs {module}, which is not under src/"
+    missing = uncovered(import_closure(module), deps)
+    assert not missing, f"dvc.yaml: stage {stage!r} misses deps {missing}"
