@@ -64,8 +64,8 @@ def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> No
         raise InputError(f"{path}: not a value function ({exc}); {remedy}") from None
     nz = make_model(cfg, system).nz
     if vf.nz != nz:
-        raise InputError(f"{path}: value function of a {vf.nz}-dimensional z, but {system} has nz = {nz} "
-                         f"(a file of another system?); {remedy}")
+        raise InputError(f"{path}: value function of a {vf.nz}-dimensional z, but {system}'s MPC takes "
+                         f"nz = {nz}; {remedy}")
 
 
 def check_model(cfg: Config, system: str, path: Path) -> None:

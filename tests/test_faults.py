@@ -1,0 +1,457 @@
+"""Faults a user meets, each probed on tiny inputs (issue 14).
+
+Every probe checks the outcome a user sees: one line on stderr naming the file (the real
+``--params`` name) and the key or field at fault, no traceback, a non-zero exit, every
+file that existed before intact and nothing half-written. Interrupts: SIGINT/SIGTERM to a
+pool stops it within seconds without orphaned workers, and a rerun resumes the finished jobs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import psutil
+import pytest
+import yaml
+
+from ahmpc.config import SYSTEMS
+from ahmpc.evaluation.records import Records
+from ahmpc.stages import collect_fixed_horizon as collect_stage
+from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
+from ahmpc.stages import evaluate_horizon_policy as evaluate_rl_stage
+from ahmpc.stages import make_test_sets as test_set_stage
+from ahmpc.stages.common import Partial, atomic_file, cli, fingerprint
+from ahmpc.systems import make_model
+from ahmpc.tools.quick import MARKER, check_target, merge, prepare
+from ahmpc.value_function import QuadraticValueFunction
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = ROOT / "params.yaml"
+SRC = ROOT / "src"
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]),
+       "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+HANG_S = 30  # a stopped pool exits long before this; only a hang reaches it
+
+TINY = {
+    "collect": {"horizons": [5, 10], "steps": 60, "workers": 1},
+    "value_function": {"refit_every": 30, "min_samples": 20},
+    "test": {"episodes": 1},
+    "sac": {"seeds": [0, 1]},
+    "mpc": {s: {"jit": False} for s in SYSTEMS},
+}
+
+
+def tiny_raw(**override) -> dict:
+    return merge(merge(yaml.safe_load(PARAMS.read_text()), TINY), override)
+
+
+def write_params(folder: Path, raw: dict, name: str = "other.yaml") -> Path:
+    """A params file not called params.yaml: messages must name it."""
+    path = folder / name
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def one_line_error(stderr: str, *names: str) -> str:
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, f"expected one line, got:\n{stderr}"
+    assert "Traceback" not in stderr
+    for name in names:
+        assert name in lines[0], f"{name!r} not named in: {lines[0]}"
+    return lines[0]
+
+
+def run_cli(capsys, main, argv: list[str]) -> str:
+    """A stage's main through :func:`cli` as ``python -m`` runs it; returns its stderr."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        cli(lambda: main(argv))
+    assert exc.value.code == 2
+    return capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory) -> Path:
+    """A project root with real test sets, value functions of the right size and stand-ins for
+    every output of the evaluate stages (which the probes must leave intact)."""
+    base = tmp_path_factory.mktemp("faults")
+    root = base / "root"
+    params = write_params(base, tiny_raw())
+    test_set_stage.main(["--params", str(params), "--root", str(root)])
+    records = Records(root)
+    from ahmpc.config import load_config
+
+    cfg = load_config(params)
+    for system in SYSTEMS:
+        nz = make_model(cfg, system).nz
+        for N in cfg.collect.horizons:
+            QuadraticValueFunction.zero(nz).save(records.fixed_value_function(system, N))
+        for kind in ("fixed", "rl"):
+            for path in (records.steps(system, kind), records.episodes(system, kind),
+                         records.recordings(system, kind) / "old_ep00.rrd"):
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(f"earlier output {path.name}".encode())
+    return root
+
+
+@pytest.fixture
+def root(project, tmp_path) -> Path:
+    copy = tmp_path / "root"
+    shutil.copytree(project, copy)
+    return copy
+
+
+# ---------------------------------------------------------------------------- params
+
+
+@pytest.mark.parametrize("dotted, value, key", [
+    ("test.seed", -1, "test.seed"),
+    ("collect.seed", -5, "collect.seed"),
+    ("sac.seeds", [-1], "sac.seeds"),
+    ("sac.seeds", [0, 0], "sac.seeds"),
+    ("value_function.solver", "NOPE", "value_function.solver"),
+    ("sac.policy_layers", [], "sac.policy_layers"),
+    ("sac.learning_starts", 10 ** 6, "sac.learning_starts"),
+    ("sac.batch_size", 10 ** 6, "sac.batch_size"),
+    ("cart_pendulum.reference_high", 2.0, "cart_pendulum.reference_high"),
+    ("workers.backend", "slurm", "workers.backend"),
+])
+def test_bad_value_is_one_line_naming_file_and_key(capsys, root, dotted, value, key):
+    section, leaf = dotted.split(".")
+    params = write_params(root.parent, tiny_raw(**{section: {leaf: value}}))
+    before = snapshot(root)
+    err = run_cli(capsys, test_set_stage.main, ["--params", str(params), "--root", str(root)])
+    one_line_error(err, "other.yaml", f"'{key}'")
+    assert snapshot(root) == before
+
+
+def test_duplicate_yaml_key_is_named(capsys, root):
+    params = write_params(root.parent, tiny_raw())
+    params.write_text(params.read_text() + "test:\n  episodes: 3\n  seed: 1\n")  # a second `test:` section
+    before = snapshot(root)
+    err = run_cli(capsys, test_set_stage.main, ["--params", str(params), "--root", str(root)])
+    one_line_error(err, "other.yaml", "duplicate key 'test'", "line")
+    assert snapshot(root) == before
+
+
+def test_truncated_params_file_is_named(capsys, root):
+    params = write_params(root.parent, tiny_raw())
+    text = params.read_text()
+    params.write_text(text[: len(text) // 2] + "\nsac: {seeds: [0, 1")  # cut mid-file in an open list
+    err = run_cli(capsys, collect_stage.main, ["--system", "cart_pendulum", "--params", str(params),
+                                               "--root", str(root)])
+    one_line_error(err, "other.yaml", "YAML")
+
+
+def test_config_check_cli(tmp_path):
+    good = write_params(tmp_path, tiny_raw(), "good.yaml")
+    bad = write_params(tmp_path, tiny_raw(test={"seed": -1}), "bad.yaml")
+    ok = subprocess.run([sys.executable, "-m", "ahmpc.config", "--check", "--params", str(good)],
+                        capture_output=True, text=True, env=ENV)
+    assert ok.returncode == 0, ok.stderr
+    fail = subprocess.run([sys.executable, "-m", "ahmpc.config", "--check", "--params", str(bad)],
+                          capture_output=True, text=True, env=ENV)
+    assert fail.returncode == 2
+    one_line_error(fail.stderr, "bad.yaml", "'test.seed'")
+
+
+# ---------------------------------------------------------------------------- inputs
+
+
+def _corrupt_test_set(path: Path, how: str) -> None:
+    text = path.read_text()
+    data = json.loads(text)
+    if how == "truncated":
+        path.write_text(text[: len(text) // 2])
+    elif how == "missing_field":
+        del data["episodes"][0]["references"]
+        path.write_text(json.dumps(data))
+    elif how == "empty":
+        data["episodes"] = []
+        path.write_text(json.dumps(data))
+    elif how == "missing":
+        path.unlink()
+
+
+@pytest.mark.parametrize("how, names", [("truncated", ["not valid JSON"]),
+                                        ("missing_field", ["'references'", "episodes[0]"]),
+                                        ("empty", ["'episodes'"]),
+                                        ("missing", ["not found"])])
+def test_bad_test_set_is_named_and_nothing_is_touched(capsys, root, how, names):
+    path = Records(root).test_set("cart_pendulum")
+    _corrupt_test_set(path, how)
+    before = snapshot(root)
+    params = write_params(root.parent, tiny_raw())
+    err = run_cli(capsys, evaluate_stage.main, ["--system", "cart_pendulum", "--params", str(params),
+                                                "--root", str(root)])
+    one_line_error(err, str(path), *names)
+    assert snapshot(root) == before
+
+
+@pytest.mark.parametrize("how", ["wrong_size", "missing", "garbage"])
+def test_bad_value_function_is_named(capsys, root, how):
+    path = Records(root).fixed_value_function("cart_pendulum", 5)
+    if how == "wrong_size":  # a z of another dimension than the MPC's terminal cost takes
+        QuadraticValueFunction.zero(make_model(tiny_cfg(), "cart_pendulum").nz + 1).save(path)
+    elif how == "missing":
+        path.unlink()
+    else:
+        path.write_text('{"P": [[1')
+    before = snapshot(root)
+    err = run_cli(capsys, evaluate_stage.main, ["--system", "cart_pendulum", "--params",
+                                                str(write_params(root.parent, tiny_raw())), "--root", str(root)])
+    one_line_error(err, str(path))
+    assert snapshot(root) == before
+
+
+def tiny_cfg():
+    from ahmpc.config import config_from_dict
+
+    return config_from_dict(tiny_raw())
+
+
+class _Shaped(gym.Env):
+    """Only the spaces of a horizon env (enough for SB3 to build and save a model)."""
+
+    def __init__(self, n_obs: int):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def _save_model(path: Path, system: str) -> None:
+    from stable_baselines3 import SAC
+
+    from ahmpc.envs import make_plant
+
+    plant = make_plant(tiny_cfg(), system)
+    model = SAC("MlpPolicy", _Shaped(plant.observation_space.shape[0] + plant.model.nu), seed=0, device="cpu",
+                policy_kwargs={"net_arch": [4]}, buffer_size=10)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+
+
+def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
+    records = Records(root)
+    cfg = tiny_cfg()
+    for s in cfg.sac.seeds:
+        QuadraticValueFunction.zero(make_model(cfg, "cart_pendulum").nz).save(
+            records.rl_seed_dir("cart_pendulum", s) / "value_function.json")
+    wrong = records.rl_seed_dir("cart_pendulum", 0) / "model.zip"
+    _save_model(wrong, "collision_avoidance")
+    args = ["--systems", "cart_pendulum", "--params", str(write_params(root.parent, tiny_raw())), "--root", str(root)]
+    before = snapshot(root)
+    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(wrong), "another system")
+    assert snapshot(root) == before
+    # seed 0 right, seed 1 without a model: nothing of seed 0's evaluation is written either
+    _save_model(wrong, "cart_pendulum")
+    before = snapshot(root)
+    missing = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
+    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "not found")
+    assert snapshot(root) == before
+
+
+def test_input_error_through_python_m(root):
+    """The real entry point: exit status 2, one line, no traceback."""
+    path = Records(root).test_set("collision_avoidance")
+    _corrupt_test_set(path, "truncated")
+    before = snapshot(root)
+    proc = subprocess.run([sys.executable, "-m", "ahmpc.stages.evaluate_fixed_horizons", "--system",
+                           "collision_avoidance", "--params", str(write_params(root.parent, tiny_raw())),
+                           "--root", str(root)], capture_output=True, text=True, env=ENV)
+    assert proc.returncode == 2
+    one_line_error(proc.stderr, str(path), "not valid JSON")
+    assert snapshot(root) == before
+
+
+# ---------------------------------------------------------------------------- atomic outputs, partial folders
+
+
+def test_atomic_file_keeps_the_old_file_on_failure(tmp_path):
+    path = tmp_path / "table.csv"
+    path.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_file(path) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("crash while writing")
+    assert path.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["table.csv"]  # no temporary left
+
+
+def test_partial_keeps_finished_jobs_only_while_the_fingerprint_matches(tmp_path):
+    cfg = tiny_cfg()
+    out = tmp_path / "fixed" / "cart_pendulum"
+    inputs = tmp_path / "input.json"
+    inputs.write_text("1")
+    stamp = fingerprint(cfg, [inputs])
+    p = Partial(out, stamp)
+    p.finish("N5", {"a.txt": b"done"})
+    (p.path / ".N10.tmp").mkdir()  # a job that died while being stored
+    p = Partial(out, fingerprint(cfg, [inputs]))
+    assert p.done("N5") and not p.done("N10")
+    assert not (p.path / ".N10.tmp").exists()
+    inputs.write_text("2")  # an input changed: nothing is reused
+    assert fingerprint(cfg, [inputs]) != stamp
+    p = Partial(out, fingerprint(cfg, [inputs]))
+    assert not p.done("N5")
+    other = config_with_steps(cfg, cfg.collect.steps + 1)  # the config changed: nothing is reused
+    assert fingerprint(other, [inputs]) != fingerprint(cfg, [inputs])
+    p.finish("N5", {"a.txt": b"new"})
+    out.mkdir(parents=True)
+    (out / "stale.txt").write_text("old result")
+    p.publish()
+    assert not p.path.exists() and (out / "N5" / "a.txt").read_bytes() == b"new"
+    assert not (out / "stale.txt").exists() and not (out / Partial.STAMP).exists()
+
+
+def config_with_steps(cfg, steps: int):
+    import dataclasses
+
+    return dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, steps=steps))
+
+
+# ---------------------------------------------------------------------------- interrupts
+
+POOL_SCRIPT = textwrap.dedent("""
+    import os, sys, time
+    from pathlib import Path
+    from ahmpc.stages.common import cli, run_pool
+
+    def job(i, folder):
+        Path(folder, f"{i}.pid").write_text(str(os.getpid()))
+        time.sleep(300)
+        return i
+
+    if __name__ == "__main__":
+        cli(lambda: run_pool(job, [(i, sys.argv[1]) for i in range(6)], 2, "sleep"))
+""")
+
+
+def _start_pool(tmp_path: Path) -> tuple[subprocess.Popen, list[int]]:
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)], env=ENV, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + HANG_S
+    while len(list(tmp_path.glob("*.pid"))) < 2:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the pool never started its jobs"
+        time.sleep(0.1)
+    return proc, [int(p.read_text()) for p in tmp_path.glob("*.pid")]
+
+
+def _gone(pids: list[int]) -> bool:
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        alive = [p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+        if not alive:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+def test_signal_stops_pool_without_orphans(tmp_path, sig, to_group):
+    """SIGTERM to the stage (as dvc or a scheduler sends), SIGINT to its group (Ctrl-C)."""
+    proc, workers = _start_pool(tmp_path)
+    assert len(workers) == 2 and proc.pid not in workers
+    if to_group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
+    _, err = proc.communicate(timeout=HANG_S)  # raises TimeoutExpired if the stage hangs
+    assert proc.returncode == 128 + sig
+    assert "interrupted" in err and "Traceback" not in err
+    assert _gone(workers), "pool workers outlived the stage"
+    assert len(list(tmp_path.glob("*.pid"))) == 2, "queued jobs ran after the interrupt"
+
+
+def test_workers_die_with_their_parent(tmp_path):
+    proc, workers = _start_pool(tmp_path)
+    proc.kill()  # SIGKILL: the stage cannot clean up; the workers must notice
+    proc.communicate(timeout=HANG_S)
+    assert _gone(workers)
+
+
+def test_interrupted_collection_resumes_its_finished_horizons(tmp_path, capsys):
+    params = write_params(tmp_path, tiny_raw())
+    root = tmp_path / "root"
+    records = Records(root)
+    partial = records.fixed_dir("cart_pendulum").with_name("cart_pendulum.partial")
+    proc = subprocess.Popen([sys.executable, "-m", "ahmpc.stages.collect_fixed_horizon", "--system", "cart_pendulum",
+                             "--params", str(params), "--root", str(root)], env=ENV,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not (partial / "N10").is_dir():  # longest horizon first: N=10 finishes, N=5 runs
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=HANG_S)
+    if proc.returncode == 0:
+        pytest.skip("the second horizon finished before the signal arrived")
+    assert proc.returncode == 128 + signal.SIGTERM
+    kept = snapshot(partial / "N10")
+    assert not records.fixed_dir("cart_pendulum").exists()  # nothing half-published
+    capsys.readouterr()
+    collect_stage.main(["--system", "cart_pendulum", "--params", str(params), "--root", str(root)])
+    assert "resuming: 1 horizons kept" in capsys.readouterr().out
+    assert snapshot(records.fixed_horizon_dir("cart_pendulum", 10)) == kept  # incl. its wall time: not rerun
+    assert (records.fixed_horizon_dir("cart_pendulum", 5) / "transitions.parquet").is_file()
+    assert not partial.exists()
+
+
+# ---------------------------------------------------------------------------- quick profile folder
+
+
+def _project_copy(tmp_path: Path) -> Path:
+    project = tmp_path / "home" / "me" / "ahmpc"
+    project.mkdir(parents=True)
+    for name in ("params.yaml", "params_quick.yaml", "dvc.yaml"):
+        shutil.copy2(ROOT / name, project / name)
+    (project / ".git").mkdir()
+    (project / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    return project
+
+
+@pytest.mark.parametrize("where", ["parent", "project", "inside", "unmarked", "home"])
+def test_quick_refuses_a_folder_it_did_not_create(tmp_path, monkeypatch, where):
+    project = _project_copy(tmp_path)
+    (project.parent / "unrelated.txt").write_text("mine")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    target = {"parent": project.parent, "project": project, "inside": project / "data",
+              "unmarked": tmp_path / "stuff", "home": tmp_path / "home"}[where]
+    if where == "unmarked":
+        target.mkdir()
+        (target / "thesis.tex").write_text("years of work")
+    before = snapshot(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        prepare(project, target)
+    assert str(exc.value).startswith("error: --dir") and "\n" not in str(exc.value)
+    assert snapshot(tmp_path) == before
+
+
+def test_quick_recreates_only_its_own_folder(tmp_path):
+    project = _project_copy(tmp_path)
+    target = tmp_path / "scratch"
+    prepare(project, target)
+    assert (target / MARKER).is_file() and (target / "params.yaml").is_file()
+    (target / "leftover").write_text("from the last run")
+    prepare(project, target)  # its own folder: recreated
+    assert not (target / "leftover").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    check_target(project, empty)  # an empty folder is fine
