@@ -146,3 +146,75 @@ def test_missing_params_file_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match=re.escape(str(missing))) as exc:
         load_config(missing)
     assert "not found" in str(exc.value)
+
+
+# ------------------------------------------------------------- the file in every message, new checks
+
+
+def test_messages_name_the_real_params_file(raw, tmp_path):
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump(_modified(raw, "mpc.gamma", 2.0)))
+    with pytest.raises(ConfigError) as exc:
+        load_config(other)
+    assert str(exc.value).startswith(f"{other}: 'mpc.gamma'")
+    assert "params.yaml" not in str(exc.value)
+
+
+@pytest.mark.parametrize("key, value", [
+    ("test.seed", -1),
+    ("collect.seed", -1),
+    ("sac.seeds", [-1]),
+    ("sac.seeds", [0, 0]),
+    ("sac.policy_layers", []),
+    ("sac.critic_layers", [256, 0]),
+    ("sac.learning_starts", 30000),  # = total_steps: not one gradient step
+    ("sac.batch_size", 200000),  # above buffer_size
+    ("cart_pendulum.reference_high", 1.5),  # at eta_max: the reference violates the constraint
+    ("cart_pendulum.reference_low", -2.0),
+    ("value_function.solver", "NOPE"),
+    ("workers.backend", "threads"),
+])
+def test_values_that_fail_late_are_refused_early(raw, key, value):
+    _raises_naming(_modified(raw, key, value), key)
+
+
+def test_duplicate_key_is_named_with_its_lines(tmp_path):
+    text = PARAMS.read_text()
+    dup = tmp_path / "dup.yaml"
+    dup.write_text(text.replace("  seeds: [0, 1, 2]\n", "  seeds: [0, 1, 2]\n  seeds: [5]\n"))
+    with pytest.raises(ConfigError, match=r"dup\.yaml: duplicate key 'seeds' \(line \d+ and line \d+\)"):
+        load_config(dup)
+
+
+def test_malformed_yaml_names_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("mpc: {gamma: 0.97\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: not valid YAML"):
+        load_config(bad)
+
+
+# ------------------------------------------------------------- parameters shipped with the package
+
+
+def test_package_ships_the_projects_params():
+    """One source of truth: the package copy must be byte-equal to the project's params.yaml
+    (after editing params.yaml: `cp params.yaml src/ahmpc/params.yaml`)."""
+    from ahmpc.config import DEFAULT_PARAMS
+
+    assert DEFAULT_PARAMS.read_bytes() == PARAMS.read_bytes(), "src/ahmpc/params.yaml differs from params.yaml"
+
+
+def test_default_params_outside_and_inside_a_project(tmp_path, monkeypatch, raw):
+    import gymnasium as gym
+
+    import ahmpc.envs  # noqa: F401  (registers the ids)
+    from ahmpc.config import DEFAULT_PARAMS, default_params_path
+
+    monkeypatch.chdir(tmp_path)  # no params.yaml here: the package's
+    assert default_params_path() == DEFAULT_PARAMS
+    env = gym.make("ahmpc/CartPendulum-v0")
+    assert env.unwrapped.cfg.max_steps == raw["cart_pendulum"]["max_steps"]
+    # a params.yaml in the working directory wins
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(_modified(raw, "cart_pendulum.max_steps", 7)))
+    assert load_config().cart_pendulum.max_steps == 7
+    assert gym.make("ahmpc/CartPendulum-v0").unwrapped.cfg.max_steps == 7
