@@ -1,0 +1,64 @@
+"""``workers.backend: ray``: the same records bit for bit as the process pool, on a local
+two-node Ray cluster (``ray.cluster_utils.Cluster``), with a small real job: fixed-horizon
+evaluations of stored test episodes, recordings included."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from ahmpc.config import SYSTEMS
+from ahmpc.evaluation.test_set import draw_test_set
+from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
+from ahmpc.stages.common import run_pool
+from ahmpc.tools.compare import compare_frames
+
+ray = pytest.importorskip("ray")
+from ray.cluster_utils import Cluster  # noqa: E402
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def _on_node(*job):
+    """The evaluation job and the Ray node it ran on."""
+    return ray.get_runtime_context().get_node_id(), evaluate_stage._job(*job)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    # the nodes' workers import ahmpc from this checkout, as an installed package would be
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "RAY_agent_register_timeout_ms")}
+    path = saved["PYTHONPATH"]
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(SRC), path]) if path else str(SRC)
+    # on a loaded 2-core machine a node's agents can take longer to start than Ray's default wait
+    os.environ["RAY_agent_register_timeout_ms"] = "120000"
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    c.add_node(num_cpus=1)
+    c.wait_for_nodes()
+    ray.init(address=c.address, include_dashboard=False, configure_logging=False, log_to_driver=False)
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # _on_node travels by value
+    yield c
+    ray.shutdown()
+    c.shutdown()
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def test_ray_cluster_gives_the_process_pools_records(cfg, cluster):
+    assert len([n for n in ray.nodes() if n["Alive"]]) == 2
+    episodes = {s: draw_test_set(cfg, s)[:1] for s in SYSTEMS}
+    jobs = [(cfg, s, N, False, "", episodes[s], True) for s in SYSTEMS for N in (3, 6)]
+    by_process = run_pool(evaluate_stage._job, jobs, 2, "process")
+    nodes, by_ray = zip(*run_pool(_on_node, jobs, 2, "ray", backend="ray"))
+    assert len(by_ray) == len(jobs)
+    assert len(set(nodes)) == 2  # one CPU per node, four jobs: both nodes worked
+    for ((steps_p, eps_p), files_p), ((steps_r, eps_r), files_r) in zip(by_process, by_ray):
+        assert compare_frames(steps_p, steps_r) is None  # every column but the measured times
+        assert compare_frames(eps_p, eps_r) is None
+        assert sorted(files_p) == sorted(files_r) and files_p  # the same recordings came back
