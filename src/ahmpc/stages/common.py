@@ -148,15 +148,23 @@ def write_files(folder: Path, files: dict[str, bytes]) -> None:
         (folder / rel).write_bytes(data)
 
 
-def in_scratch(fn: Callable[..., Any], *args: Any) -> tuple[Any, dict[str, bytes]]:
-    """``fn(folder, *args)`` in a private temporary folder; its result and the files it wrote.
+def in_scratch(fn: Callable[..., Any], *args: Any, inputs: dict[str, bytes] | None = None) -> tuple[Any, dict[str, bytes]]:
+    """``fn(out, *args)`` in a private temporary folder ``out``; its result and the files it wrote.
 
-    Jobs write through this, so a job on a Ray node without the project's file system works
-    the same as a local one: the stage process writes every output.
+    With ``inputs`` (file name -> bytes, read by the stage process) the files are written to
+    a second temporary folder first, passed as ``fn(out, *args, inputs=folder)``. Jobs read
+    and write files only this way, so a job on a Ray node without the project's file system
+    works the same as a local one: the stage process reads every input and writes every output.
     """
     with tempfile.TemporaryDirectory(prefix="ahmpc-job-") as d:
-        result = fn(Path(d), *args)
-        return result, read_files(Path(d))
+        out = Path(d) / "out"
+        out.mkdir()
+        kwargs = {}
+        if inputs is not None:
+            write_files(Path(d) / "in", inputs)
+            kwargs["inputs"] = Path(d) / "in"
+        result = fn(out, *args, **kwargs)
+        return result, read_files(out)
 
 
 def write_evaluation(records: Any, system: str, kind: str, results: list) -> Any:

@@ -20,9 +20,11 @@ from ahmpc.stages.common import Timer, cli, in_scratch, load, parser, pin_thread
 from ahmpc.stages.inputs import check_value_function, read_test_set
 
 
-def _evaluate(folder: Path, cfg: Config, system: str, N: int, use_vf: bool, vf_path: str, episodes: list,
-              record: bool):
-    steps, eps = evaluate_job(cfg, system, FixedHorizon(N), vf_path, use_vf, episodes,
+def _evaluate(folder: Path, cfg: Config, system: str, N: int, use_vf: bool, episodes: list, record: bool,
+              inputs: Path):
+    vf_path = inputs / "value_function.json"
+    steps, eps = evaluate_job(cfg, system, FixedHorizon(N), str(vf_path) if vf_path.is_file() else None, use_vf,
+                              episodes,
                               {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1},
                               str(folder) if record else None)
     print(f"[evaluate {system}] N={N} vf={use_vf}: mean total {eps.total.mean():.3f}", flush=True)
@@ -30,8 +32,9 @@ def _evaluate(folder: Path, cfg: Config, system: str, N: int, use_vf: bool, vf_p
 
 
 def _job(*args):
+    """``args``: those of ``_evaluate`` and last the input files (name -> bytes)."""
     pin_threads()
-    return in_scratch(_evaluate, *args)
+    return in_scratch(_evaluate, *args[:-1], inputs=args[-1])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -44,7 +47,8 @@ def main(argv: list[str] | None = None) -> None:
         vf_path = records.fixed_value_function(args.system, N)
         check_value_function(cfg, args.system, vf_path, f"collect_fixed_horizon@{args.system}")
         for use_vf in (True, False):
-            jobs.append((cfg, args.system, N, use_vf, str(vf_path), episodes, cfg.evaluation.record_rerun))
+            inputs = {"value_function.json": vf_path.read_bytes()} if use_vf else {}
+            jobs.append((cfg, args.system, N, use_vf, episodes, cfg.evaluation.record_rerun, inputs))
     with Timer(args.root, f"evaluate_fixed_horizons_{args.system}"):
         results = run_pool(_job, jobs, cfg.collect.workers, f"evaluate {args.system}", cfg.workers.backend)
         eps = write_evaluation(records, args.system, "fixed", results)

@@ -17,15 +17,15 @@ from ahmpc.stages.common import Timer, cli, in_scratch, load, parser, pin_thread
 from ahmpc.stages.inputs import check_model, check_value_function, read_test_set
 
 
-def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, run_dir: str, episodes: list,
-              record: bool):
+def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, episodes: list, record: bool,
+              inputs: Path):
     from stable_baselines3 import SAC
 
     from ahmpc.agents import SACHorizon
     from ahmpc.evaluation.jobs import evaluate_job
 
-    policy = SACHorizon(SAC.load(Path(run_dir) / "model.zip", device="cpu"), cfg.mpc.horizon_max)
-    steps, eps = evaluate_job(cfg, system, policy, str(Path(run_dir) / "value_function.json"), use_vf, episodes,
+    policy = SACHorizon(SAC.load(inputs / "model.zip", device="cpu"), cfg.mpc.horizon_max)
+    steps, eps = evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
                               {"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": seed},
                               str(folder) if record else None)
     print(f"[evaluate {system}] RL seed={seed} vf={use_vf}: mean total {eps.total.mean():.3f}, "
@@ -34,8 +34,9 @@ def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, r
 
 
 def _job(*args):
+    """``args``: those of ``_evaluate`` and last the input files (name -> bytes)."""
     pin_threads()
-    return in_scratch(_evaluate, *args)
+    return in_scratch(_evaluate, *args[:-1], inputs=args[-1])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -49,8 +50,8 @@ def main(argv: list[str] | None = None) -> None:
             run_dir = records.rl_seed_dir(system, s)
             check_model(cfg, system, run_dir / "model.zip")
             check_value_function(cfg, system, run_dir / "value_function.json", "train_horizon_policy")
-            jobs += [(cfg, system, s, use_vf, str(run_dir), episodes, cfg.evaluation.record_rerun)
-                     for use_vf in (True, False)]
+            inputs = {name: (run_dir / name).read_bytes() for name in ("model.zip", "value_function.json")}
+            jobs += [(cfg, system, s, use_vf, episodes, cfg.evaluation.record_rerun, inputs) for use_vf in (True, False)]
     with Timer(args.root, "evaluate_horizon_policy"):
         results = run_pool(_job, jobs, cfg.sac.workers, "evaluate RL", cfg.workers.backend)
         for system in args.systems:
