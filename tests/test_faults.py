@@ -24,7 +24,7 @@ import psutil
 import pytest
 import yaml
 
-from ahmpc.config import SYSTEMS
+from ahmpc.config import SYSTEMS, ConfigError
 from ahmpc.evaluation.records import Records
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
@@ -455,3 +455,14 @@ def test_quick_recreates_only_its_own_folder(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
     check_target(project, empty)  # an empty folder is fine
+
+
+def test_quick_checks_its_params_before_deleting_anything(tmp_path):
+    project = _project_copy(tmp_path)
+    target = tmp_path / "scratch"
+    prepare(project, target)
+    (project / "params_quick.yaml").write_text("sac:\n  seedz: [0]\n")  # a typo in the overrides
+    before = snapshot(tmp_path)
+    with pytest.raises(ConfigError, match=r"params_quick\.yaml: unknown key 'sac\.seedz'"):
+        prepare(project, target)
+    assert snapshot(tmp_path) == before  # the last quick run is still there

@@ -36,8 +36,9 @@ def read_test_set(cfg: Config, root: Path, system: str) -> list[dict]:
         raise InputError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno} column {exc.colno}); {remedy}") from None
     except KeyError as exc:
         raise InputError(f"{path}: missing field {exc}; {remedy}") from None
-    except (ValueError, AttributeError, TypeError) as exc:
-        raise InputError(f"{path}: {exc}; {remedy}") from None
+    except (ValueError, AttributeError, TypeError) as exc:  # e.g. the other system's test set
+        text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
+        raise InputError(f"{text}; {remedy}") from None
     if not isinstance(episodes, list) or not episodes:
         raise InputError(f"{path}: 'episodes' must be a non-empty list, got {episodes!r}; {remedy}")
     # the fields of an episode spec, taken from one drawn as make_test_sets draws them

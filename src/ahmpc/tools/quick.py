@@ -25,7 +25,7 @@ from pathlib import Path
 
 import yaml
 
-from ahmpc.config import config_from_dict
+from ahmpc.config import ConfigError, config_from_dict, read_yaml
 
 COPY = ["src", "notebooks", "dvc.yaml", "params.yaml", "params_quick.yaml", "pyproject.toml", "Makefile",
         "reports/bench"]  # the benchmark is an input of the report stage, not a stage output
@@ -61,12 +61,18 @@ def merge(base: dict, override: dict, key: str = "") -> dict:
     out = dict(base)
     for k, v in override.items():
         if k not in base:
-            raise KeyError(f"params_quick.yaml: unknown key '{key}{k}'")
+            raise ConfigError(f"params_quick.yaml: unknown key '{key}{k}'")
         out[k] = merge(base[k], v, f"{key}{k}.") if isinstance(v, dict) else v
     return out
 
 
 def prepare(project: Path, target: Path) -> Path:
+    """Recreate ``target`` as a scratch copy of ``project`` with the quick params; the params are
+    checked and ``target`` is checked (:func:`check_target`) before anything is deleted."""
+    params = read_yaml(project / "params.yaml")  # strict: duplicate keys are errors
+    quick = read_yaml(project / "params_quick.yaml")
+    merged = merge(params, quick)
+    config_from_dict(merged, f"{project / 'params.yaml'} with {project / 'params_quick.yaml'}")
     check_target(project, target)
     if target.exists():
         shutil.rmtree(target)
@@ -81,10 +87,6 @@ def prepare(project: Path, target: Path) -> Path:
         elif src.is_file():
             (target / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, target / name)
-    params = yaml.safe_load((project / "params.yaml").read_text())
-    quick = yaml.safe_load((project / "params_quick.yaml").read_text())
-    merged = merge(params, quick)
-    config_from_dict(merged)  # fail here, clearly, if the overrides make a bad config
     (target / "params.yaml").write_text(yaml.safe_dump(merged, sort_keys=False))
     return target
 
@@ -97,7 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     project = Path(args.project).resolve()
     target = Path(args.dir).resolve() if args.dir else default_dir(project)
-    prepare(project, target)
+    try:
+        prepare(project, target)
+    except ConfigError as exc:
+        raise SystemExit(f"error: {exc}") from None
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     env["PYTHONPATH"] = str(target / "src")  # the copy's sources, not the installed ones
