@@ -27,27 +27,39 @@ def _on_node(*job):
     return ray.get_runtime_context().get_node_id(), evaluate_stage._job(*job)
 
 
+def _start_cluster(attempts: int = 3) -> Cluster:
+    """Head and one more node, one CPU each. Ray gives a node's agents a fixed 15 s to start
+    (ray-project/ray#65983, "Timed out waiting for file ... metrics_agent_port"), which a
+    heavily shared 2-core machine can exceed: a failed start is retried."""
+    for attempt in range(attempts):
+        c = Cluster()
+        try:
+            c.add_node(num_cpus=1, include_dashboard=False)
+            c.add_node(num_cpus=1)
+            c.wait_for_nodes()
+            return c
+        except Exception:
+            c.shutdown()
+            if attempt == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
 @pytest.fixture(scope="module")
 def cluster():
     # the nodes' workers import ahmpc from this checkout, as an installed package would be
-    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "RAY_agent_register_timeout_ms")}
-    path = saved["PYTHONPATH"]
+    path = os.environ.get("PYTHONPATH")
     os.environ["PYTHONPATH"] = os.pathsep.join([str(SRC), path]) if path else str(SRC)
-    # on a loaded 2-core machine a node's agents can take longer to start than Ray's default wait
-    os.environ["RAY_agent_register_timeout_ms"] = "120000"
-    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-    c.add_node(num_cpus=1)
-    c.wait_for_nodes()
+    c = _start_cluster()
     ray.init(address=c.address, include_dashboard=False, configure_logging=False, log_to_driver=False)
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # _on_node travels by value
     yield c
     ray.shutdown()
     c.shutdown()
-    for k, v in saved.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    if path is None:
+        os.environ.pop("PYTHONPATH")
+    else:
+        os.environ["PYTHONPATH"] = path
 
 
 def test_ray_cluster_gives_the_process_pools_records(cfg, cluster):
