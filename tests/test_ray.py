@@ -5,7 +5,11 @@ evaluations of stored test episodes, recordings included."""
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 import sys
+import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -74,3 +78,48 @@ def test_ray_cluster_gives_the_process_pools_records(cfg, cluster):
         assert compare_frames(steps_p, steps_r) is None  # every column but the measured times
         assert compare_frames(eps_p, eps_r) is None
         assert sorted(files_p) == sorted(files_r) and files_p  # the same recordings came back
+
+
+SLEEPERS = textwrap.dedent("""
+    import os, sys, time
+    from pathlib import Path
+    from ahmpc.stages.common import cli, run_pool
+
+    def job(i, folder):
+        Path(folder, f"{i}.pid").write_text(str(os.getpid()))
+        time.sleep(300)
+
+    if __name__ == "__main__":
+        cli(lambda: run_pool(job, [(i, sys.argv[1]) for i in range(6)], 2, "sleep", backend="ray"))
+""")
+
+
+def test_sigterm_cancels_the_ray_tasks(cluster, tmp_path):
+    """A stage on the cluster (``RAY_ADDRESS``) stopped by SIGTERM: exit 143 within seconds,
+    its running tasks killed, its queued ones never started."""
+    script = tmp_path / "sleepers.py"
+    script.write_text(SLEEPERS)
+    env = {**os.environ, "RAY_ADDRESS": cluster.address}
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)], env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while len(list(tmp_path.glob("*.pid"))) < 2:  # two CPUs in the cluster: two tasks run
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the tasks never started"
+        time.sleep(0.2)
+    tasks = [int(p.read_text()) for p in tmp_path.glob("*.pid")]
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted (SIGTERM)" in err and "Traceback" not in err
+    deadline = time.monotonic() + 30
+    while any(_alive(pid) for pid in tasks):
+        assert time.monotonic() < deadline, "cancelled Ray tasks kept running"
+        time.sleep(0.2)
+    time.sleep(2)
+    assert len(list(tmp_path.glob("*.pid"))) == 2, "queued tasks started after the interrupt"
+
+
+def _alive(pid: int) -> bool:
+    import psutil
+
+    return psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE

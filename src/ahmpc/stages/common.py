@@ -251,18 +251,27 @@ class Partial:
 # --------------------------------------------------------------------------------------------
 
 
+class _Signals:
+    """The signal an :func:`_interruptible` block received (``None`` while none came)."""
+
+    signum: int | None = None
+
+
 @contextlib.contextmanager
-def _interruptible() -> Iterator[None]:
+def _interruptible() -> Iterator[_Signals]:
     """SIGINT and SIGTERM raise :class:`Interrupted` in the stage process while jobs run."""
+    received = _Signals()
+
     def handler(signum, frame):
+        received.signum = signum
         raise Interrupted(signum)
 
     if multiprocessing.current_process().name != "MainProcess" or not _in_main_thread():
-        yield
+        yield received
         return
     previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield
+        yield received
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -381,8 +390,9 @@ def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
     task = ray.remote(num_cpus=1, max_retries=0)(_ray_task).options(runtime_env=env)
     t0 = time.perf_counter()
     refs: list = []
+    received = _Signals()
     try:
-        with _interruptible():
+        with _interruptible() as received:
             refs = [task.remote(fn, job) for job in jobs]
             index = {ref: i for i, ref in enumerate(refs)}
             results: dict[int, Any] = {}
@@ -397,10 +407,10 @@ def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
                     raise exc.as_instanceof_cause() from None
                 on_done(index[ready[0]], results[index[ready[0]]])
                 print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    except Interrupted:
+    except KeyboardInterrupt as exc:  # Ray's wait turns our Interrupted into a plain KeyboardInterrupt
         for ref in refs:
             ray.cancel(ref, force=True)
-        raise
+        raise Interrupted(getattr(exc, "signum", None) or received.signum or signal.SIGINT) from None
     finally:
         if started:
             ray.shutdown()
