@@ -386,32 +386,44 @@ def test_workers_die_with_their_parent(tmp_path):
     assert _gone(workers)
 
 
-def test_interrupted_collection_resumes_its_finished_horizons(tmp_path, capsys):
-    params = write_params(tmp_path, tiny_raw())
+RESUMABLE = {  # stage module, its arguments, the folder it publishes, the job finished first, the job after
+    "collect": ("ahmpc.stages.collect_fixed_horizon", ["--system", "cart_pendulum"],
+                lambda r: r.fixed_dir("cart_pendulum"), "N10", "N5"),
+    "train": ("ahmpc.stages.train_horizon_policy", ["--systems", "cart_pendulum"],
+              lambda r: r.rl_dir("cart_pendulum"), "seed0", "seed1"),
+}
+TINY_SAC = {"total_steps": 40, "eval_every": 20, "learning_starts": 10, "batch_size": 8, "workers": 1}
+
+
+@pytest.mark.parametrize("stage", sorted(RESUMABLE))
+def test_interrupted_stage_resumes_its_finished_jobs(tmp_path, stage):
+    module, extra, out_of, first, second = RESUMABLE[stage]
+    params = write_params(tmp_path, tiny_raw(sac=TINY_SAC))
     root = tmp_path / "root"
-    records = Records(root)
-    partial = records.fixed_dir("cart_pendulum").with_name("cart_pendulum.partial")
-    proc = subprocess.Popen([sys.executable, "-m", "ahmpc.stages.collect_fixed_horizon", "--system", "cart_pendulum",
-                             "--params", str(params), "--root", str(root)], env=ENV,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    args = [sys.executable, "-m", module, *extra, "--params", str(params), "--root", str(root)]
+    if stage == "train":
+        subprocess.run([sys.executable, "-m", "ahmpc.stages.make_test_sets", "--params", str(params),
+                        "--root", str(root)], env=ENV, check=True, capture_output=True)
+    out = out_of(Records(root))
+    partial = out.with_name(out.name + ".partial")
+    proc = subprocess.Popen(args, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
-    while not (partial / "N10").is_dir():  # longest horizon first: N=10 finishes, N=5 runs
+    while not (partial / first).is_dir():  # one job at a time (workers 1): the first is done, the second runs
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=HANG_S)
     if proc.returncode == 0:
-        pytest.skip("the second horizon finished before the signal arrived")
+        pytest.skip("the second job finished before the signal arrived")
     assert proc.returncode == 128 + signal.SIGTERM
-    kept = snapshot(partial / "N10")
-    assert not records.fixed_dir("cart_pendulum").exists()  # nothing half-published
-    capsys.readouterr()
-    collect_stage.main(["--system", "cart_pendulum", "--params", str(params), "--root", str(root)])
-    assert "resuming: 1 horizons kept" in capsys.readouterr().out
-    assert snapshot(records.fixed_horizon_dir("cart_pendulum", 10)) == kept  # incl. its wall time: not rerun
-    assert (records.fixed_horizon_dir("cart_pendulum", 5) / "transitions.parquet").is_file()
-    assert not partial.exists()
+    kept = snapshot(partial / first)
+    assert not out.exists()  # nothing half-published
+    rerun = subprocess.run(args, env=ENV, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "resuming: " in rerun.stdout and str(partial) in rerun.stdout
+    assert snapshot(out / first) == kept  # byte for byte, its wall time and model included: not rerun
+    assert (out / second).is_dir() and not partial.exists()
 
 
 # ---------------------------------------------------------------------------- quick profile folder
