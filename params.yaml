@@ -107,6 +107,8 @@ sac:
   policy_layers: [32, 32]
   critic_layers: [256, 256]
   workers: 2
+  backend: sb3          # sb3 (torch) | sbx (JAX): same algorithm; sbx SPEEDUP_PLACEHOLDER
+  device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
 test:
   episodes: 10

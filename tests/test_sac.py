@@ -12,12 +12,12 @@ import pandas as pd
 import pytest
 import torch
 
-from ahmpc.agents import SACHorizon
+from ahmpc.agents.sac import BACKENDS, SACHorizon, load_sac, make_sac
 from ahmpc.envs import make_horizon_env
 from ahmpc.envs.horizon import action_to_horizon, horizon_to_action
 from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.evaluation.test_set import draw_test_set
-from ahmpc.train import make_sac, train_horizon_policy
+from ahmpc.train import train_horizon_policy
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
@@ -63,8 +63,6 @@ def two_runs(tiny, tmp_path_factory):
 
 
 def test_training_runs_end_to_end(tiny, two_runs):
-    from stable_baselines3 import SAC
-
     (d, summary), episodes = two_runs[0][0], two_runs[1]
     for name in ("model.zip", "value_function.json", "curve.csv"):
         assert (d / name).is_file(), name
@@ -77,7 +75,7 @@ def test_training_runs_end_to_end(tiny, two_runs):
     assert summary["final_test_total"] == pytest.approx(curve.total.iloc[-1])
     vf = QuadraticValueFunction.load(d / "value_function.json")
     assert np.any(vf.theta != 0)  # jointly learned, not the initial zero function
-    model = SAC.load(d / "model.zip", device="cpu")
+    model = load_sac(d / "model.zip", "sb3", tiny, "cart_pendulum")
     assert model.num_timesteps == TOTAL_STEPS
     assert curve.gradient_steps.iloc[-1] == model._n_updates == TOTAL_STEPS - tiny.sac.learning_starts  # one per step after learning_starts
     env = make_horizon_env(tiny, "cart_pendulum")
@@ -96,9 +94,9 @@ def test_training_is_reproducible(two_runs):
     pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
     assert sa["final_test_total"] == sb["final_test_total"]
     assert json.loads((da / "value_function.json").read_text()) == json.loads((db / "value_function.json").read_text())
-    from stable_baselines3 import SAC
-
-    ma, mb = SAC.load(da / "model.zip", device="cpu"), SAC.load(db / "model.zip", device="cpu")
+    # the saved model is byte-identical (no wall-clock metadata), so its DVC hash is stable
+    assert (da / "model.zip").read_bytes() == (db / "model.zip").read_bytes()
+    ma, mb = load_sac(da / "model.zip", "sb3"), load_sac(db / "model.zip", "sb3")
     pa, pb = ma.policy.actor.state_dict(), mb.policy.actor.state_dict()
     assert pa.keys() == pb.keys()
     for k in pa:
@@ -162,9 +160,9 @@ def _greedy_N(model) -> int:
     return SACHorizon(model, 50).horizon(np.zeros(3, dtype=np.float32))
 
 
-def _train_bandit(cfg, target: int, steps: int, seed: int) -> tuple[int, int]:
+def _train_bandit(cfg, target: int, steps: int, seed: int, backend: str = "sb3") -> tuple[int, int]:
     torch.set_num_threads(1)
-    c = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, learning_starts=100))
+    c = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, learning_starts=100, backend=backend))
     model = make_sac(c, HorizonBandit(target), seed, "cart_pendulum")
     before = _greedy_N(model)
     model.learn(total_timesteps=steps)
@@ -179,9 +177,10 @@ def test_bandit_env_is_a_valid_env():
     assert info["N"] == TARGET and r == 0.0 and term
 
 
-def test_sac_learns_the_best_horizon(cfg):
-    """With the study's SAC settings, 600 steps suffice (it converges near 500)."""
-    before, after = _train_bandit(cfg, TARGET, 600, seed=0)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_sac_learns_the_best_horizon(cfg, backend):
+    """With the study's SAC settings, 600 steps suffice (it converges near 500), with either backend."""
+    before, after = _train_bandit(cfg, TARGET, 600, seed=0, backend=backend)
     assert abs(before - TARGET) > 2, "the untrained policy should not already pick the target"
     assert abs(after - TARGET) <= 2, f"learned N={after}, expected {TARGET} +- 2"
 

@@ -210,6 +210,8 @@ class SACConfig:
     policy_layers: tuple[int, ...]
     critic_layers: tuple[int, ...]
     workers: int
+    backend: Literal["sb3", "sbx"]  # the SAC implementation (ahmpc.agents.sac)
+    device: Literal["auto", "cpu", "cuda"]  # auto: the GPU when the backend sees one
 
     def validate(self, key: str) -> None:
         check(len(self.seeds) > 0, f"{key}.seeds", "a non-empty list", list(self.seeds))

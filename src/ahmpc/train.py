@@ -1,6 +1,6 @@
-"""Learning the horizon: SAC (stable-baselines3) on the horizon env, value function jointly.
+"""Learning the horizon: SAC (``sac.backend``, :mod:`ahmpc.agents.sac`) on the horizon env, value function jointly.
 
-The SB3 agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` whose learner
+The SAC agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` whose learner
 adds every transition and refits the MPC's quadratic value function every
 ``value_function.refit_every`` steps (pushed into the MPC as NLP parameters). A callback
 scores the deterministic policy on the stored test set every ``sac.eval_every`` steps
@@ -13,36 +13,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 import torch
-from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ahmpc.agents import SACHorizon
+from ahmpc.agents.sac import SACHorizon, make_sac, save_sac
 from ahmpc.config import Config
 from ahmpc.envs import HorizonEnv, make_plant
 from ahmpc.mpc import make_mpc
 from ahmpc.evaluation.rollout import evaluate_policy
-from ahmpc.seeding import seed_sequence
 from ahmpc.value_function import ValueFunctionLearner
-
-
-def sac_seed(seed: int, system: str) -> int:
-    """The integer seed handed to SB3 (torch, action noise, env resets) for run ``seed``."""
-    return int(seed_sequence(seed, "sac", system).generate_state(1, dtype=np.uint32)[0])
-
-
-def make_sac(cfg: Config, env, seed: int, system: str) -> SAC:
-    """SAC with the paper's settings (SPEC 4); the rest are SB3's SAC-paper defaults."""
-    s = cfg.sac
-    return SAC(
-        "MlpPolicy", env,
-        learning_rate=s.learning_rate, buffer_size=s.buffer_size, learning_starts=s.learning_starts,
-        batch_size=s.batch_size, tau=s.tau, gamma=s.gamma, train_freq=1, gradient_steps=1,
-        ent_coef="auto", seed=sac_seed(seed, system), device="cpu", verbose=0,
-        policy_kwargs={"net_arch": {"pi": list(s.policy_layers), "qf": list(s.critic_layers)}},
-    )
 
 
 class TestSetCurve(BaseCallback):
@@ -102,7 +82,7 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dic
     curve.evaluate()  # the policy and value function that are saved below
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    model.save(out_dir / "model.zip")
+    save_sac(model, out_dir / "model.zip")
     learner.vf.save(out_dir / "value_function.json")
     pd.DataFrame(curve.rows).to_csv(out_dir / "curve.csv", index=False)
     return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits,

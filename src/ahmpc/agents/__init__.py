@@ -2,16 +2,19 @@
 
 A policy maps the horizon env's observation to a horizon ``N``; every policy goes
 through the same rollout code (:mod:`ahmpc.evaluation.rollout`) on the same test set.
+The SAC policy (build, save, load, act) lives in :mod:`ahmpc.agents.sac`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from ahmpc.envs.horizon import action_to_horizon
+from ahmpc.agents.sac import SACHorizon, load_sac, make_sac, sac_seed  # the SAC policy, either backend
+
+__all__ = ["HorizonPolicy", "FixedHorizon", "SACHorizon", "load_sac", "make_sac", "sac_seed"]
 
 
 class HorizonPolicy(Protocol):
@@ -34,16 +37,3 @@ class FixedHorizon:
 
     def horizon(self, obs: np.ndarray) -> int:
         return self.N
-
-
-@dataclass
-class SACHorizon:
-    """A trained SB3 policy, deterministic (``sigma = 0``) as in the paper's evaluation."""
-
-    model: Any  # stable_baselines3.SAC
-    horizon_max: int
-    name: str = "RL"
-
-    def horizon(self, obs: np.ndarray) -> int:
-        action, _ = self.model.predict(obs, deterministic=True)
-        return action_to_horizon(action, self.horizon_max)

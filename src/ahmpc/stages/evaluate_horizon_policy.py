@@ -20,16 +20,15 @@ from ahmpc.stages.common import Timer, load, parser, pin_threads, run_pool
 def _job(cfg: Config, system: str, seed: int, use_vf: bool, run_dir: str, episodes: list, record_dir: str | None):
     pin_threads()
     import torch
-    from stable_baselines3 import SAC
 
-    from ahmpc.agents import SACHorizon
+    from ahmpc.agents.sac import SACHorizon, load_sac
     from ahmpc.evaluation.jobs import evaluate_job
 
     torch.set_num_threads(1)
     model_path = Path(run_dir) / "model.zip"
     if not model_path.is_file():
         raise FileNotFoundError(f"missing {model_path}; run `dvc repro train_horizon_policy`")
-    policy = SACHorizon(SAC.load(model_path, device="cpu"), cfg.mpc.horizon_max)
+    policy = SACHorizon(load_sac(model_path, cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
     steps, eps = evaluate_job(cfg, system, policy, str(Path(run_dir) / "value_function.json"), use_vf, episodes,
                               {"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": seed}, record_dir)
     print(f"[evaluate {system}] RL seed={seed} vf={use_vf}: mean total {eps.total.mean():.3f}, "
