@@ -107,7 +107,7 @@ sac:
   policy_layers: [32, 32]
   critic_layers: [256, 256]
   workers: 2
-  backend: sb3          # sb3 (torch) | sbx (JAX): same algorithm; sbx SPEEDUP_PLACEHOLDER
+  backend: sb3          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx 2.9x faster per gradient step (bench_sac, reports/bench/sac.json); RL results differ
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
 test:

@@ -105,6 +105,24 @@ def test_training_is_reproducible(two_runs):
         assert torch.equal(a, b), k
 
 
+def test_sbx_training_is_reproducible(tiny, two_runs, tmp_path):
+    """The same tiny run with ``sac.backend: sbx``: the same seed gives the same curve, value
+    function and model bytes; the stage's loader reads the model back for its system."""
+    episodes = two_runs[1]
+    c = dataclasses.replace(tiny, sac=dataclasses.replace(tiny.sac, backend="sbx"))
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    for d in dirs:
+        _clear_fit_cache()
+        train_horizon_policy(c, "cart_pendulum", 0, episodes, d, total_steps=TOTAL_STEPS, progress=False)
+    ca, cb = (pd.read_csv(d / "curve.csv") for d in dirs)
+    pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
+    assert ca.gradient_steps.iloc[-1] == TOTAL_STEPS - c.sac.learning_starts
+    assert (dirs[0] / "value_function.json").read_text() == (dirs[1] / "value_function.json").read_text()
+    assert (dirs[0] / "model.zip").read_bytes() == (dirs[1] / "model.zip").read_bytes()
+    model = load_sac(dirs[0] / "model.zip", "sbx", c, "cart_pendulum")  # checks it was saved by sbx
+    assert model.num_timesteps == TOTAL_STEPS and model._n_updates == ca.gradient_steps.iloc[-1]
+
+
 def test_value_function_fit_does_not_depend_on_earlier_fits(cfg):
     env = make_horizon_env(cfg, "cart_pendulum")
     rng = np.random.default_rng(0)
