@@ -115,9 +115,9 @@ def build(cfg: Config, system: str, candidate: str, fill: int) -> Any:
                      optimizer_kwargs=optimizer_kwargs)
     if candidate == "sb3_compile":
         _compile_torch(model)
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import Logger
 
-    model.set_logger(configure(None, [""]))  # train() records losses; no output
+    model.set_logger(Logger(folder=None, output_formats=[]))  # train() records losses; no output, no log folder
     rng = np.random.default_rng(sac_seed(cfg.sac.seeds[0], system))  # the same transitions for every candidate
     _fill(model, fill, rng)
     return model
