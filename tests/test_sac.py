@@ -156,35 +156,38 @@ TARGET = 17
 
 
 class HorizonBandit(gym.Env):
-    """One-step episodes, constant observation; the cost depends on the horizon only:
-    ``R = ((N - TARGET) / 10)^2`` with ``N = action_to_horizon(a, 50)``."""
+    """One-step episodes, constant observation ``obs_value * ones(3)``; the cost depends on the
+    horizon only: ``R = ((N - TARGET) / 10)^2`` with ``N = action_to_horizon(a, 50)``."""
 
-    def __init__(self, target: int = TARGET, reward_scale: float = 0.6):
+    def __init__(self, target: int = TARGET, reward_scale: float = 0.6, obs_value: float = 0.0):
         self.target, self.reward_scale = target, reward_scale
+        self.obs = np.full(3, obs_value, dtype=np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        return np.zeros(3, dtype=np.float32), {}
+        return self.obs.copy(), {}
 
     def step(self, action):
         N = action_to_horizon(action, 50)
         cost = ((N - self.target) / 10.0) ** 2
-        return np.zeros(3, dtype=np.float32), -self.reward_scale * cost, True, False, {"N": N}
+        return self.obs.copy(), -self.reward_scale * cost, True, False, {"N": N}
 
 
-def _greedy_N(model) -> int:
-    return SACHorizon(model, 50).horizon(np.zeros(3, dtype=np.float32))
+def _greedy_N(model, env: HorizonBandit) -> int:
+    return SACHorizon(model, 50).horizon(env.obs)
 
 
-def _train_bandit(cfg, target: int, steps: int, seed: int, backend: str = "sb3") -> tuple[int, int]:
+def _train_bandit(cfg, target: int, steps: int, seed: int, backend: str = "sb3",
+                  obs_value: float = 0.0) -> tuple[int, int]:
     torch.set_num_threads(1)
     c = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, learning_starts=100, backend=backend))
-    model = make_sac(c, HorizonBandit(target), seed, "cart_pendulum")
-    before = _greedy_N(model)
+    env = HorizonBandit(target, obs_value=obs_value)
+    model = make_sac(c, env, seed, "cart_pendulum")
+    before = _greedy_N(model, env)
     model.learn(total_timesteps=steps)
-    return before, _greedy_N(model)
+    return before, _greedy_N(model, env)
 
 
 def test_bandit_env_is_a_valid_env():
