@@ -1,5 +1,6 @@
-"""SAC horizon policy (SPEC 4): a short training run end to end, reproducibility, and SAC
-learning the horizon on a synthetic problem whose cost depends on N only."""
+"""SAC horizon policy (SPEC 4): a short training run end to end, reproducibility (both
+backends, to the byte of ``model.zip``), and SAC learning the horizon on a synthetic problem
+whose cost depends on N only. Backend details: ``tests/test_sac_backends.py``."""
 
 from __future__ import annotations
 
@@ -198,10 +199,15 @@ def test_bandit_env_is_a_valid_env():
     assert info["N"] == TARGET and r == 0.0 and term
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_sac_learns_the_best_horizon(cfg, backend):
-    """With the study's SAC settings, 600 steps suffice (it converges near 500), with either backend."""
-    before, after = _train_bandit(cfg, TARGET, 600, seed=0, backend=backend)
+@pytest.mark.parametrize("backend, obs_value", [("sb3", 0.0), ("sb3", 1.0), ("sbx", 1.0)])
+def test_sac_learns_the_best_horizon(cfg, backend, obs_value):
+    """With the study's SAC settings, 600 steps suffice (SB3 converges near 500), with either backend.
+
+    Not sbx at observation 0: flax initialises biases to zero, so at a zero input every ReLU
+    sits at 0 with gradient 0 and only the output biases learn (the run is then the same for
+    every seed and reaches N = 17 +- 2 only after about 1200 steps, measured for seeds 0-2).
+    """
+    before, after = _train_bandit(cfg, TARGET, 600, seed=0, backend=backend, obs_value=obs_value)
     assert abs(before - TARGET) > 2, "the untrained policy should not already pick the target"
     assert abs(after - TARGET) <= 2, f"learned N={after}, expected {TARGET} +- 2"
 
