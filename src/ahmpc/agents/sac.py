@@ -14,7 +14,8 @@ interface (:mod:`ahmpc.agents`).
 
 Differences of sbx's SAC from SB3's at the same arguments (none can be set away in sbx
 0.28): the networks are initialised by flax's defaults (LeCun-normal weights, zero biases)
-instead of torch's (uniform in +-1/sqrt(fan_in) for weights and biases); the squashed
+instead of torch's (uniform in +-1/sqrt(fan_in) for weights and biases; so at an all-zero
+observation an untrained sbx actor outputs exactly 0 whatever the seed); the squashed
 Gaussian's log-density uses the exact tanh Jacobian (tfp's ``Tanh`` bijector) instead of
 SB3's ``log(1 - tanh^2 + 1e-6)``; and within one gradient step the order differs: SB3 updates
 the entropy coefficient first (then critic, actor, target), sbx updates the critic with the
