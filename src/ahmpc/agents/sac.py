@@ -38,14 +38,16 @@ import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_type_hints
 
 import numpy as np
 
+from ahmpc.config import SACConfig
 from ahmpc.envs.horizon import action_to_horizon
 from ahmpc.seeding import seed_sequence
 
-BACKENDS = ("sb3", "sbx")
+BACKENDS = get_args(get_type_hints(SACConfig)["backend"])  # ("sb3", "sbx"), as params.yaml allows
+DEVICES = get_args(get_type_hints(SACConfig)["device"])  # ("auto", "cpu", "cuda")
 # saved attributes that differ between identical runs (wall-clock times) and that loading
 # does not need: SB3 sets ``start_time`` again when learning starts, and the episode-info
 # buffers (Monitor's returns, lengths and elapsed times) only feed the training log
@@ -88,10 +90,11 @@ def _sac_class(backend: str):
 def resolve_device(backend: str, device: str) -> str:
     """``auto`` -> ``cuda`` when the backend sees a GPU, else ``cpu``; ``cuda`` without a GPU is an error.
 
-    For ``sbx`` the choice is applied to JAX (its default device); SB3 gets it as ``device``.
+    For ``sbx`` the choice is applied to JAX (its default device; a GPU needs a CUDA build of
+    jaxlib, which ``pyproject.toml`` does not pin); SB3 gets it as ``device``.
     """
-    if device not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"sac.device must be auto, cpu or cuda, got {device!r}")
+    if device not in DEVICES:
+        raise ValueError(f"sac.device must be one of {DEVICES}, got {device!r}")
     if backend == "sb3":
         import torch
 
