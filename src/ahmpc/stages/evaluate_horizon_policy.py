@@ -19,12 +19,11 @@ from ahmpc.stages.inputs import check_model, check_value_function, read_test_set
 
 def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, episodes: list, record: bool,
               inputs: Path):
-    from stable_baselines3 import SAC
 
-    from ahmpc.agents import SACHorizon
+    from ahmpc.agents.sac import SACHorizon, load_sac
     from ahmpc.evaluation.jobs import evaluate_job
 
-    policy = SACHorizon(SAC.load(inputs / "model.zip", device="cpu"), cfg.mpc.horizon_max)
+    policy = SACHorizon(load_sac(inputs / "model.zip", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
     steps, eps = evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
                               {"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": seed},
                               str(folder) if record else None)

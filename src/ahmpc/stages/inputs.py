@@ -70,22 +70,12 @@ def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> No
 
 
 def check_model(cfg: Config, system: str, path: Path) -> None:
-    """``path`` is a saved SAC model whose observations are ``system``'s horizon-env observations."""
-    from stable_baselines3.common.save_util import load_from_zip_file
+    """``path`` is a saved SAC model of ``cfg.sac.backend`` whose observations are ``system``'s
+    horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both)."""
+    from ahmpc.agents.sac import ModelFileError, load_sac
 
-    from ahmpc.envs import make_plant
-
-    remedy = "run `dvc repro train_horizon_policy`"
-    if not Path(path).is_file():
-        raise InputError(f"{path}: model not found; {remedy}")
     try:
-        data, _, _ = load_from_zip_file(path, load_data=True, device="cpu")
-    except Exception as exc:  # SB3 raises ValueError/BadZipFile/pickle errors: all mean "not a model"
-        raise InputError(f"{path}: not a saved SAC model ({type(exc).__name__}: {exc}); {remedy}") from None
-    plant = make_plant(cfg, system)
-    # the horizon env observes the plant observation followed by the last input (envs.horizon)
-    expected = (plant.observation_space.shape[0] + plant.model.nu,)
-    got = tuple(getattr(data.get("observation_space"), "shape", ()) or ()) if data else ()
-    if got != expected:
-        raise InputError(f"{path}: model observes shape {got}, {system}'s horizon env has {expected} "
-                         f"(a model of another system?); {remedy}")
+        load_sac(path, cfg.sac.backend, cfg, system)
+    except ModelFileError as exc:
+        raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
+
