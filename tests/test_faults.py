@@ -260,7 +260,7 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
     _save_model(wrong, "cart_pendulum")
     before = snapshot(root)
     missing = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
-    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "not found")
+    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "no such model file")
     assert snapshot(root) == before
 
 
