@@ -413,10 +413,10 @@ def test_interrupted_stage_resumes_its_finished_jobs(tmp_path, stage):
         assert time.monotonic() < deadline
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=HANG_S)
+    _, err = proc.communicate(timeout=HANG_S)
     if proc.returncode == 0:
         pytest.skip("the second job finished before the signal arrived")
-    assert proc.returncode == 128 + signal.SIGTERM
+    assert proc.returncode == 128 + signal.SIGTERM, err
     kept = snapshot(partial / first)
     assert not out.exists()  # nothing half-published
     rerun = subprocess.run(args, env=ENV, capture_output=True, text=True)

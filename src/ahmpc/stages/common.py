@@ -27,7 +27,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import _thread
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
@@ -83,10 +85,11 @@ def cli(main: Callable[[], Any]) -> None:
     except (ConfigError, InputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    except Interrupted as exc:
-        print(f"interrupted ({signal.Signals(exc.signum).name}): queued jobs cancelled, workers stopped; "
+    except KeyboardInterrupt as exc:  # Interrupted, or Ctrl-C outside a pool
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"interrupted ({signal.Signals(signum).name}): queued jobs cancelled, workers stopped; "
               "finished jobs are kept in *.partial and resumed by a rerun", file=sys.stderr)
-        raise SystemExit(128 + exc.signum) from None
+        raise SystemExit(128 + signum) from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,9 +255,36 @@ class Partial:
 
 
 class _Signals:
-    """The signal an :func:`_interruptible` block received (``None`` while none came)."""
+    """The signal an :func:`_interruptible` block received, and its re-delivery.
 
-    signum: int | None = None
+    Python runs a signal handler at the next bytecode of the main thread, which may be
+    inside a garbage-collector callback (JAX registers one) where a raised exception is
+    printed and dropped. So once a signal came, a helper thread re-delivers it every
+    ``REPEAT_S`` (``_thread.interrupt_main``) until :meth:`ack` says the stage caught it.
+    """
+
+    REPEAT_S = 0.5
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._caught = threading.Event()
+        self._lock = threading.Lock()
+
+    def received(self, signum: int) -> None:
+        if self.signum is None:
+            self.signum = signum
+            threading.Thread(target=self._repeat, daemon=True).start()
+
+    def _repeat(self) -> None:
+        while not self._caught.wait(self.REPEAT_S):
+            with self._lock:
+                if not self._caught.is_set():
+                    _thread.interrupt_main(self.signum)
+
+    def ack(self) -> None:
+        """The stage caught the interrupt: stop re-delivering it."""
+        with self._lock:
+            self._caught.set()
 
 
 @contextlib.contextmanager
@@ -263,7 +293,7 @@ def _interruptible() -> Iterator[_Signals]:
     received = _Signals()
 
     def handler(signum, frame):
-        received.signum = signum
+        received.received(signum)
         raise Interrupted(signum)
 
     if multiprocessing.current_process().name != "MainProcess" or not _in_main_thread():
@@ -273,13 +303,12 @@ def _interruptible() -> Iterator[_Signals]:
     try:
         yield received
     finally:
+        received.ack()
         for s, h in previous.items():
             signal.signal(s, h)
 
 
 def _in_main_thread() -> bool:
-    import threading
-
     return threading.current_thread() is threading.main_thread()
 
 
@@ -314,8 +343,7 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     """``fn(*job)`` for every job, results in job order; ``on_done(i, result)`` runs in the stage
     process as soon as job ``i`` finishes (a resumable stage stores the job there).
 
-    ``backend="process"``: ``workers`` local processes (one thread each; in this process if
-    ``workers`` is 1). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
+    ``backend="process"``: ``workers`` local processes (one thread each). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
     cluster at ``RAY_ADDRESS`` or a local Ray instance of ``workers`` CPUs. On SIGINT/SIGTERM
     the queued jobs are cancelled, the running ones stopped and :class:`Interrupted` raised
     within seconds. If a job fails, the queued ones are cancelled, the running ones finish
@@ -328,15 +356,13 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     if backend != "process":
         raise ValueError(f"unknown backend {backend!r}; expected 'process' or 'ray'")
     t0 = time.perf_counter()
-    with _interruptible():
-        if workers <= 1 or len(jobs) <= 1:
-            results = []
-            for i, job in enumerate(jobs):
-                results.append(fn(*job))
-                on_done(i, results[-1])
-                print(f"[{label}] {i + 1}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-            return results
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), initializer=_worker_init,
+    if not jobs:
+        return []
+    # jobs always run in worker processes, also with one worker: the stage process only waits
+    # and stores, so a signal reaches it in Python code (raised inside a C extension such as
+    # a CasADi call it would become a SystemError) and stopping the workers stops the work
+    with _interruptible() as received:
+        pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), initializer=_worker_init,
                                    initargs=(os.getpid(),))
         try:
             futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
@@ -362,6 +388,7 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
                 pool.shutdown(wait=True)
                 raise error
         except Interrupted:
+            received.ack()
             pool.shutdown(wait=False, cancel_futures=True)
             _stop_children()
             raise
@@ -408,6 +435,7 @@ def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
                 on_done(index[ready[0]], results[index[ready[0]]])
                 print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
     except KeyboardInterrupt as exc:  # Ray's wait turns our Interrupted into a plain KeyboardInterrupt
+        received.ack()
         for ref in refs:
             ray.cancel(ref, force=True)
         raise Interrupted(getattr(exc, "signum", None) or received.signum or signal.SIGINT) from None
