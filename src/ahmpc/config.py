@@ -28,6 +28,8 @@ from typing import Any, Literal
 
 import yaml
 
+from ahmpc.errors import UserError
+
 SYSTEMS = ("cart_pendulum", "collision_avoidance")
 
 
@@ -35,7 +37,7 @@ PARAMS_FILE = "params.yaml"  # the study's parameters, in the working directory
 DEFAULT_PARAMS = Path(__file__).with_name("params.yaml")  # the copy shipped with the package
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A bad params file: the message names the file (once loaded from one) and the key."""
 
 

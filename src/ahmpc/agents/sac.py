@@ -43,6 +43,7 @@ from typing import Any, get_args, get_type_hints
 import numpy as np
 
 from ahmpc.config import SACConfig
+from ahmpc.errors import UserError
 from ahmpc.envs.horizon import action_to_horizon
 from ahmpc.seeding import seed_sequence
 
@@ -61,7 +62,7 @@ _PROCESS_STATE = [(re.compile(r" at 0x[0-9a-fA-F]+"), " at 0x..."), (re.compile(
 _SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
-class ModelFileError(ValueError):
+class ModelFileError(UserError, ValueError):
     """A ``model.zip`` that cannot serve the caller: the message names the file."""
 
 

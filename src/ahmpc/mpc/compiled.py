@@ -42,12 +42,14 @@ from pathlib import Path
 
 import casadi as ca
 
+from ahmpc.errors import UserError
+
 COMPILER = "gcc"
 FLAGS = ("-O1", "-fPIC", "-shared")  # -O1: most of the speed of -O3 for a fraction of the compile time
 MIN_FREE_BYTES = 64 * 2**20  # below this a failed build is reported as a full disk
 
 
-class CompileError(RuntimeError):
+class CompileError(UserError, RuntimeError):
     """A compiled library could not be built or loaded; the message is one line for the user."""
 
 

@@ -35,10 +35,11 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
 import ahmpc
-from ahmpc.config import PARAMS_FILE, SYSTEMS, Config, ConfigError, load_config, to_dict
+from ahmpc.config import PARAMS_FILE, SYSTEMS, Config, load_config, to_dict
+from ahmpc.errors import UserError
 
 
-class InputError(Exception):
+class InputError(UserError):
     """A missing or malformed input of a stage (test set, value function, model); the message
     names the file and, where one is at fault, the field."""
 
@@ -78,11 +79,11 @@ def load(args: argparse.Namespace) -> Config:
 
 
 def cli(main: Callable[[], Any]) -> None:
-    """Run a stage's ``main``: user errors (config, inputs) end in one line naming the file and
+    """Run a stage's ``main``: user errors (:class:`ahmpc.errors.UserError`: config, inputs, models, compiled libraries) end in one line naming the file and
     key on stderr with exit status 2, no traceback; an interrupt exits with 128 + signal."""
     try:
         main()
-    except (ConfigError, InputError) as exc:
+    except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     except KeyboardInterrupt as exc:  # Interrupted, or Ctrl-C outside a pool

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ahmpc.stages.common import Timer, load, parser
+from ahmpc.stages.common import Timer, cli, load, parser
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -34,4 +34,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

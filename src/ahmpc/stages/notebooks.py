@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ahmpc.stages.common import Timer
+from ahmpc.stages.common import Timer, cli
 
 # The project's notebooks, next to src/ (the default when run from elsewhere than the root).
 NOTEBOOKS_DIR = Path(__file__).resolve().parents[3] / "notebooks"
@@ -160,4 +160,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import time
 
 from ahmpc.config import Config
-from ahmpc.stages.common import load, parser, pin_threads, run_pool
+from ahmpc.stages.common import cli, load, parser, pin_threads, run_pool
 
 
 def _compile(cfg: Config, system: str, horizons: list[int]) -> tuple[str, list[int], float]:
@@ -65,4 +65,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)
