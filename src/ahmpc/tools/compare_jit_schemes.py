@@ -1,6 +1,6 @@
 """Solve time of the two compile schemes and the VM, interleaved on the same problems.
 
-    PYTHONPATH=src python docs/compare_jit_schemes.py cart_pendulum 50 [steps]
+    python -m ahmpc.tools.compare_jit_schemes cart_pendulum 50 [steps]
 
 A closed-loop episode (seed 3) with the VM MPC gives the problems: state, last input,
 stage parameters and the shifted warm start of each step. Each problem is then solved by
@@ -9,7 +9,7 @@ stages`` (one library per system) and the VM, one after the other, three rounds.
 per variant: median CPU time of the process (``time.process_time``: robust against other
 processes on a loaded machine) and median wall time of the solve, the ratio to ``horizon``,
 and the largest difference of the solution to ``horizon``'s. Libraries go to
-``$AHMPC_JIT_CACHE`` (compiled on first use). For the lead to move under ``ahmpc.tools``.
+``$AHMPC_JIT_CACHE`` (compiled on first use).
 """
 
 from __future__ import annotations
