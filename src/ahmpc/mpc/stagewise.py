@@ -20,7 +20,7 @@ horizon needs a compiler. Variables, constraints, their order and bounds are tho
 ``build_ocp`` (its index maps are reused); ``tests/test_compiled.py`` checks objective and
 constraints against it on random points.
 
-Measured (``docs/compare_jit_schemes.py``, CPU time per warm solve, interleaved with the
+Measured (``python -m ahmpc.tools.compare_jit_schemes``, CPU time per warm solve, interleaved with the
 per-horizon library and the VM; ``docs/speed_notes.md``): compiles in about 5 s per system,
 but solves take 1.4-2.5 times as long as with the per-horizon library, as long as on
 CasADi's VM or longer: what the compiled stage functions save, the MX graph around them
