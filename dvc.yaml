@@ -2,28 +2,35 @@
 # (the source deps are the import closure of its module: tests/test_dvc_deps.py checks them).
 # dvc runs stages one after another; stages with heavy work use both cores internally.
 stages:
-  make_test_sets:
-    cmd: python -m ahmpc.stages.make_test_sets
+  make_episode_sets:
+    cmd: python -m ahmpc.stages.make_episode_sets
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
-      - src/ahmpc/stages/make_test_sets.py
+      - src/ahmpc/stages/make_episode_sets.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
     params:
       - cart_pendulum
       - collision_avoidance
+      - validation
       - test
+      - evaluation
       - mpc.horizon_max
     outs:
-      - data/test_sets:
+      - data/episode_sets:
+          cache: false
+      - reports/timings/make_episode_sets.json:
           cache: false
 
   collect_fixed_horizon:
@@ -32,11 +39,17 @@ stages:
     cmd: python -m ahmpc.stages.collect_fixed_horizon --system ${item.system}
     deps:
       - src/ahmpc/__init__.py
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/runner.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/collect_fixed_horizon.py
@@ -67,9 +80,11 @@ stages:
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/runner.py
       - src/ahmpc/evaluation/test_set.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
@@ -77,14 +92,14 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
-      - data/test_sets/${item.system}.json
+      - data/episode_sets/test/${item.system}.json
       - data/fixed/${item.system}
     params:
       - ${item.system}
       - mpc
       - horizon_policy.${item.system}
       - collect.horizons
-      - evaluation
+      - recordings
     outs:
       - data/eval/${item.system}/fixed_steps.parquet
       - data/recordings/${item.system}/fixed
@@ -104,9 +119,11 @@ stages:
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/runner.py
       - src/ahmpc/evaluation/test_set.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/ablations.py
@@ -114,7 +131,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
-      - data/test_sets
+      - data/episode_sets
     params:
       - collision_avoidance
       - mpc
@@ -139,9 +156,11 @@ stages:
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/runner.py
       - src/ahmpc/evaluation/test_set.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
@@ -150,7 +169,7 @@ stages:
       - src/ahmpc/systems
       - src/ahmpc/train.py
       - src/ahmpc/value_function.py
-      - data/test_sets
+      - data/episode_sets
     params:
       - cart_pendulum
       - collision_avoidance
@@ -176,9 +195,11 @@ stages:
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/runner.py
       - src/ahmpc/evaluation/test_set.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
@@ -186,7 +207,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
-      - data/test_sets
+      - data/episode_sets
       - data/rl/cart_pendulum
       - data/rl/collision_avoidance
     params:
@@ -195,7 +216,7 @@ stages:
       - mpc
       - horizon_policy
       - sac.seeds
-      - evaluation
+      - recordings
     outs:
       - data/eval/cart_pendulum/rl_steps.parquet
       - data/eval/collision_avoidance/rl_steps.parquet
@@ -215,6 +236,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
       - src/ahmpc/evaluation/records.py
+      - src/ahmpc/registration.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
       - src/ahmpc/stages/notebooks.py
@@ -249,10 +271,16 @@ stages:
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/figures.py
+      - src/ahmpc/evaluation/markdown.py
+      - src/ahmpc/evaluation/metrics.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/report.py
+      - src/ahmpc/evaluation/statistics.py
       - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/mpc
+      - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
@@ -269,7 +297,7 @@ stages:
       - data/eval/cart_pendulum/rl_steps.parquet
       - data/eval/collision_avoidance/fixed_steps.parquet
       - data/eval/collision_avoidance/rl_steps.parquet
-      - data/test_sets/collision_avoidance.json
+      - data/episode_sets/test/collision_avoidance.json
       - reports/ablations/collision_avoidance_episodes.csv
     params:
       - collision_avoidance
@@ -286,8 +314,12 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/evaluation/markdown.py
+      - src/ahmpc/evaluation/metrics.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/report.py
+      - src/ahmpc/evaluation/statistics.py
+      - src/ahmpc/registration.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
       - src/ahmpc/stages/report.py
@@ -297,7 +329,7 @@ stages:
       - reports/eval/collision_avoidance_rl_episodes.csv
       - reports/rl/cart_pendulum_curve.csv
       - reports/rl/collision_avoidance_curve.csv
-      - reports/timings/make_test_sets.json
+      - reports/timings/make_episode_sets.json
       - reports/timings/collect_fixed_horizon_cart_pendulum.json
       - reports/timings/collect_fixed_horizon_collision_avoidance.json
       - reports/timings/evaluate_fixed_horizons_cart_pendulum.json

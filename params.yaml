@@ -115,12 +115,24 @@ sac:
   backend: sb3          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx 1.5-1.6x faster per gradient step at load 2-6 (2.9x only at load 7; bench_sac, reports/bench/sac.json): below 2x, so sb3. RL results differ by backend
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
+# The stored episode sets (stage make_episode_sets), each from its own seed stream
+# (docs/protocol.md: which set decides what). validation: every design choice, tuning and the
+# choice of "the best fixed horizon"; test: the paper's 10 episodes, for the table against the
+# paper; evaluation: the study's own conclusions.
+validation:
+  episodes: 20
+  seed: 20210202
+
 test:
   episodes: 10
   seed: 20210101
 
 evaluation:
-  record_rerun: true
+  episodes: 50
+  seed: 20210303
+
+recordings:
+  rerun: true           # rerun recordings of the test-set episodes (not of validation/evaluation: disk)
 
 # Design choices of the unicycle MPC, measured on its test set (stage `ablations`):
 # the NLP solver (no value function) and the value-function features (each learned

@@ -20,3 +20,7 @@ mpc:  # CasADi's VM: the quick profile (CI) compiles nothing; tests/test_compile
     jit: false
   collision_avoidance:
     jit: false
+validation:
+  episodes: 2
+evaluation:
+  episodes: 2

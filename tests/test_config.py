@@ -88,7 +88,7 @@ def test_missing_key_is_named(raw, key):
         ("mpc.gamma", "high"),
         ("cart_pendulum.max_steps", 100.0),  # a float for an int
         ("cart_pendulum.max_steps", True),  # a bool is not an int
-        ("evaluation.record_rerun", "yes"),
+        ("recordings.rerun", "yes"),
         ("collect.horizons", 5),  # a scalar for a list
         ("mpc.cart_pendulum", 3),  # a scalar for a section
         ("cart_pendulum.m", float("nan")),

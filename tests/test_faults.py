@@ -29,7 +29,7 @@ from ahmpc.evaluation.records import Records
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
 from ahmpc.stages import evaluate_horizon_policy as evaluate_rl_stage
-from ahmpc.stages import make_test_sets as test_set_stage
+from ahmpc.stages import make_episode_sets as test_set_stage
 from ahmpc.stages.common import Partial, atomic_file, cli, fingerprint
 from ahmpc.systems import make_model
 from ahmpc.tools.quick import MARKER, check_target, merge, prepare
@@ -402,7 +402,7 @@ def test_interrupted_stage_resumes_its_finished_jobs(tmp_path, stage):
     root = tmp_path / "root"
     args = [sys.executable, "-m", module, *extra, "--params", str(params), "--root", str(root)]
     if stage == "train":
-        subprocess.run([sys.executable, "-m", "ahmpc.stages.make_test_sets", "--params", str(params),
+        subprocess.run([sys.executable, "-m", "ahmpc.stages.make_episode_sets", "--params", str(params),
                         "--root", str(root)], env=ENV, check=True, capture_output=True)
     out = out_of(Records(root))
     partial = out.with_name(out.name + ".partial")

@@ -25,7 +25,7 @@ from ahmpc.tools.quick import merge
 from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
-from ahmpc.stages import make_test_sets as test_set_stage
+from ahmpc.stages import make_episode_sets as test_set_stage
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
@@ -153,7 +153,8 @@ TINY = {
     "collect": {"horizons": [5, 10], "steps": 200, "workers": 1},
     "value_function": {"refit_every": 100, "min_samples": 50},
     "test": {"episodes": 2},
-    "evaluation": {"record_rerun": True},
+    "validation": {"episodes": 1}, "evaluation": {"episodes": 1},
+    "recordings": {"rerun": True},
     "mpc": {s: {"jit": False} for s in SYSTEMS},  # as the session's cfg: nothing compiled
 }
 
@@ -177,11 +178,11 @@ def pipeline(tmp_path_factory):
     return root
 
 
-def test_stage_make_test_sets(pipeline):
+def test_stage_make_episode_sets(pipeline):
     for system in SYSTEMS:
         episodes = load_test_set(set_path(pipeline, system), system)
         assert len(episodes) == TINY["test"]["episodes"]
-    assert (pipeline / "reports" / "timings" / "make_test_sets.json").is_file()
+    assert (pipeline / "reports" / "timings" / "make_episode_sets.json").is_file()
 
 
 @pytest.mark.parametrize("system", SYSTEMS)

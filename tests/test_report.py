@@ -103,7 +103,7 @@ def build_project(tmp_path: Path) -> Path:
         rng = np.random.default_rng(1)
         plant = make_plant(cfg, system)
         episodes = [plant.sample_episode(rng) for _ in range(2)]
-        save_test_set(episodes, tmp_path / "data" / "test_sets" / f"{system}.json", system, 1)
+        save_test_set(episodes, records.Records(tmp_path).test_set(system), system, 1)
         fixed, rl = _episode_rows(system)
         pd.DataFrame(fixed).to_csv(tmp_path / "reports" / "eval" / f"{system}_fixed_episodes.csv", index=False)
         pd.DataFrame(rl).to_csv(tmp_path / "reports" / "eval" / f"{system}_rl_episodes.csv", index=False)
@@ -114,7 +114,7 @@ def build_project(tmp_path: Path) -> Path:
         steps[steps.kind == "fixed"].to_parquet(out / "fixed_steps.parquet")
         steps[steps.kind == "rl"].to_parquet(out / "rl_steps.parquet")
     pd.DataFrame(_ablation_rows()).to_csv(_ablations_path(tmp_path), index=False)
-    for stage, wall in (("make_test_sets", 1.5), ("train_horizon_policy", 100.0)):
+    for stage, wall in (("make_episode_sets", 1.5), ("train_horizon_policy", 100.0)):
         (tmp_path / "reports" / "timings" / f"{stage}.json").write_text(json.dumps({"stage": stage, "wall_s": wall}))
     return tmp_path
 

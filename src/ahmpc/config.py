@@ -29,6 +29,8 @@ from typing import Any, Literal
 import yaml
 
 SYSTEMS = ("cart_pendulum", "collision_avoidance")
+# the stored episode sets (params sections of the same names; docs/protocol.md says which set decides what)
+EPISODE_SETS = ("validation", "test", "evaluation")
 
 
 PARAMS_FILE = "params.yaml"  # the study's parameters, in the working directory
@@ -256,7 +258,10 @@ class SACConfig:
 
 
 @dataclass(frozen=True)
-class TestConfig:
+class EpisodeSetConfig:
+    """One stored episode set (params sections ``validation``, ``test``, ``evaluation``): its
+    size and the root seed of its own stream (``ahmpc.evaluation.test_set.draw_episode_set``)."""
+
     episodes: int
     seed: int
 
@@ -265,9 +270,14 @@ class TestConfig:
         check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
 
 
+TestConfig = EpisodeSetConfig  # the name of the test set's section class before the three sets
+
+
 @dataclass(frozen=True)
-class EvaluationConfig:
-    record_rerun: bool
+class RecordingsConfig:
+    """What the evaluations record besides their tables."""
+
+    rerun: bool  # one rerun recording per test-set episode (never for validation/evaluation: disk)
 
 
 @dataclass(frozen=True)
@@ -308,8 +318,10 @@ class Config:
     collect: CollectConfig
     horizon_policy: HorizonPolicyConfig
     sac: SACConfig
-    test: TestConfig
-    evaluation: EvaluationConfig
+    validation: EpisodeSetConfig
+    test: EpisodeSetConfig
+    evaluation: EpisodeSetConfig
+    recordings: RecordingsConfig
     ablations: AblationsConfig
     workers: WorkersConfig
 
@@ -317,7 +329,17 @@ class Config:
         check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
         return getattr(self, name)
 
+    def episode_set(self, name: str) -> EpisodeSetConfig:
+        """The params section of the episode set ``name`` (one of ``EPISODE_SETS``)."""
+        check(name in EPISODE_SETS, "episode set", f"one of {EPISODE_SETS}", name)
+        return getattr(self, name)
+
     def validate(self, key: str) -> None:
+        seen: dict[int, str] = {}
+        for name in EPISODE_SETS:  # each set its own stream: distinct root seeds
+            seed = self.episode_set(name).seed
+            check(seed not in seen, f"{name}.seed", f"distinct from {seen.get(seed)}.seed", seed)
+            seen[seed] = name
         check(all(1 <= N <= self.mpc.horizon_max for N in self.collect.horizons), "collect.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
         check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",

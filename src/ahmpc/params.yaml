@@ -62,6 +62,10 @@ mpc:
     max_iter: 200
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
+    # horizon: one library per horizon and solver (fastest solves, ~10-20 s of gcc each);
+    # stages: one library per system for every horizon and both solvers (~5 s of gcc), but
+    # measured no faster than jit: false (docs/speed_notes.md)
+    jit_scheme: horizon
   collision_avoidance:
     solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
     fallback: ipopt
@@ -69,6 +73,7 @@ mpc:
     max_iter: 300
     tol: 1.0e-6
     jit: true
+    jit_scheme: horizon
 
 value_function:
   n_step: 32            # Bellman bootstrap length [n]
@@ -107,13 +112,27 @@ sac:
   policy_layers: [32, 32]
   critic_layers: [256, 256]
   workers: 2
+  backend: sb3          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx 1.5-1.6x faster per gradient step at load 2-6 (2.9x only at load 7; bench_sac, reports/bench/sac.json): below 2x, so sb3. RL results differ by backend
+  device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
+
+# The stored episode sets (stage make_episode_sets), each from its own seed stream
+# (docs/protocol.md: which set decides what). validation: every design choice, tuning and the
+# choice of "the best fixed horizon"; test: the paper's 10 episodes, for the table against the
+# paper; evaluation: the study's own conclusions.
+validation:
+  episodes: 20
+  seed: 20210202
 
 test:
   episodes: 10
   seed: 20210101
 
 evaluation:
-  record_rerun: true
+  episodes: 50
+  seed: 20210303
+
+recordings:
+  rerun: true           # rerun recordings of the test-set episodes (not of validation/evaluation: disk)
 
 # Design choices of the unicycle MPC, measured on its test set (stage `ablations`):
 # the NLP solver (no value function) and the value-function features (each learned

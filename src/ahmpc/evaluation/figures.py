@@ -75,7 +75,7 @@ def _highlight_rl_ticks(ax) -> None:
 def load_test_episodes(root: Path, system: str) -> list[dict]:
     from ahmpc.evaluation.test_set import load_test_set
 
-    path = rec.require(rec.Records(root).test_set(system), "make_test_sets")
+    path = rec.require(rec.Records(root).test_set(system), "make_episode_sets")
     return load_test_set(path, system)
 
 

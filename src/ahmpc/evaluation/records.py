@@ -23,7 +23,7 @@ from typing import Any
 
 import pandas as pd
 
-from ahmpc.config import SYSTEMS
+from ahmpc.config import EPISODE_SETS, SYSTEMS
 
 # ----------------------------------------------------------------------------- schema
 # step rows (data/eval/<system>/<kind>_steps.parquet): "t", STEP_SCALARS, x<i>, u<i>, the
@@ -213,9 +213,17 @@ class Records:
     def reports(self) -> Path:
         return self.root / "reports"
 
-    # stored episode sets (stage make_test_sets)
+    # stored episode sets (stage make_episode_sets): validation | test | evaluation
+    def episode_sets_dir(self, name: str) -> Path:
+        if name not in EPISODE_SETS:
+            raise ValueError(f"unknown episode set {name!r}; expected one of {EPISODE_SETS}")
+        return self.data / "episode_sets" / name
+
+    def episode_set(self, system: str, name: str) -> Path:
+        return self.episode_sets_dir(name) / f"{system}.json"
+
     def test_set(self, system: str) -> Path:
-        return self.data / "test_sets" / f"{system}.json"
+        return self.episode_set(system, "test")
 
     # fixed-horizon data and value functions (stage collect_fixed_horizon)
     def fixed_dir(self, system: str) -> Path:

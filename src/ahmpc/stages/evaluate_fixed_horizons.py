@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
         check_value_function(cfg, args.system, vf_path, f"collect_fixed_horizon@{args.system}")
         for use_vf in (True, False):
             inputs = {"value_function.json": vf_path.read_bytes()} if use_vf else {}
-            jobs.append((cfg, args.system, N, use_vf, episodes, cfg.evaluation.record_rerun, inputs))
+            jobs.append((cfg, args.system, N, use_vf, episodes, cfg.recordings.rerun, inputs))
     with Timer(args.root, f"evaluate_fixed_horizons_{args.system}"):
         results = run_pool(_job, jobs, cfg.collect.workers, f"evaluate {args.system}", cfg.workers.backend)
         eps = write_evaluation(records, args.system, "fixed", results)

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
             check_model(cfg, system, run_dir / "model.zip")
             check_value_function(cfg, system, run_dir / "value_function.json", "train_horizon_policy")
             inputs = {name: (run_dir / name).read_bytes() for name in ("model.zip", "value_function.json")}
-            jobs += [(cfg, system, s, use_vf, episodes, cfg.evaluation.record_rerun, inputs) for use_vf in (True, False)]
+            jobs += [(cfg, system, s, use_vf, episodes, cfg.recordings.rerun, inputs) for use_vf in (True, False)]
     with Timer(args.root, "evaluate_horizon_policy"):
         results = run_pool(_job, jobs, cfg.sac.workers, "evaluate RL", cfg.workers.backend)
         for system in args.systems:

@@ -1,6 +1,6 @@
 """Input checks of the stages, run before a stage deletes or writes anything.
 
-:func:`read_test_set` (a stored test set), :func:`check_value_function` (a stored value
+:func:`read_episode_set` (a stored episode set; :func:`read_test_set` the test set), :func:`check_value_function` (a stored value
 function of the right size), :func:`check_model` (a saved SAC model of the right system)
 raise :class:`ahmpc.stages.common.InputError` with one line naming the file and field.
 Kept apart from ``stages.common`` so the stages that read only tables (figures, report)
@@ -16,39 +16,41 @@ from ahmpc.config import Config
 from ahmpc.stages.common import InputError
 
 
-def read_test_set(cfg: Config, root: Path, system: str) -> list[dict]:
-    """The stored test set of ``system``, checked: readable JSON of that system, a non-empty
-    episode list, every episode with the fields a freshly drawn one has."""
-    import numpy as np
-
+def read_episode_set(cfg: Config, root: Path, system: str, name: str) -> list[dict]:
+    """The stored episode set ``name`` (validation | test | evaluation) of ``system``, checked:
+    readable JSON of that system, a non-empty episode list, every episode with the fields a
+    freshly drawn one has."""
     from ahmpc.envs import make_plant, spec_to_json
     from ahmpc.evaluation.records import Records
-    from ahmpc.evaluation.test_set import load_test_set
-    from ahmpc.seeding import seed_sequence
+    from ahmpc.evaluation.test_set import episode_set_rng, load_episode_set
 
-    path = Records(root).test_set(system)
-    remedy = "run `dvc repro make_test_sets`"
+    path = Records(root).episode_set(system, name)
+    remedy = "run `dvc repro make_episode_sets`"
     if not path.is_file():
-        raise InputError(f"{path}: test set not found; {remedy}")
+        raise InputError(f"{path}: {name} set not found; {remedy}")
     try:
-        episodes = load_test_set(path, system)
+        episodes = load_episode_set(path, system)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno} column {exc.colno}); {remedy}") from None
     except KeyError as exc:
         raise InputError(f"{path}: missing field {exc}; {remedy}") from None
-    except (ValueError, AttributeError, TypeError) as exc:  # e.g. the other system's test set
+    except (ValueError, AttributeError, TypeError) as exc:  # e.g. the other system's set
         text = str(exc) if str(path) in str(exc) else f"{path}: {exc}"
         raise InputError(f"{text}; {remedy}") from None
     if not isinstance(episodes, list) or not episodes:
         raise InputError(f"{path}: 'episodes' must be a non-empty list, got {episodes!r}; {remedy}")
-    # the fields of an episode spec, taken from one drawn as make_test_sets draws them
-    rng = np.random.default_rng(seed_sequence(cfg.test.seed, "test", system))
-    fields = set(spec_to_json(make_plant(cfg, system).sample_episode(rng)))
+    # the fields of an episode spec, taken from one drawn as make_episode_sets draws them
+    fields = set(spec_to_json(make_plant(cfg, system).sample_episode(episode_set_rng(cfg, system, name))))
     for i, episode in enumerate(episodes):
         missing = sorted(fields - set(episode)) if isinstance(episode, dict) else sorted(fields)
         if missing:
             raise InputError(f"{path}: 'episodes[{i}]' misses field '{missing[0]}'; {remedy}")
     return episodes
+
+
+def read_test_set(cfg: Config, root: Path, system: str) -> list[dict]:
+    """The stored test set (``read_episode_set(cfg, root, system, "test")``)."""
+    return read_episode_set(cfg, root, system, "test")
 
 
 def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> None:
