@@ -147,11 +147,19 @@ class SolverConfig:
     tol: float
     jit: bool  # compile the NLP functions to C (gcc, cached on disk: ahmpc.mpc.compiled)
     jit_scheme: Literal["horizon", "stages"]  # one library per horizon and solver, or one per system (ahmpc.mpc.compiled)
+    # multi-start (ahmpc.mpc.controller, docs/multistart_notes.md): initial guesses tried per
+    # solve, the shifted warm start first (1: warm start only), then the system's guesses, then a
+    # cold start; at every step ("always") or only after a failed or stalled solve ("stall")
+    starts: int = 1
+    starts_mode: Literal["always", "stall"] = "stall"
+    stall_tol: float = 1e-3  # "stall": every component of u0 within stall_tol of 0, relative to its bound
 
     def validate(self, key: str) -> None:
         check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)
         check(self.max_iter >= 1, f"{key}.max_iter", ">= 1", self.max_iter)
         check(self.tol > 0, f"{key}.tol", "> 0", self.tol)
+        check(self.starts >= 1, f"{key}.starts", ">= 1", self.starts)
+        check(self.stall_tol >= 0, f"{key}.stall_tol", ">= 0", self.stall_tol)
 
 
 @dataclass(frozen=True)

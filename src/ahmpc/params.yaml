@@ -62,6 +62,13 @@ mpc:
     max_iter: 200
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
+    # horizon: one library per horizon and solver (fastest solves, ~10-20 s of gcc each);
+    # stages: one library per system for every horizon and both solvers (~5 s of gcc), but
+    # measured no faster than jit: false (docs/speed_notes.md)
+    jit_scheme: horizon
+    starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
+    starts_mode: stall    # always | stall (extra starts only after a failed solve or u0 ~ 0)
+    stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for every i
   collision_avoidance:
     solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
     fallback: ipopt
@@ -69,6 +76,10 @@ mpc:
     max_iter: 300
     tol: 1.0e-6
     jit: true
+    jit_scheme: horizon
+    starts: 1
+    starts_mode: stall
+    stall_tol: 1.0e-3
 
 value_function:
   n_step: 32            # Bellman bootstrap length [n]

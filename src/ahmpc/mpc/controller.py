@@ -45,6 +45,37 @@ class SolveRecord:
     solver: str
     fallback_used: bool
     plan_reused: bool
+    starts_tried: int = 1  # initial guesses solved (multi-start: SolverConfig.starts), all in solve_time_s
+    start: str = "warm"  # the guess the used solution came from: warm (or the first, cold solve), a system
+    #                      guess (left, right), cold; "none" when every attempt failed
+
+
+@dataclass
+class _Candidate:
+    """One solver run from one initial guess."""
+
+    w: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+    f: float
+    success: bool
+    status: str
+    iterations: int
+    solver_time: float
+    solver: str = ""
+    fallback_used: bool = False
+    start: str = "warm"
+
+
+def _solve_once(solver: BufferedSolver, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray,
+                lam_g0: np.ndarray) -> _Candidate:
+    sol = solver(x0=w0, p=p, lam_x0=lam_x0, lam_g0=lam_g0)
+    stats = solver.stats()
+    w = sol["x"]
+    return _Candidate(w, sol["lam_g"], sol["lam_x"], float(sol["f"]),
+                      bool(stats.get("success", False)) and bool(np.all(np.isfinite(w))),
+                      str(stats.get("return_status", stats.get("success"))), int(stats.get("iter_count", 0)),
+                      float(stats["t_wall_total"]))
 
 
 @dataclass
@@ -264,6 +295,7 @@ class MPC:
         if self.cfg.fallback != "none":
             attempts.append(("fallback", w0, np.zeros(ocp.ng), np.zeros(ocp.nw)))
         status, iterations, solver_time = "not_solved", 0, 0.0
+        best: _Candidate | None = None
         for role, w_init, lg, lx in attempts:
             if role == "primary":
                 solver = ocp.solvers["primary"]
@@ -271,27 +303,66 @@ class MPC:
                 t_build = time.perf_counter()
                 solver = self.fallback_solver(ocp)
                 t_start += time.perf_counter() - t_build  # a first-use build is not solve time
-            sol = solver(x0=w_init, p=p, lam_x0=lx, lam_g0=lg)
-            stats = solver.stats()
-            status = str(stats.get("return_status", stats.get("success")))
-            iterations += int(stats.get("iter_count", 0))
-            solver_time = float(stats["t_wall_total"])
-            w = sol["x"]
-            if bool(stats.get("success", False)) and np.all(np.isfinite(w)):
-                new_warm = WarmStart(N, w, sol["lam_g"], sol["lam_x"])
-                record = self._record(ocp, w, sol["f"], True, status, iterations, t_start, solver_time,
-                                      self.cfg.solver if role == "primary" else self.cfg.fallback, role == "fallback", False)
-                return record, new_warm
+            candidate = _solve_once(solver, w_init, p, lx, lg)
+            status, iterations, solver_time = candidate.status, iterations + candidate.iterations, candidate.solver_time
+            if candidate.success:
+                best = candidate
+                best.solver, best.fallback_used = (self.cfg.solver, False) if role == "primary" else (self.cfg.fallback, True)
+                break
+        starts_tried = 1
+        if self.cfg.starts > 1 and (self.cfg.starts_mode == "always" or best is None or self.stalled(best.w, ocp)):
+            for name, w_init in self.extra_starts(ocp, x0, P_stage, cold, warm is not None)[: self.cfg.starts - 1]:
+                candidate = _solve_once(ocp.solvers["primary"], w_init, p, np.zeros(ocp.nw), np.zeros(ocp.ng))
+                starts_tried += 1
+                iterations += candidate.iterations
+                if candidate.success and (best is None or candidate.f < best.f):
+                    candidate.start, candidate.solver, candidate.fallback_used = name, self.cfg.solver, False
+                    best = candidate
+            if best is not None:
+                status, solver_time = best.status, best.solver_time
+        if best is not None:
+            new_warm = WarmStart(N, best.w, best.lam_g, best.lam_x)
+            record = self._record(ocp, best.w, best.f, True, status, iterations, t_start, solver_time,
+                                  best.solver, best.fallback_used, False, starts_tried, best.start)
+            return record, new_warm
         # Every attempt failed: apply the previous plan shifted one step (or the cold guess).
         w = w0
         new_warm = WarmStart(N, w, lam_g0, lam_x0)
         cost = float(ocp.objective(w, p))
         record = self._record(ocp, w, cost, False, status, iterations, t_start, solver_time, "none",
-                              len(attempts) > 1, warm is not None)
+                              len(attempts) > 1, warm is not None, starts_tried, "none")
         return record, new_warm
 
+    # ------------------------------------------------------------- multi-start
+    def stalled(self, w: np.ndarray, ocp: OCP) -> bool:
+        """The stall test of ``starts_mode: stall``: the solution's first input is (almost) zero,
+        every component within ``stall_tol`` of 0 relative to the larger magnitude of its bounds
+        (the vehicle stands still in front of an obstacle: a local minimum the warm start keeps
+        returning to, issue 11)."""
+        scale = np.maximum(np.abs(self.model.u_lb), np.abs(self.model.u_ub))
+        scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+        return bool(np.all(np.abs(w[ocp.idx_u[0]]) <= self.cfg.stall_tol * scale))
+
+    def extra_starts(self, ocp: OCP, x0: np.ndarray, P_stage: np.ndarray, cold: np.ndarray,
+                     warm_started: bool) -> list[tuple[str, np.ndarray]]:
+        """The initial guesses tried after the warm start, in order: the system's own
+        (``SystemModel.initial_guesses``, e.g. the unicycle's detours left and right of the
+        blocking obstacle), then the cold start (left out when the first solve was cold)."""
+        guesses = []
+        if self.model.initial_guesses is not None:
+            for name, X, U in self.model.initial_guesses(x0, P_stage, ocp.N):
+                w = cold.copy()
+                w[ocp.idx_x] = X
+                w[ocp.idx_x[0]] = x0
+                w[ocp.idx_u] = np.clip(U, self.model.u_lb, self.model.u_ub)
+                guesses.append((name, w))
+        if warm_started:
+            guesses.append(("cold", cold))
+        return guesses
+
     def _record(self, ocp: OCP, w: np.ndarray, cost: float, success: bool, status: str, iterations: int,
-                t_start: float, solver_time: float, solver: str, fallback_used: bool, plan_reused: bool) -> SolveRecord:
+                t_start: float, solver_time: float, solver: str, fallback_used: bool, plan_reused: bool,
+                starts_tried: int, start: str) -> SolveRecord:
         x_pred = w[ocp.idx_x]
         u_pred = w[ocp.idx_u]
         u0 = np.clip(u_pred[0], self.model.u_lb, self.model.u_ub)
@@ -299,6 +370,7 @@ class MPC:
             N=ocp.N, u0=u0, x_pred=x_pred, u_pred=u_pred, cost=cost, success=success, status=status,
             iterations=iterations, solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time,
             solver=solver, fallback_used=fallback_used, plan_reused=plan_reused,
+            starts_tried=starts_tried, start=start,
         )
 
     def cost_of(self, N: int, w: np.ndarray, x0, u_prev, P_stage, theta=None) -> float:

@@ -7,6 +7,7 @@ continuous dynamics ``f`` more finely than the MPC model.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -50,6 +51,10 @@ class SystemModel:
         z: value-function input ``z(x, p)`` (dimension ``nz``).
         state_names, input_names: one short name per state / input component (records,
             recordings and plots label the components with them); empty: ``x0, x1, ...`` / ``u0, ...``.
+        initial_guesses: the system's own initial guesses for the multi-start MPC (SolverConfig
+            ``starts``): ``initial_guesses(x0, P_stage, N) -> [(name, X (N+1, nx), U (N, nu)), ...]``
+            from the measured state and the stage parameters of the solve; ``None``: none (the
+            controller then tries only the warm and the cold start).
     """
 
     name: str
@@ -67,6 +72,7 @@ class SystemModel:
     z: ca.Function
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
+    initial_guesses: Callable[[np.ndarray, np.ndarray, int], list[tuple[str, np.ndarray, np.ndarray]]] | None = None
     # dimensions, read off the functions: state, input, value-function input, hard and soft rows
     nx: int = field(init=False)
     nu: int = field(init=False)

@@ -7,11 +7,13 @@ the reference point, the goal and the *projected* obstacles at that prediction s
 
 from __future__ import annotations
 
+from functools import partial
+
 import casadi as ca
 import numpy as np
 
 from ahmpc.config import CollisionAvoidanceConfig
-from ahmpc.systems.base import SystemModel
+from ahmpc.systems.base import SystemModel, rk4
 
 STATE_NAMES = ("px", "py", "theta")
 INPUT_NAMES = ("speed", "turn_rate")
@@ -41,6 +43,71 @@ def pack_stage_parameters(tau: np.ndarray, goal: np.ndarray, obstacles: np.ndarr
     return np.hstack([tau, np.broadcast_to(goal, (K, 2)), obstacles.reshape(K, -1)])
 
 
+DETOUR_CLEARANCE = 1.3  # detour waypoints lie this many soft radii from the obstacle's centre
+
+
+def blocking_obstacle(pos: np.ndarray, target: np.ndarray, obstacles: np.ndarray, soft_factor: float) -> int:
+    """Index of the obstacle (rows ``[o_x, o_y, o_r]``) whose soft disc (radius
+    ``soft_factor * o_r``) comes nearest to the segment from ``pos`` to ``target``
+    (negative: the segment enters the disc)."""
+    d = target - pos
+    t = np.clip((obstacles[:, :2] - pos) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+    nearest = pos + t[:, None] * d
+    return int(np.argmin(np.linalg.norm(obstacles[:, :2] - nearest, axis=1) - soft_factor * obstacles[:, 2]))
+
+
+def pursue(F: ca.Function, x0: np.ndarray, waypoints: list[np.ndarray], N: int, dt: float, us_max: float,
+           uw_max: float, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """A dynamically consistent unicycle trajectory ``(X (N+1, 3), U (N, 2))`` through ``waypoints``.
+
+    Pure pursuit with the MPC's own discrete model ``F``: turn toward the current waypoint at up to
+    ``uw_max``, drive at ``us_max`` times the cosine of the heading error (no reversing; slower on
+    the last leg so as to stop at the last waypoint); a waypoint counts as passed within ``reach``.
+    """
+    X = np.zeros((N + 1, 3))
+    U = np.zeros((N, 2))
+    X[0] = x0
+    i = 0
+    for k in range(N):
+        x = X[k]
+        while i < len(waypoints) - 1 and np.linalg.norm(waypoints[i] - x[:2]) < reach:
+            i += 1
+        d = waypoints[i] - x[:2]
+        err = np.arctan2(d[1], d[0]) - x[2]
+        err = (err + np.pi) % (2 * np.pi) - np.pi
+        speed = us_max * max(np.cos(err), 0.0)
+        if i == len(waypoints) - 1:
+            speed = min(speed, np.linalg.norm(d) / dt)
+        U[k] = [speed, np.clip(err / dt, -uw_max, uw_max)]
+        X[k + 1] = np.asarray(F(x, U[k])).ravel()
+    return X, U
+
+
+def detour_guesses(x0: np.ndarray, P_stage: np.ndarray, N: int, *, F: ca.Function, cfg: CollisionAvoidanceConfig,
+                   ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Initial guesses ``left`` and ``right`` for the multi-start MPC (``SystemModel.initial_guesses``).
+
+    The way is the segment from the vehicle to the reference point ``tau_N`` of the last
+    prediction step; the obstacle blocking it is :func:`blocking_obstacle` among the obstacles as
+    projected for step ``N``. Each guess drives (:func:`pursue`) to a waypoint
+    ``DETOUR_CLEARANCE`` soft radii beside that obstacle's centre, perpendicular to the way
+    (left: counter-clockwise of it), then on to ``tau_N``.
+    """
+    if cfg.n_obstacles == 0:
+        return []
+    tau, _, obstacles = unpack_stage_parameters(P_stage[N], cfg.n_obstacles)
+    pos, target = np.asarray(x0[:2], float), tau[0]
+    o = obstacles[0, blocking_obstacle(pos, target, obstacles[0], cfg.soft_radius_factor)]
+    way = target - pos
+    if np.linalg.norm(way) < 1e-9:  # at the reference point: pass the obstacle across the line to it
+        way = o[:2] - pos
+    normal = np.array([-way[1], way[0]]) / max(np.linalg.norm(way), 1e-12)
+    offset = DETOUR_CLEARANCE * cfg.soft_radius_factor * o[2]
+    reach = max(cfg.us_max * cfg.dt, 0.5 * o[2])
+    return [(side, *pursue(F, x0, [o[:2] + sign * offset * normal, target], N, cfg.dt, cfg.us_max, cfg.uw_max, reach))
+            for side, sign in (("left", 1.0), ("right", -1.0))]
+
+
 def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
     n = cfg.n_obstacles
     x = ca.SX.sym("x", 3)
@@ -63,9 +130,10 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         z_expr = ca.vertcat(pos - p[0:2], x[2], p[2:4] - p[0:2])
     z = ca.Function("z_unicycle", [x, p], [z_expr], ["x", "p"], ["z"])
     big = np.inf
+    f = dynamics()
     return SystemModel(
         name="collision_avoidance",
-        f=dynamics(),
+        f=f,
         dt=cfg.dt,
         x_lb=np.array([-big, -big, -big]),
         x_ub=np.array([big, big, big]),
@@ -79,4 +147,5 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         z=z,
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
+        initial_guesses=partial(detour_guesses, F=rk4(f, cfg.dt, 1, "F_collision_avoidance_guess"), cfg=cfg),
     )
