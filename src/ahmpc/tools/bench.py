@@ -5,7 +5,7 @@ Warm closed-loop episodes of the horizon env (the study's one closed loop,
 horizon (reset seeds from ``test.seed`` through :mod:`ahmpc.seeding`, purpose ``bench``),
 for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the horizon is redrawn uniformly in ``[1, N_max]`` every step (what an RL horizon policy does to
 the warm start). Timed is ``env.last_record.solve_time_s`` of every solve, i.e. the whole MPC call
-(all attempts, parameter packing and warm-start shifting); excluded are
+(all attempts and every start of a multi-start, parameter packing and warm-start shifting); excluded are
 
 * building the NLPs (every horizon used is built before the clock starts: the solve record's
   wall time would otherwise include the build on first use of an ``N``), and
@@ -22,7 +22,7 @@ Output: a table on stdout and a JSON file::
 
 ``N`` is null in the switching rows; ``solver_median_ms`` is the solver's own wall time
 (``t_wall_total``), the rest of ``median_ms`` is the Python/CasADi overhead of the call.
-``profile_ms`` splits the solver's time (medians, solves by the primary solver): the NLP
+``profile_ms`` splits the solver's time (medians, single-start solves by the primary solver): the NLP
 functions CasADi evaluates (``nlp_hess_l``, ``nlp_jac_g``, ...) and ``solver_internal``,
 the solver's own work (factorisations, line search).
 """
@@ -82,7 +82,7 @@ def run_episodes(env: HorizonEnv, seeds: list[int], horizon: int | None,
 
     ``horizon=None`` redraws ``N ~ U{1..N_max}`` from ``rng`` every step.
     """
-    times, solver_times, iters, success, fallback, statuses = [], [], [], [], [], []
+    times, solver_times, iters, success, fallback, statuses, starts = [], [], [], [], [], [], []
     parts: dict[str, list[float]] = {k: [] for k in PROFILE_KEYS}
     violations = goals = steps = 0
     performance = 0.0  # closed-loop performance cost summed over all steps (a solver must not change it)
@@ -98,7 +98,8 @@ def run_episodes(env: HorizonEnv, seeds: list[int], horizon: int | None,
             success.append(info["success"])
             fallback.append(info["fallback_used"])
             statuses.append(rec.status)
-            if not info["fallback_used"]:  # the primary solver's own timing breakdown
+            starts.append(rec.starts_tried)
+            if not info["fallback_used"] and rec.starts_tried == 1:  # the primary solver's own timing breakdown
                 stats = env.mpc.ocp(rec.N).solvers["primary"].stats()
                 for k in PROFILE_KEYS:
                     parts[k].append(float(stats.get(f"t_wall_{k}", np.nan)))
@@ -106,7 +107,7 @@ def run_episodes(env: HorizonEnv, seeds: list[int], horizon: int | None,
             violations += bool(info["violation"])
             goals += bool(info["goal_reached"])
     return {"times": np.array(times), "solver_times": np.array(solver_times), "iterations": np.array(iters), "success": np.array(success, bool),
-            "fallback": np.array(fallback, bool), "statuses": statuses, "violations": violations, "goals": goals, "steps": steps,
+            "fallback": np.array(fallback, bool), "statuses": statuses, "starts": np.array(starts), "violations": violations, "goals": goals, "steps": steps,
             "performance_per_episode": performance / len(seeds), "parts": {k: np.array(v) for k, v in parts.items()}}
 
 
@@ -141,6 +142,8 @@ def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str,
         "profile_ms": _profile(s["parts"]),
         "success_rate": float(np.mean(s["success"])) if n else None,
         "fallback_rate": float(np.mean(s["fallback"])) if n else None,
+        # initial guesses solved per step (multi-start, SolverConfig.starts): all are in the times
+        "starts_mean": float(np.mean(s["starts"])) if n else None,
         # why the failed solves failed: the status of their last attempt (IPOPT's
         # Infeasible_Problem_Detected certifies a locally infeasible NLP)
         "failure_statuses": dict(Counter(st for st, ok in zip(s["statuses"], s["success"]) if not ok)),
@@ -178,7 +181,8 @@ def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int | None = None,
                      "switching": f"N ~ U{{1..{cfg.mpc.horizon_max}}} every step",
                      "timed": "SolveRecord.solve_time_s (whole MPC call); NLP builds and each episode's first solve excluded",
                      "solvers": {s: {"solver": getattr(cfg.mpc, s).solver, "fallback": getattr(cfg.mpc, s).fallback,
-                                     "jit": getattr(cfg.mpc, s).jit}
+                                     "jit": getattr(cfg.mpc, s).jit, "starts": getattr(cfg.mpc, s).starts,
+                                     "starts_mode": getattr(cfg.mpc, s).starts_mode}
                                  for s in systems}},
         "build_s": build_s,
         "torch_imported": "torch" in sys.modules,
