@@ -67,8 +67,8 @@ mpc:
     # measured no faster than jit: false (docs/speed_notes.md)
     jit_scheme: horizon
     starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
-    starts_mode: stall    # always | stall (extra starts only after a failed solve or u0 ~ 0)
-    stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for every i
+    starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
+    stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
   collision_avoidance:
     solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
     fallback: ipopt

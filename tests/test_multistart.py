@@ -174,6 +174,18 @@ def test_stall_mode_solves_extra_starts_only_after_a_stall():
     assert not mpc.stalled(w, ocp)
 
 
+def test_unicycle_stall_is_standing_still(cfg):
+    """The unicycle's stall input is its speed: standing still while turning in place is a
+    stall, driving straight (turn rate 0) is not."""
+    mpc = make_mpc(cfg, "collision_avoidance")
+    ocp = mpc.ocp(5)
+    w = np.zeros(ocp.nw)
+    w[ocp.idx_u[0]] = [0.0, 0.5]
+    assert mpc.stalled(w, ocp)
+    w[ocp.idx_u[0]] = [0.01 * cfg.collision_avoidance.us_max, 0.0]
+    assert not mpc.stalled(w, ocp)
+
+
 def test_single_start_is_one_solve_from_the_shifted_warm_start(cfg):
     """``starts: 1`` (the default) solves once from the shifted warm start, as before."""
     mpc = make_mpc(cfg, "collision_avoidance")

@@ -152,7 +152,7 @@ class SolverConfig:
     # cold start; at every step ("always") or only after a failed or stalled solve ("stall")
     starts: int = 1
     starts_mode: Literal["always", "stall"] = "stall"
-    stall_tol: float = 1e-3  # "stall": every component of u0 within stall_tol of 0, relative to its bound
+    stall_tol: float = 1e-3  # "stall": u0 within stall_tol of 0 relative to its bounds (SystemModel.stall_inputs)
 
     def validate(self, key: str) -> None:
         check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)

@@ -335,13 +335,15 @@ class MPC:
 
     # ------------------------------------------------------------- multi-start
     def stalled(self, w: np.ndarray, ocp: OCP) -> bool:
-        """The stall test of ``starts_mode: stall``: the solution's first input is (almost) zero,
-        every component within ``stall_tol`` of 0 relative to the larger magnitude of its bounds
-        (the vehicle stands still in front of an obstacle: a local minimum the warm start keeps
-        returning to, issue 11)."""
-        scale = np.maximum(np.abs(self.model.u_lb), np.abs(self.model.u_ub))
+        """The stall test of ``starts_mode: stall``: the solution's first input makes no progress,
+        i.e. its components ``SystemModel.stall_inputs`` (all if empty; the unicycle: its speed)
+        are within ``stall_tol`` of 0 relative to the larger magnitude of their bounds (the
+        vehicle stands still in front of an obstacle, a local minimum the warm start keeps
+        returning to: issue 11)."""
+        idx = list(self.model.stall_inputs) or list(range(self.model.nu))
+        scale = np.maximum(np.abs(self.model.u_lb), np.abs(self.model.u_ub))[idx]
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
-        return bool(np.all(np.abs(w[ocp.idx_u[0]]) <= self.cfg.stall_tol * scale))
+        return bool(np.all(np.abs(w[ocp.idx_u[0]][idx]) <= self.cfg.stall_tol * scale))
 
     def extra_starts(self, ocp: OCP, x0: np.ndarray, P_stage: np.ndarray, cold: np.ndarray,
                      warm_started: bool) -> list[tuple[str, np.ndarray]]:

@@ -55,6 +55,9 @@ class SystemModel:
             ``starts``): ``initial_guesses(x0, P_stage, N) -> [(name, X (N+1, nx), U (N, nu)), ...]``
             from the measured state and the stage parameters of the solve; ``None``: none (the
             controller then tries only the warm and the cold start).
+        stall_inputs: the input components whose being ~0 in the first input means "no progress"
+            (the stall test of ``starts_mode: stall``, :meth:`ahmpc.mpc.MPC.stalled`); empty: all.
+            The unicycle's is its speed: standing still while turning in place is a stall.
     """
 
     name: str
@@ -73,6 +76,7 @@ class SystemModel:
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
     initial_guesses: Callable[[np.ndarray, np.ndarray, int], list[tuple[str, np.ndarray, np.ndarray]]] | None = None
+    stall_inputs: tuple[int, ...] = ()
     # dimensions, read off the functions: state, input, value-function input, hard and soft rows
     nx: int = field(init=False)
     nu: int = field(init=False)

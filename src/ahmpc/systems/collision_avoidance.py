@@ -147,5 +147,6 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         z=z,
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
+        stall_inputs=(0,),  # speed 0: the vehicle stands still (turning in place or not)
         initial_guesses=partial(detour_guesses, F=rk4(f, cfg.dt, 1, "F_collision_avoidance_guess"), cfg=cfg),
     )

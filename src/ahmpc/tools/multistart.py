@@ -42,6 +42,7 @@ SYSTEM = "collision_avoidance"
 # name -> SolverConfig changes; "single" is the warm start alone (starts: 1)
 VARIANTS: dict[str, dict[str, Any]] = {
     "single": {"starts": 1},
+    "stall-3": {"starts": 3, "starts_mode": "stall"},
     "stall-4": {"starts": 4, "starts_mode": "stall"},
     "always-3": {"starts": 3, "starts_mode": "always"},
     "always-4": {"starts": 4, "starts_mode": "always"},
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-episode", type=int, default=4)
     ap.add_argument("--episodes", type=int, default=10, help="validation episodes")
     ap.add_argument("--seed", type=int, default=999, help="root seed of the validation episodes")
-    ap.add_argument("--out", type=Path, help="JSON file for the tables and the per-episode rows")
+    ap.add_argument("--out", type=Path, help="JSON file for the tables and the per-episode rows (replaced)")
     args = ap.parse_args(argv)
     cfg = load_config(args.project / "params.yaml")
     if args.seed == cfg.test.seed:
