@@ -187,7 +187,8 @@ def test_unicycle_stall_is_standing_still(cfg):
 
 
 def test_single_start_is_one_solve_from_the_shifted_warm_start(cfg):
-    """``starts: 1`` (the default) solves once from the shifted warm start, as before."""
+    """``starts: 1`` solves once from the shifted warm start, as before."""
+    cfg = with_solver_options(cfg, ["collision_avoidance"], starts=1)
     mpc = make_mpc(cfg, "collision_avoidance")
     env = make_horizon_env(cfg, "collision_avoidance", mpc=mpc)
     env.reset(options={"episode": env.plant.sample_episode(np.random.default_rng(0))})
