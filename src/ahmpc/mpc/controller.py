@@ -1,5 +1,10 @@
 """Variable-horizon NMPC: one cached NLP per horizon, warm starts, failures as values.
 
+Multi-start (``SolverConfig.starts``, ``starts_mode``; docs/multistart_notes.md): after the
+warm-started solve, the system's own guesses (``SystemModel.initial_guesses``) and a cold
+start, at every step or only after a failed or stalled solve (:meth:`MPC.stalled`); the
+successful solution with the lowest objective is used, and the record's time counts every start.
+
 The solvers evaluate the NLP on CasADi's VM (``jit: false``) or from compiled libraries
 (:mod:`ahmpc.mpc.compiled`): one per horizon and solver (``jit_scheme: horizon``) or one
 per system built from the stage functions of :mod:`ahmpc.mpc.stagewise` (``stages``).
