@@ -32,7 +32,8 @@ from ahmpc.systems.base import SystemModel
 class SolveRecord:
     """Outcome of one MPC call; a failed solve is a record, never an exception.
 
-    ``solve_time_s`` is the measured wall time of the whole call (all attempts);
+    ``solve_time_s`` is the measured wall time of the whole call (all attempts, every start of a
+    multi-start);
     ``solver_time_s`` the wall time of the solver evaluation of the attempt that was used
     (``BufferedSolver.stats()["t_wall_total"]``).
     """
