@@ -92,13 +92,16 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
+      - data/episode_sets/validation/${item.system}.json
       - data/episode_sets/test/${item.system}.json
+      - data/episode_sets/evaluation/${item.system}.json
       - data/fixed/${item.system}
     params:
       - ${item.system}
       - mpc
       - horizon_policy.${item.system}
       - collect.horizons
+      - collect.replicates
       - recordings
     outs:
       - data/eval/${item.system}/fixed_steps.parquet
@@ -227,6 +230,127 @@ stages:
       - reports/eval/collision_avoidance_rl_episodes.csv:
           cache: false
       - reports/timings/evaluate_horizon_policy.json:
+          cache: false
+
+  train_supervised_predictor:
+    # the supervised horizon predictor (Gardezi and Hasan 2018) of both systems
+    cmd: python -m ahmpc.stages.train_supervised_predictor
+    deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/baselines.py
+      - src/ahmpc/agents/sac.py
+      - src/ahmpc/config.py
+      - src/ahmpc/envs/__init__.py
+      - src/ahmpc/envs/cart_pendulum.py
+      - src/ahmpc/envs/collision_avoidance.py
+      - src/ahmpc/envs/horizon.py
+      - src/ahmpc/envs/plant.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
+      - src/ahmpc/mpc/__init__.py
+      - src/ahmpc/mpc/buffered.py
+      - src/ahmpc/mpc/compiled.py
+      - src/ahmpc/mpc/controller.py
+      - src/ahmpc/mpc/ocp.py
+      - src/ahmpc/mpc/stagewise.py
+      - src/ahmpc/registration.py
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/stages/train_supervised_predictor.py
+      - src/ahmpc/systems/__init__.py
+      - src/ahmpc/systems/base.py
+      - src/ahmpc/systems/cart_pendulum.py
+      - src/ahmpc/systems/collision_avoidance.py
+      - src/ahmpc/value_function.py
+      - data/fixed/cart_pendulum
+      - data/fixed/collision_avoidance
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - horizon_policy
+      - baselines.supervised
+    outs:
+      - data/baselines/cart_pendulum
+      - data/baselines/collision_avoidance
+      - reports/baselines/cart_pendulum_supervised.json:
+          cache: false
+      - reports/baselines/collision_avoidance_supervised.json:
+          cache: false
+      - reports/timings/train_supervised_predictor.json:
+          cache: false
+
+  evaluate_baselines:
+    # iterative deepening (its value function chosen on validation) and the supervised predictor
+    cmd: python -m ahmpc.stages.evaluate_baselines
+    deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/baselines.py
+      - src/ahmpc/agents/sac.py
+      - src/ahmpc/config.py
+      - src/ahmpc/envs/__init__.py
+      - src/ahmpc/envs/cart_pendulum.py
+      - src/ahmpc/envs/collision_avoidance.py
+      - src/ahmpc/envs/horizon.py
+      - src/ahmpc/envs/plant.py
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/runner.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/rerun.py
+      - src/ahmpc/logging/scene.py
+      - src/ahmpc/mpc/__init__.py
+      - src/ahmpc/mpc/buffered.py
+      - src/ahmpc/mpc/compiled.py
+      - src/ahmpc/mpc/controller.py
+      - src/ahmpc/mpc/ocp.py
+      - src/ahmpc/mpc/stagewise.py
+      - src/ahmpc/registration.py
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/evaluate_baselines.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/systems/__init__.py
+      - src/ahmpc/systems/base.py
+      - src/ahmpc/systems/cart_pendulum.py
+      - src/ahmpc/systems/collision_avoidance.py
+      - src/ahmpc/value_function.py
+      - data/episode_sets
+      - data/fixed/cart_pendulum
+      - data/fixed/collision_avoidance
+      - data/baselines/cart_pendulum
+      - data/baselines/collision_avoidance
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - horizon_policy
+      - collect.replicates
+      - baselines
+      - recordings
+    outs:
+      - data/eval/cart_pendulum/baselines_steps.parquet
+      - data/eval/collision_avoidance/baselines_steps.parquet
+      - data/recordings/cart_pendulum/baselines
+      - data/recordings/collision_avoidance/baselines
+      - reports/eval/cart_pendulum_baselines_episodes.csv:
+          cache: false
+      - reports/eval/collision_avoidance_baselines_episodes.csv:
+          cache: false
+      - reports/baselines/cart_pendulum_choice.json:
+          cache: false
+      - reports/baselines/collision_avoidance_choice.json:
+          cache: false
+      - reports/timings/evaluate_baselines.json:
           cache: false
 
   notebooks:

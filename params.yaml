@@ -87,6 +87,7 @@ collect:
   horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
   steps: 15000          # closed-loop steps of data per horizon
   seed: 1000            # root seed of data collection (disjoint from test.seed)
+  replicates: 3         # independent collections per horizon, each evaluated (replicate 0: seed itself)
   workers: 2            # processes (one thread each)
 
 horizon_policy:
@@ -100,7 +101,7 @@ horizon_policy:
     reward_scale: 0.3
 
 sac:
-  seeds: [0, 1, 2]
+  seeds: [0, 1, 2, 3, 4]
   total_steps: 30000     # paper scale
   eval_every: 2000      # steps between test-set evaluations (training curve)
   learning_rate: 3.0e-4
@@ -146,3 +147,25 @@ ablations:
 # Where the jobs of a stage run; never changes a result (docs/cluster.md).
 workers:
   backend: process  # process: local pool of collect.workers / sac.workers processes; ray: Ray tasks at RAY_ADDRESS or a local Ray
+
+# The bootstrap of every interval of the report (ahmpc.evaluation.intervals, rliable):
+# stratified over (replicate or seed) x episode, percentile intervals
+statistics:
+  seed: 20260101
+  reps: 10000
+  confidence: 0.95
+
+# The horizon policies of related work (stages train_supervised_predictor, evaluate_baselines),
+# each run with the value function of every collection replicate
+baselines:
+  iterative_deepening:  # Krener (IFAC 2018)
+    horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+    alpha: 0.5
+    vf_horizons: [10, 30, 50]   # candidates for its value function, chosen on the validation set
+  supervised:           # Gardezi and Hasan (IEEE Access 2018)
+    horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+    tol: 0.02           # label: smallest N with |u0_N - u0_50| <= tol (inf-norm, scaled by the input range)
+    episodes: 20        # labelling episodes (own stream, not one of the stored sets)
+    seed: 20210505
+    hidden: [32, 32]
+    max_iter: 2000

@@ -2,6 +2,7 @@
 collect:
   horizons: [5, 20]
   steps: 300
+  replicates: 2
 value_function:
   refit_every: 100
   min_samples: 50
@@ -24,3 +25,13 @@ validation:
   episodes: 2
 evaluation:
   episodes: 2
+statistics:
+  reps: 200
+baselines:
+  iterative_deepening:
+    horizons: [5, 20]
+    vf_horizons: [5, 20]
+  supervised:
+    horizons: [5, 20]
+    episodes: 1
+    max_iter: 200

@@ -91,7 +91,8 @@ def evaluation_root(cfg, tmp_path_factory) -> Path:
             for policy, labels, v in policies:
                 for use_vf in (True, False):
                     env.terminal_cost = v if use_vf else None
-                    st, ep = evaluate_policy(env, policy, episodes, {**labels, "vf": use_vf})
+                    run = {"replicate": -1} if kind == "fixed" and not use_vf else {}  # no VF: one run
+                    st, ep = evaluate_policy(env, policy, episodes, {**labels, **run, "vf": use_vf})
                     steps.append(st)
                     eps.append(ep)
                     if kind == "rl" and use_vf:

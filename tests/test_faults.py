@@ -99,7 +99,8 @@ def project(tmp_path_factory) -> Path:
     for system in SYSTEMS:
         nz = make_model(cfg, system).nz
         for N in cfg.collect.horizons:
-            QuadraticValueFunction.zero(nz).save(records.fixed_value_function(system, N))
+            for r in range(cfg.collect.replicates):
+                QuadraticValueFunction.zero(nz).save(records.fixed_value_function(system, N, r))
         for kind in ("fixed", "rl"):
             for path in (records.steps(system, kind), records.episodes(system, kind),
                          records.recordings(system, kind) / "old_ep00.rrd"):
@@ -388,7 +389,7 @@ def test_workers_die_with_their_parent(tmp_path):
 
 RESUMABLE = {  # stage module, its arguments, the folder it publishes, the job finished first, the job after
     "collect": ("ahmpc.stages.collect_fixed_horizon", ["--system", "cart_pendulum"],
-                lambda r: r.fixed_dir("cart_pendulum"), "N10", "N5"),
+                lambda r: r.fixed_dir("cart_pendulum"), "r0/N10", "r1/N10"),
     "train": ("ahmpc.stages.train_horizon_policy", ["--systems", "cart_pendulum"],
               lambda r: r.rl_dir("cart_pendulum"), "seed0", "seed1"),
 }

@@ -150,7 +150,7 @@ def test_test_stream_is_disjoint_from_data_collection(cfg):
 # ----------------------------------------------------------------- stages, tiny budgets
 
 TINY = {
-    "collect": {"horizons": [5, 10], "steps": 200, "workers": 1},
+    "collect": {"horizons": [5, 10], "steps": 200, "replicates": 2, "workers": 1},
     "value_function": {"refit_every": 100, "min_samples": 50},
     "test": {"episodes": 2},
     "validation": {"episodes": 1}, "evaluation": {"episodes": 1},
@@ -191,10 +191,10 @@ def test_stage_collect_fixed_horizon(pipeline, system):
     assert not out.with_name(out.name + ".partial").exists()
     assert (out / "provenance.json").is_file()
     table = pd.read_csv(pipeline / "reports" / "fixed" / f"{system}_collection.csv")
-    assert table.N.tolist() == [5, 10]
+    assert table.N.tolist() == [5, 10, 5, 10] and table.replicate.tolist() == [0, 0, 1, 1]
     assert (table.steps == TINY["collect"]["steps"]).all()
-    for N in (5, 10):
-        d = out / f"N{N}"
+    for (N, r) in ((5, 0), (10, 0), (5, 1), (10, 1)):
+        d = out / f"r{r}" / f"N{N}"
         df = pd.read_parquet(d / "transitions.parquet")
         assert len(df) == TINY["collect"]["steps"]
         summary = json.loads((d / "summary.json").read_text())
@@ -209,12 +209,21 @@ def test_stage_collect_fixed_horizon(pipeline, system):
 
 @pytest.mark.parametrize("system", SYSTEMS)
 def test_stage_evaluate_fixed_horizons(pipeline, system):
-    steps = pd.read_parquet(pipeline / "data" / "eval" / system / "fixed_steps.parquet")
-    eps = pd.read_csv(pipeline / "reports" / "eval" / f"{system}_fixed_episodes.csv")
-    assert len(eps) == 2 * 2 * 2  # horizons x (vf, no vf) x episodes
-    assert set(map(tuple, eps[["N_fixed", "vf", "episode"]].to_numpy().tolist())) == {
-        (N, vf, i) for N in (5, 10) for vf in (True, False) for i in (0, 1)}
-    assert len(steps) == eps.steps.sum()
+    all_steps = pd.read_parquet(pipeline / "data" / "eval" / system / "fixed_steps.parquet")
+    all_eps = pd.read_csv(pipeline / "reports" / "eval" / f"{system}_fixed_episodes.csv")
+    # every set: horizons x (2 value-function replicates + none) x the set's episodes
+    sizes = {"validation": TINY["validation"]["episodes"], "test": TINY["test"]["episodes"],
+             "evaluation": TINY["evaluation"]["episodes"]}
+    assert all_eps.groupby("set").size().to_dict() == {k: 2 * 3 * n for k, n in sizes.items()}
+    assert set(map(tuple, all_eps[["set", "N_fixed", "replicate", "vf", "episode"]].to_numpy().tolist())) == {
+        (k, N, r, r >= 0, i) for k, n in sizes.items() for N in (5, 10) for r in (0, 1, -1) for i in range(n)}
+    assert len(all_steps) == all_eps.steps.sum()
+    assert not (pipeline / "data" / "eval" / system / "fixed_jobs.partial").exists()
+    # a value function's replicates differ (own collection seeds), so do their episode costs
+    vf_rows = all_eps[all_eps.vf].set_index(["set", "N_fixed", "episode", "replicate"]).total.unstack("replicate")
+    assert (vf_rows[0] != vf_rows[1]).any()
+    eps = all_eps[(all_eps.set == "test") & (all_eps.replicate <= 0)]  # one value function per horizon
+    steps = all_steps[(all_steps.set == "test") & (all_steps.replicate <= 0)]
     per_episode = steps.groupby(["N_fixed", "vf", "episode"]).size()
     for _, row in eps.iterrows():
         assert per_episode[(row.N_fixed, row.vf, row.episode)] == row.steps
@@ -232,9 +241,9 @@ def test_stage_evaluate_fixed_horizons(pipeline, system):
     # one rerun recording per episode, with one mpc/N value per step
     rec = pipeline / "data" / "recordings" / system / "fixed"
     files = sorted(rec.glob("*.rrd"))
-    assert len(files) == len(eps)
+    assert len(files) == (all_eps.set == "test").sum()  # the test set's episodes only
     for _, row in eps.iterrows():
-        path = rec / f"N{row.N_fixed}_{'vf' if row.vf else 'novf'}_ep{row.episode:02d}.rrd"
+        path = rec / f"N{row.N_fixed}_{'vf_r0' if row.vf else 'novf'}_ep{row.episode:02d}.rrd"
         counts = read_entity_counts(path)
         assert counts["mpc/N"] == row.steps, path.name
         assert counts["cost/performance"] == row.steps

@@ -192,9 +192,11 @@ class CollectConfig:
     horizons: tuple[int, ...]
     steps: int
     seed: int
+    replicates: int  # independent collections per horizon (seeds: ahmpc.seeding.replicate_seed)
     workers: int
 
     def validate(self, key: str) -> None:
+        check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(len(self.horizons) > 0, f"{key}.horizons", "a non-empty list", list(self.horizons))
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
         check(self.workers >= 1, f"{key}.workers", ">= 1", self.workers)
@@ -281,6 +283,69 @@ class RecordingsConfig:
 
 
 @dataclass(frozen=True)
+class StatisticsConfig:
+    """The bootstrap behind every interval of the report (:mod:`ahmpc.evaluation.intervals`)."""
+
+    seed: int
+    reps: int  # bootstrap resamples
+    confidence: float  # interval level
+
+    def validate(self, key: str) -> None:
+        check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
+        check(self.reps >= 10, f"{key}.reps", ">= 10", self.reps)
+        check(0 < self.confidence < 1, f"{key}.confidence", "in (0, 1)", self.confidence)
+
+
+@dataclass(frozen=True)
+class IterativeDeepeningConfig:
+    """Krener's iterative deepening (:class:`ahmpc.agents.baselines.IterativeDeepening`)."""
+
+    horizons: tuple[int, ...]  # the grid, tried in increasing order
+    alpha: float  # decrease factor of the Lyapunov-type test
+    vf_horizons: tuple[int, ...]  # candidates: the value function of which collected horizon (chosen on validation)
+
+    def validate(self, key: str) -> None:
+        check(len(self.horizons) > 0 and all(b > a for a, b in zip(self.horizons, self.horizons[1:])),
+              f"{key}.horizons", "a non-empty strictly increasing list", list(self.horizons))
+        check(0 < self.alpha <= 1, f"{key}.alpha", "in (0, 1]", self.alpha)
+        check(len(self.vf_horizons) > 0, f"{key}.vf_horizons", "a non-empty list", list(self.vf_horizons))
+
+
+@dataclass(frozen=True)
+class SupervisedConfig:
+    """Gardezi and Hasan's supervised horizon predictor (:mod:`ahmpc.agents.baselines`)."""
+
+    horizons: tuple[int, ...]  # the label grid; its largest is the reference horizon and behaviour policy
+    tol: float  # label: smallest N whose u0 is within tol (scaled inf-norm) of the reference's
+    episodes: int  # labelling episodes, from their own stream (seed_sequence(seed, "supervised", system))
+    seed: int  # labelling episodes and the regressor's initialisation
+    hidden: tuple[int, ...]
+    max_iter: int
+
+    def validate(self, key: str) -> None:
+        check(len(self.horizons) > 0 and all(b > a for a, b in zip(self.horizons, self.horizons[1:])),
+              f"{key}.horizons", "a non-empty strictly increasing list", list(self.horizons))
+        check(self.tol >= 0, f"{key}.tol", ">= 0", self.tol)
+        for name in ("episodes", "max_iter"):
+            check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
+        check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
+        check(len(self.hidden) > 0 and all(n >= 1 for n in self.hidden), f"{key}.hidden",
+              "a non-empty list of layer widths >= 1", list(self.hidden))
+
+
+@dataclass(frozen=True)
+class BaselinesConfig:
+    """The related-work horizon policies (stages ``train_supervised_predictor``, ``evaluate_baselines``).
+
+    Both run with the value functions of the collection replicates (one run per replicate):
+    iterative deepening with those of the ``vf_horizons`` candidate chosen on the validation
+    set, the supervised predictor with those of its reference horizon ``max(horizons)``."""
+
+    iterative_deepening: IterativeDeepeningConfig
+    supervised: SupervisedConfig
+
+
+@dataclass(frozen=True)
 class WorkersConfig:
     """Where a stage's jobs run (``ahmpc.stages.common.run_pool``); never changes a result.
 
@@ -324,6 +389,8 @@ class Config:
     recordings: RecordingsConfig
     ablations: AblationsConfig
     workers: WorkersConfig
+    statistics: StatisticsConfig
+    baselines: BaselinesConfig
 
     def system(self, name: str) -> CartPendulumConfig | CollisionAvoidanceConfig:
         check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
@@ -342,6 +409,15 @@ class Config:
             seen[seed] = name
         check(all(1 <= N <= self.mpc.horizon_max for N in self.collect.horizons), "collect.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
+        for key, grid in (("baselines.iterative_deepening.horizons", self.baselines.iterative_deepening.horizons),
+                          ("baselines.supervised.horizons", self.baselines.supervised.horizons)):
+            check(all(1 <= N <= self.mpc.horizon_max for N in grid), key,
+                  f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(grid))
+        for key, needed in (("baselines.iterative_deepening.vf_horizons", self.baselines.iterative_deepening.vf_horizons),
+                            ("baselines.supervised.horizons", self.baselines.supervised.horizons[-1:])):
+            check(all(N in self.collect.horizons for N in needed), key,
+                  f"horizons whose value functions are collected (collect.horizons = {list(self.collect.horizons)})",
+                  list(needed))
         check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.ablations.horizons))
 

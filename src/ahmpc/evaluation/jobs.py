@@ -1,7 +1,8 @@
-"""Evaluation jobs: one policy (with or without its value function) on a stored test set."""
+"""Evaluation jobs: one policy (with or without its value function) on a stored episode set."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -9,14 +10,21 @@ import pandas as pd
 from ahmpc.agents import HorizonPolicy
 from ahmpc.config import Config
 from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import HorizonEnv
 from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.value_function import QuadraticValueFunction
 
 
-def evaluate_job(cfg: Config, system: str, policy: HorizonPolicy, vf_path: str | None, use_vf: bool,
-                 episodes: list[dict], labels: dict, record_dir: str | None) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Score ``policy`` on ``episodes``; the value function from ``vf_path`` if ``use_vf``."""
+def evaluate_job(cfg: Config, system: str, policy: HorizonPolicy | Callable[[HorizonEnv], HorizonPolicy],
+                 vf_path: str | None, use_vf: bool, episodes: list[dict], labels: dict,
+                 record_dir: str | None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Score ``policy`` on ``episodes``; the value function from ``vf_path`` if ``use_vf``.
+
+    ``policy`` may be a factory taking the env, for a policy bound to it (iterative deepening
+    solves the env's MPC itself)."""
     vf = QuadraticValueFunction.load(vf_path) if (use_vf and vf_path) else None
     env = make_horizon_env(cfg, system, terminal_cost=vf)
+    if not hasattr(policy, "horizon"):
+        policy = policy(env)
     return evaluate_policy(env, policy, episodes, {**labels, "vf": bool(use_vf)},
                            Path(record_dir) if record_dir else None, system)

@@ -34,13 +34,20 @@ OPTIONAL_STEP_COLUMNS = ("reference", "clearance", "goal_distance")  # cart_pend
 # episode rows (reports/eval/<system>_<kind>_episodes.csv): labels, "episode", EPISODE_COLUMNS
 EPISODE_COLUMNS = ("steps", "performance", "computation", "constraint", "total", "violation", "goal_reached",
                    "solver_failures", "fallback_used", "mean_solve_time_ms", "mean_N")
-# labels every evaluation row carries (stages evaluate_fixed_horizons / evaluate_horizon_policy)
-LABELS = ("policy", "kind", "N_fixed", "seed", "vf")
+# labels every evaluation row carries (stages evaluate_fixed_horizons / evaluate_horizon_policy):
+# "set" the episode set (validation | test | evaluation); a run is a value-function "replicate"
+# (fixed horizons with their value function, 0..collect.replicates-1) or a SAC "seed" (RL); -1:
+# not that kind of run (a fixed horizon's seed, RL's replicate, a fixed horizon without value
+# function, which is one deterministic run whatever the replicate)
+LABELS = ("policy", "kind", "N_fixed", "seed", "replicate", "set", "vf")
+RUN = {"fixed": "replicate", "rl": "seed"}  # the column naming a policy's runs, per kind
 STEP_FLAGS = ("vf", "violation", "goal_reached", "success", "fallback_used", "plan_reused")
 EPISODE_FLAGS = ("vf", "violation", "goal_reached")  # episode "fallback_used" is a count
-KINDS = ("fixed", "rl")
+KINDS = ("fixed", "rl")  # what the paper's tables and figures read; the baselines are kind BASELINES
+BASELINES = "baselines"
 RL = "RL"
-WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy"}
+ITERATIVE_DEEPENING, SUPERVISED, ORACLE = "iterative deepening", "supervised", "oracle"  # policy labels
+WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy", BASELINES: "evaluate_baselines"}
 
 
 def episode_summary(steps: pd.DataFrame) -> dict[str, Any]:
@@ -71,15 +78,24 @@ def curve_row(step: int, gradient_steps: int, seed: int, episodes: pd.DataFrame,
 
 
 # ------------------------------------------------------------------------- policies
-def fixed_labels(N: int) -> dict[str, Any]:
-    """``LABELS`` (without ``vf``) of the fixed horizon ``N``'s evaluation rows."""
-    return {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}
+def fixed_labels(N: int, replicate: int = 0, episode_set: str = "test") -> dict[str, Any]:
+    """``LABELS`` (without ``vf``) of the fixed horizon ``N``'s evaluation rows (value function of
+    collection replicate ``replicate``; ``-1`` without value function) on ``episode_set``."""
+    return {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1, "replicate": replicate,
+            "set": episode_set}
 
 
-def rl_labels(seed: int) -> dict[str, Any]:
-    """``LABELS`` (without ``vf``) of the RL policy of run ``seed``."""
-    return {"policy": RL, "kind": "rl", "N_fixed": -1, "seed": seed}
+def rl_labels(seed: int, episode_set: str = "test") -> dict[str, Any]:
+    """``LABELS`` (without ``vf``) of the RL policy of run ``seed`` on ``episode_set``."""
+    return {"policy": RL, "kind": "rl", "N_fixed": -1, "seed": seed, "replicate": -1, "set": episode_set}
 
+
+
+def baseline_labels(policy: str, vf_N: int, replicate: int, episode_set: str) -> dict[str, Any]:
+    """``LABELS`` (without ``vf``, always true) of a baseline's rows, and ``vf_N``: it runs with the
+    value function of collection replicate ``replicate`` of fixed horizon ``vf_N``."""
+    return {"policy": policy, "kind": BASELINES, "N_fixed": -1, "seed": -1, "replicate": replicate,
+            "set": episode_set, "vf_N": vf_N}
 
 
 def horizon_of(policy: str) -> int | None:
@@ -95,8 +111,11 @@ def policy_order(policies: Iterable) -> list[str]:
 
 
 def recording_name(labels: dict[str, Any], episode: int) -> str:
-    """File name of an episode's recording, e.g. ``N10_novf_ep03.rrd``, ``RL_vf_seed1_ep00.rrd``."""
+    """File name of an episode's recording, e.g. ``N10_novf_ep03.rrd``, ``N10_vf_r1_ep03.rrd``,
+    ``RL_vf_seed1_ep00.rrd`` (only test-set episodes are recorded, so the set is not named)."""
     tag = f"{labels.get('policy', 'policy')}_{'vf' if labels.get('vf') else 'novf'}".replace("=", "")
+    if labels.get("replicate", -1) >= 0:
+        tag += f"_r{labels['replicate']}"
     if labels.get("seed", -1) >= 0:
         tag += f"_seed{labels['seed']}"
     return f"{tag}_ep{episode:02d}.rrd"
@@ -130,17 +149,31 @@ def require(path: Path, stage: str) -> Path:
     return path
 
 
-def load_episodes(root: str | Path, system: str, kinds: Iterable[str] = KINDS) -> pd.DataFrame:
-    """Episode rows of ``system`` (fixed horizons and RL by default) in one frame, flags as bool."""
+def _of_set(df: pd.DataFrame, episode_set: str | None, path: Path) -> pd.DataFrame:
+    if episode_set is None:
+        return df
+    if "set" not in df:
+        raise ValueError(f"{path}: no column 'set' (written before the episode sets; rerun its stage)")
+    return df[df["set"] == episode_set]
+
+
+def load_episodes(root: str | Path, system: str, kinds: Iterable[str] = KINDS,
+                  episode_set: str | None = "test") -> pd.DataFrame:
+    """Episode rows of ``system`` (fixed horizons and RL by default) on ``episode_set`` (the test
+    set by default, ``None``: every set) in one frame, flags as bool."""
     rec = Records(root)
-    frames = [pd.read_csv(require(rec.episodes(system, k), WRITER[k].format(system=system))) for k in kinds]
+    paths = [require(rec.episodes(system, k), WRITER[k].format(system=system)) for k in kinds]
+    frames = [_of_set(pd.read_csv(p), episode_set, p) for p in paths]
     return _typed(pd.concat(frames, ignore_index=True), EPISODE_FLAGS)
 
 
-def load_steps(root: str | Path, system: str, kinds: Iterable[str] = KINDS) -> pd.DataFrame:
-    """Step rows of ``system`` (fixed horizons and RL by default) in one frame, flags as bool."""
+def load_steps(root: str | Path, system: str, kinds: Iterable[str] = KINDS,
+               episode_set: str | None = "test") -> pd.DataFrame:
+    """Step rows of ``system`` (fixed horizons and RL by default) on ``episode_set`` (the test set
+    by default, ``None``: every set) in one frame, flags as bool."""
     rec = Records(root)
-    frames = [pd.read_parquet(require(rec.steps(system, k), WRITER[k].format(system=system))) for k in kinds]
+    paths = [require(rec.steps(system, k), WRITER[k].format(system=system)) for k in kinds]
+    frames = [_of_set(pd.read_parquet(p), episode_set, p) for p in paths]
     return _typed(pd.concat(frames, ignore_index=True), STEP_FLAGS)
 
 
@@ -229,11 +262,16 @@ class Records:
     def fixed_dir(self, system: str) -> Path:
         return self.data / "fixed" / system
 
-    def fixed_horizon_dir(self, system: str, N: int) -> Path:
-        return self.fixed_dir(system) / f"N{N}"
+    @staticmethod
+    def fixed_job(N: int, replicate: int = 0) -> str:
+        """The folder of collection replicate ``replicate`` of horizon ``N`` under ``fixed_dir``."""
+        return f"r{replicate}/N{N}"
 
-    def fixed_value_function(self, system: str, N: int) -> Path:
-        return self.fixed_horizon_dir(system, N) / "value_function.json"
+    def fixed_horizon_dir(self, system: str, N: int, replicate: int = 0) -> Path:
+        return self.fixed_dir(system) / self.fixed_job(N, replicate)
+
+    def fixed_value_function(self, system: str, N: int, replicate: int = 0) -> Path:
+        return self.fixed_horizon_dir(system, N, replicate) / "value_function.json"
 
     def collection_table(self, system: str) -> Path:
         return self.reports / "fixed" / f"{system}_collection.csv"
@@ -260,6 +298,27 @@ class Records:
 
     def recordings(self, system: str, kind: str) -> Path:
         return self.data / "recordings" / system / kind
+
+    def evaluation_jobs(self, system: str, kind: str) -> Path:
+        """Where an evaluate stage keeps its finished jobs (``<this>.partial``, resumable)."""
+        return self.data / "eval" / system / f"{kind}_jobs"
+
+    # related-work baselines (stages train_supervised_predictor, evaluate_baselines)
+    def baselines_dir(self, system: str) -> Path:
+        return self.data / "baselines" / system
+
+    def supervised_model(self, system: str) -> Path:
+        return self.baselines_dir(system) / "supervised.joblib"
+
+    def supervised_labels(self, system: str) -> Path:
+        return self.baselines_dir(system) / "labels.parquet"
+
+    def supervised_summary(self, system: str) -> Path:
+        return self.reports / "baselines" / f"{system}_supervised.json"
+
+    def baseline_choice(self, system: str) -> Path:
+        """Which value function iterative deepening runs with, chosen on validation (``evaluate_baselines``)."""
+        return self.reports / "baselines" / f"{system}_choice.json"
 
     # ablations (stage ablations)
     def ablation_dir(self, system: str) -> Path:

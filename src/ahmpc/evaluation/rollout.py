@@ -20,11 +20,13 @@ from ahmpc.evaluation.runner import Step, closed_loop
 
 def step_row(step: Step) -> dict[str, Any]:
     """The tidy record of one step: time, scalars, ``x<i>``/``u<i>``, the plant's diagnostics."""
-    info = {**step.info, "solve_time_s": step.record.solve_time_s}
+    info = {"solve_time_s": step.record.solve_time_s, **step.info}  # a solving policy's own sum wins
     row = {"t": info["t"], **{k: info[k] for k in STEP_SCALARS}}
     row.update({f"x{i}": float(v) for i, v in enumerate(info["x"])})
     row.update({f"u{i}": float(v) for i, v in enumerate(info["u"])})
     row.update({k: info[k] for k in OPTIONAL_STEP_COLUMNS if k in info})
+    if "horizons_tried" in info:  # a policy that solved several horizons (runner.charge_every_solve)
+        row["horizons_tried"] = info["horizons_tried"]
     return row
 
 

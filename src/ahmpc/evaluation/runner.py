@@ -3,7 +3,8 @@
 :func:`closed_loop` is used by fixed-horizon data collection (:mod:`ahmpc.collect`, a step
 budget from seeded resets, a value-function learner as terminal cost), test-set evaluation
 and the SAC training curve (:mod:`ahmpc.evaluation.rollout`, stored episodes, optional
-recording frames) and the MPC benchmark (:mod:`ahmpc.tools.bench`, seeded episodes). SB3's
+recording frames; a policy that solves several horizons per step, such as iterative
+deepening, is charged for all of them: :func:`charge_every_solve`) and the MPC benchmark (:mod:`ahmpc.tools.bench`, seeded episodes). SB3's
 ``learn()`` steps the same env through ``env.step``.
 
 It yields one :class:`Step` per closed-loop step; the caller reads what it needs (the env's
@@ -63,6 +64,19 @@ def recording_frame(env: HorizonEnv, info: dict[str, Any]) -> dict[str, Any]:
             "drawing": env.plant.recording_frame(info["x"], rec.x_pred, env.P_stage)}
 
 
+def charge_every_solve(env: HorizonEnv, info: dict[str, Any], choice: Any) -> dict[str, Any]:
+    """The step ``info`` of a policy that solved several horizons itself before choosing
+    (``policy.last_choice``, an :class:`ahmpc.agents.baselines.HorizonChoice`, e.g. iterative
+    deepening): its computation cost is ``lambda_N`` times the sum of every horizon tried (the
+    total changes by the difference), its solve time the summed time of those solves, and
+    ``horizons_tried`` how many there were. The env's own solve of the chosen horizon repeats
+    the policy's last one exactly, so it is not charged again."""
+    computation = choice.computation_cost(env.cost.lambda_N)
+    return {**info, "cost_computation": computation,
+            "cost_total": info["cost_total"] - info["cost_computation"] + computation,
+            "solve_time_s": choice.solve_time_s, "horizons_tried": len(choice.tried)}
+
+
 def closed_loop(env: HorizonEnv, policy: HorizonPolicy, *, episodes: Sequence[dict] | None = None,
                 seeds: Iterable[int] | None = None, steps: int | None = None,
                 terminal_cost: TerminalCost | object = KEEP, frames: bool = False) -> Iterator[Step]:
@@ -89,6 +103,8 @@ def closed_loop(env: HorizonEnv, policy: HorizonPolicy, *, episodes: Sequence[di
         for k in range(env.plant.max_steps):
             N = int(policy.horizon(obs))
             obs, _, terminated, truncated, info = env.step_horizon(N)
+            if (choice := getattr(policy, "last_choice", None)) is not None:
+                info = charge_every_solve(env, info, choice)
             taken += 1
             frame = recording_frame(env, info) if frames else None
             yield Step(i, k, N, info, env.last_record, terminated, truncated, frame)

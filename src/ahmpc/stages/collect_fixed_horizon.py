@@ -1,14 +1,19 @@
-"""Stage ``collect_fixed_horizon``: 15k-step data and a value function per fixed horizon.
+"""Stage ``collect_fixed_horizon``: 15k-step data and a value function per fixed horizon and replicate.
 
-Writes ``data/fixed/<system>/N<N>/{transitions.parquet, value_function.json, summary.json}``
-and ``reports/fixed/<system>_collection.csv``. Horizons run on ``collect.workers``
-processes (dvc runs stages one at a time, so the parallelism lives inside the stage), or
-as Ray tasks (``workers.backend``). Each finished horizon is kept in
-``data/fixed/<system>.partial/`` and not recomputed by a rerun with the same config and code.
+``collect.replicates`` independent collections per horizon: replicate ``r`` runs the same
+collection from the root seed ``replicate_seed(collect.seed, r)`` (:mod:`ahmpc.seeding`;
+replicate 0 is ``collect.seed`` itself, the collection from before replicates existed).
+Writes ``data/fixed/<system>/r<r>/N<N>/{transitions.parquet, value_function.json, summary.json}``
+(:meth:`Records.fixed_horizon_dir`) and ``reports/fixed/<system>_collection.csv`` (one row per
+replicate and horizon). Jobs run on ``collect.workers`` processes (dvc runs stages one at a
+time, so the parallelism lives inside the stage), or as Ray tasks (``workers.backend``). Each
+finished (replicate, horizon) is kept in ``data/fixed/<system>.partial/`` and not recomputed
+by a rerun with the same config and code.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,22 +22,30 @@ import pandas as pd
 from ahmpc.collect import collect_fixed_horizon
 from ahmpc.config import Config
 from ahmpc.evaluation.records import Records
+from ahmpc.seeding import replicate_seed
 from ahmpc.stages.common import (Partial, Timer, atomic_file, cli, fingerprint, in_scratch, load, parser,
                                  pin_threads, run_pool, write_json, write_provenance)
 
 
-def _collect(folder: Path, cfg: Config, system: str, N: int) -> dict:
-    result = collect_fixed_horizon(cfg, system, N)
+def replicate_config(cfg: Config, replicate: int) -> Config:
+    """``cfg`` with the collection root seed of ``replicate`` (replicate 0: ``cfg`` itself)."""
+    return dataclasses.replace(cfg, collect=dataclasses.replace(
+        cfg.collect, seed=replicate_seed(cfg.collect.seed, replicate)))
+
+
+def _collect(folder: Path, cfg: Config, system: str, N: int, replicate: int) -> dict:
+    result = collect_fixed_horizon(replicate_config(cfg, replicate), system, N)
     result.transitions.to_parquet(folder / "transitions.parquet")
     result.value_function.save(folder / "value_function.json")
-    write_json(folder / "summary.json", result.summary)
-    print(f"[collect {system}] N={N}: {result.summary}", flush=True)
-    return result.summary
+    summary = {"replicate": replicate, **result.summary}
+    write_json(folder / "summary.json", summary)
+    print(f"[collect {system}] replicate {replicate} N={N}: {summary}", flush=True)
+    return summary
 
 
-def _job(cfg: Config, system: str, N: int) -> tuple[dict, dict[str, bytes]]:
+def _job(cfg: Config, system: str, N: int, replicate: int) -> tuple[dict, dict[str, bytes]]:
     pin_threads()
-    return in_scratch(_collect, cfg, system, N)
+    return in_scratch(_collect, cfg, system, N, replicate)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,17 +54,17 @@ def main(argv: list[str] | None = None) -> None:
     records = Records(args.root)
     partial = Partial(records.fixed_dir(args.system), fingerprint(cfg))
     # longest horizons first so the two workers finish together
-    horizons = sorted(cfg.collect.horizons, reverse=True)
-    todo = [N for N in horizons if not partial.done(f"N{N}")]
-    if len(todo) < len(horizons):
-        print(f"[collect {args.system}] resuming: {len(horizons) - len(todo)} horizons kept in {partial.path}")
+    jobs = [(N, r) for N in sorted(cfg.collect.horizons, reverse=True) for r in range(cfg.collect.replicates)]
+    todo = [(N, r) for N, r in jobs if not partial.done(Records.fixed_job(N, r))]
+    if len(todo) < len(jobs):
+        print(f"[collect {args.system}] resuming: {len(jobs) - len(todo)} (horizon, replicate) jobs kept in {partial.path}")
     with Timer(args.root, f"collect_fixed_horizon_{args.system}"):
-        run_pool(_job, [(cfg, args.system, N) for N in todo], cfg.collect.workers, f"collect {args.system}",
-                 cfg.workers.backend, on_done=lambda i, result: partial.finish(f"N{todo[i]}", result[1]))
-        summaries = [json.loads((partial.job(f"N{N}") / "summary.json").read_text()) for N in horizons]
+        run_pool(_job, [(cfg, args.system, N, r) for N, r in todo], cfg.collect.workers, f"collect {args.system}",
+                 cfg.workers.backend, on_done=lambda i, result: partial.finish(Records.fixed_job(*todo[i]), result[1]))
+        summaries = [json.loads((partial.job(Records.fixed_job(N, r)) / "summary.json").read_text()) for N, r in jobs]
         write_provenance(partial.path, cfg)
         partial.publish()  # nothing half-written is left under the final name
-        table = pd.DataFrame(summaries).sort_values("N")
+        table = pd.DataFrame(summaries).sort_values(["replicate", "N"])
         with atomic_file(records.collection_table(args.system)) as tmp:
             table.to_csv(tmp, index=False)
         print(table.to_string(index=False))

@@ -182,6 +182,83 @@ def write_evaluation(records: Any, system: str, kind: str, results: list) -> Any
     return eps
 
 
+def _parquet_bytes(frame: Any) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    frame.to_parquet(buf)
+    return buf.getvalue()
+
+
+class KeptJobs:
+    """The jobs of an evaluate stage, resumable, for one kind of policy (``fixed``, ``rl``, ...).
+
+    Each finished job is kept in ``records.evaluation_jobs(system, kind)`` + ``.partial`` (its
+    step and episode tables as parquet, exact, and its recordings) and skipped by a rerun with
+    the same ``stamp`` (:func:`fingerprint`). :meth:`run` may be called more than once (a stage
+    whose later jobs depend on earlier results); :meth:`write` writes every system's outputs
+    from the kept jobs in the order they were run (:func:`write_evaluation`) and removes the
+    partial folders.
+    """
+
+    def __init__(self, records: Any, kind: str, systems: Iterable[str], stamp: str):
+        self.records, self.kind = records, kind
+        self.partials = {system: Partial(records.evaluation_jobs(system, kind), stamp) for system in systems}
+        self.names: dict[str, list[str]] = {system: [] for system in self.partials}
+
+    def run(self, groups: dict[str, list[tuple[str, tuple]]], fn: Callable, workers: int, label: str,
+            backend: str) -> dict[str, Any]:
+        """``fn(*job)`` -> ``((steps, episodes), recording files)`` for every ``(name, job)`` of every
+        system in ``groups`` not kept yet; returns the episode tables of these jobs per system."""
+        import pandas as pd
+
+        todo = [(system, name, job) for system, pairs in groups.items() for name, job in pairs
+                if not self.partials[system].done(name)]
+        kept = sum(len(pairs) for pairs in groups.values()) - len(todo)
+        if kept:
+            print(f"[{label}] resuming: {kept} finished jobs kept in "
+                  f"{', '.join(str(p.path) for p in self.partials.values())}")
+
+        def store(i: int, result: tuple) -> None:
+            system, name, _ = todo[i]
+            (steps, eps), files = result
+            self.partials[system].finish(name, {"steps.parquet": _parquet_bytes(steps),
+                                                "episodes.parquet": _parquet_bytes(eps),
+                                                **{f"recordings/{rel}": data for rel, data in files.items()}})
+
+        run_pool(fn, [job for _, _, job in todo], workers, label, backend, on_done=store)
+        for system, pairs in groups.items():
+            self.names[system] += [name for name, _ in pairs]
+        return {system: pd.concat([pd.read_parquet(self.partials[system].job(name) / "episodes.parquet")
+                                   for name, _ in pairs], ignore_index=True)
+                for system, pairs in groups.items() if pairs}
+
+    def write(self) -> dict[str, Any]:
+        """Every system's step table, episode table and recordings; returns the episode tables."""
+        import pandas as pd
+
+        out = {}
+        for system, partial in self.partials.items():
+            results = []
+            for name in self.names[system]:
+                folder = partial.job(name)
+                files = read_files(folder / "recordings") if (folder / "recordings").is_dir() else {}
+                results.append(((pd.read_parquet(folder / "steps.parquet"),
+                                 pd.read_parquet(folder / "episodes.parquet")), files))
+            out[system] = write_evaluation(self.records, system, self.kind, results)
+            shutil.rmtree(partial.path)
+        return out
+
+
+def run_evaluation(records: Any, kind: str, groups: dict[str, list[tuple[str, tuple]]], fn: Callable,
+                   workers: int, label: str, backend: str, stamp: str) -> dict[str, Any]:
+    """An evaluate stage's independent jobs, resumable (:class:`KeptJobs`): ``groups`` maps a
+    system to its ``(name, job)`` pairs; returns the written episode table per system."""
+    jobs = KeptJobs(records, kind, groups, stamp)
+    jobs.run(groups, fn, workers, label, backend)
+    return jobs.write()
+
+
 # --------------------------------------------------------------------------------------------
 # resumable stages
 # --------------------------------------------------------------------------------------------
@@ -233,10 +310,11 @@ class Partial:
 
     def finish(self, name: str, files: dict[str, bytes]) -> Path:
         """Store a finished job's files under ``name`` (complete or not at all)."""
-        tmp = self.path / f".{name}.tmp"
+        tmp = self.path / f".{name.replace('/', '_')}.tmp"  # a name may be nested, e.g. "r1/N10"
         shutil.rmtree(tmp, ignore_errors=True)
         write_files(tmp, files)
         tmp.mkdir(parents=True, exist_ok=True)
+        self.job(name).parent.mkdir(parents=True, exist_ok=True)
         tmp.rename(self.job(name))
         return self.job(name)
 

@@ -1,33 +1,37 @@
-"""Stage ``evaluate_fixed_horizons``: every fixed horizon, with and without its value function.
+"""Stage ``evaluate_fixed_horizons``: every fixed horizon on every episode set, with the value
+function of every collection replicate and without one.
 
-Reads the stored test set and ``data/fixed/<system>/N*/value_function.json`` (all checked
-before anything is written); writes ``data/eval/<system>/fixed_steps.parquet`` (one row per
-step), rerun recordings under ``data/recordings/<system>/fixed/`` (the folder is swapped in
-whole) and ``reports/eval/<system>_fixed_episodes.csv`` (one row per episode).
+Reads the stored episode sets (``validation``, ``test``, ``evaluation``) and
+``data/fixed/<system>/r<r>/N<N>/value_function.json`` (all checked before anything is written).
+A job is (set, horizon, replicate) with the value function, or (set, horizon) without one (a
+fixed horizon without value function is one deterministic run: ``replicate = -1``). Writes
+``data/eval/<system>/fixed_steps.parquet`` (one row per step), rerun recordings of the test-set
+episodes under ``data/recordings/<system>/fixed/`` (the folder is swapped in whole) and
+``reports/eval/<system>_fixed_episodes.csv`` (one row per episode; columns ``set`` and
+``replicate``). Finished jobs are kept in ``data/eval/<system>/fixed_jobs.partial/`` and not
+rerun after an interruption (same config, inputs and code).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
-
 from ahmpc.agents import FixedHorizon
-from ahmpc.config import Config
+from ahmpc.config import EPISODE_SETS, Config
 from ahmpc.evaluation.jobs import evaluate_job
-from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import Timer, cli, in_scratch, load, parser, pin_threads, run_pool, write_evaluation
-from ahmpc.stages.inputs import check_value_function, read_test_set
+from ahmpc.evaluation.records import Records, fixed_labels
+from ahmpc.stages.common import (Timer, cli, fingerprint, in_scratch, load, parser, pin_threads, run_evaluation)
+from ahmpc.stages.inputs import check_value_function, read_episode_set
 
 
-def _evaluate(folder: Path, cfg: Config, system: str, N: int, use_vf: bool, episodes: list, record: bool,
-              inputs: Path):
+def _evaluate(folder: Path, cfg: Config, system: str, N: int, replicate: int, episode_set: str, episodes: list,
+              record: bool, inputs: Path):
     vf_path = inputs / "value_function.json"
-    steps, eps = evaluate_job(cfg, system, FixedHorizon(N), str(vf_path) if vf_path.is_file() else None, use_vf,
-                              episodes,
-                              {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1},
-                              str(folder) if record else None)
-    print(f"[evaluate {system}] N={N} vf={use_vf}: mean total {eps.total.mean():.3f}", flush=True)
+    use_vf = replicate >= 0
+    steps, eps = evaluate_job(cfg, system, FixedHorizon(N), str(vf_path) if use_vf else None, use_vf, episodes,
+                              fixed_labels(N, replicate, episode_set), str(folder) if record else None)
+    print(f"[evaluate {system}] {episode_set} N={N} vf={use_vf} replicate={replicate}: "
+          f"mean total {eps.total.mean():.3f}", flush=True)
     return steps, eps
 
 
@@ -41,18 +45,27 @@ def main(argv: list[str] | None = None) -> None:
     args = parser(__doc__, systems="one").parse_args(argv)
     cfg = load(args)
     records = Records(args.root)
-    episodes = read_test_set(cfg, args.root, args.system)
+    sets = {name: read_episode_set(cfg, args.root, args.system, name) for name in EPISODE_SETS}
+    inputs = [records.episode_set(args.system, name) for name in EPISODE_SETS]
+    vfs = {}
+    for N in cfg.collect.horizons:
+        for r in range(cfg.collect.replicates):
+            vf_path = records.fixed_value_function(args.system, N, r)
+            check_value_function(cfg, args.system, vf_path, f"collect_fixed_horizon@{args.system}")
+            vfs[N, r] = {"value_function.json": vf_path.read_bytes()}
+            inputs.append(vf_path)
     jobs = []
-    for N in sorted(cfg.collect.horizons, reverse=True):
-        vf_path = records.fixed_value_function(args.system, N)
-        check_value_function(cfg, args.system, vf_path, f"collect_fixed_horizon@{args.system}")
-        for use_vf in (True, False):
-            inputs = {"value_function.json": vf_path.read_bytes()} if use_vf else {}
-            jobs.append((cfg, args.system, N, use_vf, episodes, cfg.recordings.rerun, inputs))
+    for name, episodes in sets.items():
+        record = cfg.recordings.rerun and name == "test"
+        for N in sorted(cfg.collect.horizons, reverse=True):
+            for r in [*range(cfg.collect.replicates), -1]:  # -1: without value function
+                job = (cfg, args.system, N, r, name, episodes, record, vfs[N, r] if r >= 0 else {})
+                jobs.append((f"{name}/N{N}/{f'r{r}' if r >= 0 else 'novf'}", job))
     with Timer(args.root, f"evaluate_fixed_horizons_{args.system}"):
-        results = run_pool(_job, jobs, cfg.collect.workers, f"evaluate {args.system}", cfg.workers.backend)
-        eps = write_evaluation(records, args.system, "fixed", results)
-        summary = eps.groupby(["policy", "vf"], sort=False)[["performance", "computation", "constraint", "total"]].mean()
+        eps = run_evaluation(records, "fixed", {args.system: jobs}, _job, cfg.collect.workers,
+                             f"evaluate {args.system}", cfg.workers.backend, fingerprint(cfg, inputs))[args.system]
+        summary = eps.groupby(["set", "policy", "vf"], sort=False)[["performance", "computation", "constraint",
+                                                                    "total"]].mean()
         print(summary.to_string())
 
 

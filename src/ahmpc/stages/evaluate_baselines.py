@@ -1,0 +1,119 @@
+"""Stage ``evaluate_baselines``: the related-work horizon policies on every episode set.
+
+* *iterative deepening* (Krener 2018; :class:`ahmpc.agents.baselines.IterativeDeepening`) on the
+  grid ``baselines.iterative_deepening.horizons`` with decrease factor ``alpha``. Which value
+  function it tests the decrease on is a design choice, made on the **validation** set: every
+  candidate ``vf_horizons`` (the value functions collected at that fixed horizon, one run per
+  collection replicate) is scored there, and the cheapest mean total (ties: the shorter
+  horizon) is the one evaluated on the test and evaluation sets; the choice and every
+  candidate's validation mean go to ``reports/baselines/<system>_choice.json``. Every horizon it
+  tries is charged (:func:`ahmpc.evaluation.runner.charge_every_solve`).
+* the *supervised* predictor (Gardezi and Hasan 2018) saved by ``train_supervised_predictor``,
+  with the value functions of its reference horizon (one run per replicate).
+
+Rows like every evaluation's (kind ``baselines``; ``vf_N`` names the value function's horizon):
+``data/eval/<system>/baselines_steps.parquet``, ``reports/eval/<system>_baselines_episodes.csv``,
+recordings of the test-set episodes under ``data/recordings/<system>/baselines``. Resumable per
+job (:class:`ahmpc.stages.common.KeptJobs`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ahmpc.config import EPISODE_SETS, Config
+from ahmpc.evaluation.records import ITERATIVE_DEEPENING, SUPERVISED, Records, baseline_labels
+from ahmpc.stages.common import (InputError, KeptJobs, Timer, cli, fingerprint, in_scratch, load, parser, pin_threads,
+                                 write_json)
+from ahmpc.stages.inputs import check_value_function, read_episode_set
+
+
+def _policy(cfg: Config, policy: str, inputs: Path):
+    """The baseline ``policy`` (a factory of the env for iterative deepening, which is bound to it)."""
+    from ahmpc.agents.baselines import IterativeDeepening, SupervisedHorizon, SupervisedHorizonModel
+
+    if policy == SUPERVISED:
+        return SupervisedHorizon(SupervisedHorizonModel.load(inputs / "supervised.joblib"))
+    idc = cfg.baselines.iterative_deepening
+    return lambda env: IterativeDeepening(env, idc.horizons, idc.alpha)
+
+
+def _evaluate(folder: Path, cfg: Config, system: str, policy: str, vf_N: int, replicate: int, episode_set: str,
+              episodes: list, record: bool, inputs: Path):
+    from ahmpc.evaluation.jobs import evaluate_job
+
+    steps, eps = evaluate_job(cfg, system, _policy(cfg, policy, inputs), str(inputs / "value_function.json"), True,
+                              episodes, baseline_labels(policy, vf_N, replicate, episode_set),
+                              str(folder) if record else None)
+    print(f"[evaluate {system}] {episode_set} {policy} (VF of N={vf_N}, replicate {replicate}): "
+          f"mean total {eps.total.mean():.3f}, mean N {eps.mean_N.mean():.1f}", flush=True)
+    return steps, eps
+
+
+def _job(*args):
+    """``args``: those of ``_evaluate`` and last the input files (name -> bytes)."""
+    pin_threads()
+    return in_scratch(_evaluate, *args[:-1], inputs=args[-1])
+
+
+def choose_vf_horizon(validation) -> tuple[int, dict[int, float]]:
+    """The candidate value function's horizon with the cheapest mean validation total (over
+    replicates and episodes; ties: the shorter), and every candidate's mean."""
+    means = validation.groupby("vf_N").total.mean().sort_index()
+    return int(means.idxmin()), {int(n): float(m) for n, m in means.items()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser(__doc__, systems="many").parse_args(argv)
+    cfg = load(args)
+    records = Records(args.root)
+    idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
+    sets, files, inputs = {}, {}, []
+    for system in args.systems:
+        sets[system] = {name: read_episode_set(cfg, args.root, system, name) for name in EPISODE_SETS}
+        inputs += [records.episode_set(system, name) for name in EPISODE_SETS]
+        for N in {*idc.vf_horizons, sup.horizons[-1]}:
+            for r in range(cfg.collect.replicates):
+                path = records.fixed_value_function(system, N, r)
+                check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
+                files[system, N, r] = {"value_function.json": path.read_bytes()}
+                inputs.append(path)
+        model = records.supervised_model(system)
+        if not model.is_file():
+            raise InputError(f"{model}: supervised horizon predictor not found; run `dvc repro train_supervised_predictor`")
+        files[system, SUPERVISED] = {"supervised.joblib": model.read_bytes()}
+        inputs.append(model)
+
+    def jobs(system: str, policy: str, vf_N: int, names: tuple[str, ...]) -> list[tuple[str, tuple]]:
+        extra = files[system, SUPERVISED] if policy == SUPERVISED else {}
+        return [(f"{name}/{policy.replace(' ', '_')}/N{vf_N}/r{r}",
+                 (cfg, system, policy, vf_N, r, name, sets[system][name], cfg.recordings.rerun and name == "test",
+                  {**files[system, vf_N, r], **extra}))
+                for name in names for r in range(cfg.collect.replicates)]
+
+    rest = tuple(n for n in EPISODE_SETS if n != "validation")
+    with Timer(args.root, "evaluate_baselines"):
+        kept = KeptJobs(records, "baselines", args.systems, fingerprint(cfg, inputs))
+        # the validation set first: every candidate value function of iterative deepening
+        first = {s: [job for N in idc.vf_horizons for job in jobs(s, ITERATIVE_DEEPENING, N, ("validation",))]
+                 + jobs(s, SUPERVISED, sup.horizons[-1], ("validation",)) for s in args.systems}
+        validation = kept.run(first, _job, cfg.collect.workers, "evaluate baselines (validation)", cfg.workers.backend)
+        chosen = {}
+        for system in args.systems:
+            d = validation[system]
+            chosen[system], means = choose_vf_horizon(d[d.policy == ITERATIVE_DEEPENING])
+            write_json(records.baseline_choice(system), {
+                "iterative_deepening_vf_horizon": chosen[system], "validation_mean_total": means,
+                "chosen_on": "validation", "alpha": idc.alpha, "horizons": list(idc.horizons)})
+            print(f"[evaluate_baselines] {system}: iterative deepening with the value functions of N={chosen[system]} "
+                  f"(validation means {means})")
+        second = {s: jobs(s, ITERATIVE_DEEPENING, chosen[s], rest) + jobs(s, SUPERVISED, sup.horizons[-1], rest)
+                  for s in args.systems}
+        kept.run(second, _job, cfg.collect.workers, "evaluate baselines", cfg.workers.backend)
+        for system, eps in kept.write().items():
+            print(system)
+            print(eps.groupby(["set", "policy", "vf_N"])[["total", "computation", "mean_N"]].mean().to_string())
+
+
+if __name__ == "__main__":
+    cli(main)
