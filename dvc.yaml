@@ -10,8 +10,7 @@ stages:
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
@@ -39,15 +38,13 @@ stages:
     cmd: python -m ahmpc.stages.collect_fixed_horizon --system ${item.system}
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/sac.py
+      - src/ahmpc/agents
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
@@ -237,35 +234,20 @@ stages:
     cmd: python -m ahmpc.stages.train_supervised_predictor
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/baselines.py
-      - src/ahmpc/agents/sac.py
+      - src/ahmpc/agents
       - src/ahmpc/config.py
-      - src/ahmpc/envs/__init__.py
-      - src/ahmpc/envs/cart_pendulum.py
-      - src/ahmpc/envs/collision_avoidance.py
-      - src/ahmpc/envs/horizon.py
-      - src/ahmpc/envs/plant.py
+      - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
-      - src/ahmpc/mpc/__init__.py
-      - src/ahmpc/mpc/buffered.py
-      - src/ahmpc/mpc/compiled.py
-      - src/ahmpc/mpc/controller.py
-      - src/ahmpc/mpc/ocp.py
-      - src/ahmpc/mpc/stagewise.py
+      - src/ahmpc/logging
+      - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_supervised_predictor.py
-      - src/ahmpc/systems/__init__.py
-      - src/ahmpc/systems/base.py
-      - src/ahmpc/systems/cart_pendulum.py
-      - src/ahmpc/systems/collision_avoidance.py
+      - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/fixed/cart_pendulum
       - data/fixed/collision_avoidance
@@ -290,39 +272,23 @@ stages:
     cmd: python -m ahmpc.stages.evaluate_baselines
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/baselines.py
-      - src/ahmpc/agents/sac.py
+      - src/ahmpc/agents
       - src/ahmpc/config.py
-      - src/ahmpc/envs/__init__.py
-      - src/ahmpc/envs/cart_pendulum.py
-      - src/ahmpc/envs/collision_avoidance.py
-      - src/ahmpc/envs/horizon.py
-      - src/ahmpc/envs/plant.py
+      - src/ahmpc/envs
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/rollout.py
       - src/ahmpc/evaluation/runner.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/rerun.py
-      - src/ahmpc/logging/scene.py
-      - src/ahmpc/mpc/__init__.py
-      - src/ahmpc/mpc/buffered.py
-      - src/ahmpc/mpc/compiled.py
-      - src/ahmpc/mpc/controller.py
-      - src/ahmpc/mpc/ocp.py
-      - src/ahmpc/mpc/stagewise.py
+      - src/ahmpc/logging
+      - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/common.py
       - src/ahmpc/stages/evaluate_baselines.py
       - src/ahmpc/stages/inputs.py
-      - src/ahmpc/systems/__init__.py
-      - src/ahmpc/systems/base.py
-      - src/ahmpc/systems/cart_pendulum.py
-      - src/ahmpc/systems/collision_avoidance.py
+      - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
       - data/fixed/cart_pendulum
@@ -395,14 +361,14 @@ stages:
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/figures.py
+      - src/ahmpc/evaluation/intervals.py
       - src/ahmpc/evaluation/markdown.py
       - src/ahmpc/evaluation/metrics.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/report.py
       - src/ahmpc/evaluation/statistics.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
@@ -423,10 +389,13 @@ stages:
       - data/eval/collision_avoidance/rl_steps.parquet
       - data/episode_sets/test/collision_avoidance.json
       - reports/ablations/collision_avoidance_episodes.csv
+      - reports/eval/cart_pendulum_baselines_episodes.csv
+      - reports/eval/collision_avoidance_baselines_episodes.csv
     params:
       - collision_avoidance
       - mpc.horizon_max
       - mpc.collision_avoidance.solver
+      - statistics
     outs:
       - reports/figures:
           cache: false
@@ -438,6 +407,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/evaluation/intervals.py
       - src/ahmpc/evaluation/markdown.py
       - src/ahmpc/evaluation/metrics.py
       - src/ahmpc/evaluation/records.py
@@ -453,6 +423,8 @@ stages:
       - reports/eval/collision_avoidance_rl_episodes.csv
       - reports/rl/cart_pendulum_curve.csv
       - reports/rl/collision_avoidance_curve.csv
+      - reports/eval/cart_pendulum_baselines_episodes.csv
+      - reports/eval/collision_avoidance_baselines_episodes.csv
       - reports/timings/make_episode_sets.json
       - reports/timings/collect_fixed_horizon_cart_pendulum.json
       - reports/timings/collect_fixed_horizon_collision_avoidance.json
@@ -463,9 +435,12 @@ stages:
       - reports/timings/notebooks.json
       - reports/timings/figures.json
       - reports/timings/ablations.json
+      - reports/timings/train_supervised_predictor.json
+      - reports/timings/evaluate_baselines.json
       - reports/ablations/collision_avoidance_episodes.csv
       - reports/bench/mpc.json
     params:
+      - statistics
       - horizon_policy.cart_pendulum.lambda_N
       - horizon_policy.collision_avoidance.lambda_N
       - collision_avoidance.vf_features

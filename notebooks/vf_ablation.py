@@ -23,8 +23,10 @@
 # $$\Delta = J_\text{total}(\text{without V}) - J_\text{total}(\text{with V}),$$
 #
 # positive when the value function helps. We report the mean of $\Delta$ over the test
-# episodes, the same as a percentage of the cost without the value function, and bootstrap 95 %
-# confidence intervals obtained by resampling test episodes. The paper (Fig. 2) finds the
+# episodes (and a fixed horizon's collection replicates), the same as a percentage of the cost
+# without the value function, and 95 % confidence intervals of rliable's stratified bootstrap,
+# paired by episode (`ahmpc.evaluation.intervals.paired_comparison`, the `statistics` seed and
+# resamples of params.yaml; the report uses the same call on the evaluation set). The paper (Fig. 2) finds the
 # value function helps most near the horizon where performance changes abruptly and least for
 # long horizons.
 #
@@ -49,15 +51,15 @@ import seaborn as sns
 from IPython.display import Markdown, display
 
 from ahmpc.config import SYSTEMS, load_config
-from ahmpc.evaluation import records
+from ahmpc.evaluation import intervals, records
 from ahmpc.evaluation.notebook import inputs_report, project_root, skip_remaining_cells
 from ahmpc.value_function import QuadraticValueFunction
 
 root = project_root(ROOT)
 rec = records.Records(root)
 TITLES = {"cart_pendulum": "cart-pendulum", "collision_avoidance": "collision avoidance"}
-N_BOOT = 10_000
-BOOT_SEED = load_config(root / "params.yaml").test.seed  # the bootstrap resamples test episodes
+STATS = load_config(root / "params.yaml").statistics  # seed, resamples and level of every interval
+N_BOOT = STATS.reps
 sns.set_theme(style="whitegrid", context="notebook")
 plt.rcParams["figure.dpi"] = 90
 pd.set_option("display.precision", 3)
@@ -127,8 +129,10 @@ else:
 # %%
 KEYS = ["system", "kind", "label", "N_fixed", "seed", "episode"]
 COLS = ["total", "performance", "computation", "constraint", "violation", "goal_reached", "steps", "mean_N"]
+# a fixed horizon's value functions come from several collection replicates: each pairs with the
+# one run without value function (column `replicate` of the vf side)
 paired = (episodes[~episodes.vf][KEYS + COLS]
-          .merge(episodes[episodes.vf][KEYS + COLS], on=KEYS, suffixes=("_novf", "_vf"))
+          .merge(episodes[episodes.vf][KEYS + ["replicate"] + COLS], on=KEYS, suffixes=("_novf", "_vf"))
           .dropna(subset=["total_vf", "total_novf"]).reset_index(drop=True))
 paired["diff"] = paired.total_novf - paired.total_vf
 for c in ("performance", "computation", "constraint"):
@@ -152,36 +156,27 @@ print(f"{len(paired)} paired episodes")
 paired[KEYS + ["total_novf", "total_vf", "diff", "violation_novf", "violation_vf"]].head(8)
 
 # %%
-rng = np.random.default_rng(BOOT_SEED)
-
-
-def bootstrap(novf: np.ndarray, vf: np.ndarray, n_boot: int = N_BOOT) -> dict:
-    """Mean paired difference and percent of the no-vf cost with bootstrap 95 % CIs (episodes resampled)."""
-    n = len(novf)
-    d = novf - vf
-    out = {"n": n, "mean_novf": np.nan, "mean_vf": np.nan, "mean_diff": np.nan, "lo": np.nan, "hi": np.nan,
-           "pct": np.nan, "pct_lo": np.nan, "pct_hi": np.nan, "share_better": np.nan}
-    if n == 0:
-        return out
-    out.update(mean_novf=novf.mean(), mean_vf=vf.mean(), mean_diff=d.mean(), share_better=float((d > 0).mean()))
-    idx = rng.integers(0, n, size=(n_boot, n))
-    means = d[idx].mean(axis=1)
-    out["lo"], out["hi"] = np.percentile(means, [2.5, 97.5])
-    denom = novf.mean()
-    if abs(denom) > 1e-12:
-        out["pct"] = 100 * d.mean() / denom
-        base = novf[idx].mean(axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            pct = 100 * means / base
-        pct = pct[np.isfinite(pct)]
-        if pct.size:
-            out["pct_lo"], out["pct_hi"] = np.percentile(pct, [2.5, 97.5])
-    return out
+def bootstrap(g: pd.DataFrame) -> dict:
+    """Mean paired difference (without minus with the value function) and its percent of the no-vf
+    cost, with paired stratified-bootstrap CIs (rliable, via intervals.paired_comparison): runs are
+    a fixed horizon's replicates or RL's seeds, resampled within the resampled episodes."""
+    run = "replicate" if (g.kind == "fixed").all() else "seed"
+    vf = g.pivot_table(index=run, columns="episode", values="total_vf").to_numpy(float)
+    novf = g.drop_duplicates([run if run == "seed" else "seed", "episode"]).pivot_table(
+        index=run if run == "seed" else "seed", columns="episode", values="total_novf").to_numpy(float)
+    out = {"n": vf.shape[1], "runs": vf.shape[0], "mean_novf": novf.mean(), "mean_vf": vf.mean()}
+    if vf.shape[1] < 2:
+        return {**out, "mean_diff": novf.mean() - vf.mean(), "lo": np.nan, "hi": np.nan, "pct": np.nan,
+                "pct_lo": np.nan, "pct_hi": np.nan, "share_better": np.nan}
+    c = intervals.paired_comparison(vf, novf, STATS.seed, STATS.reps, STATS.confidence)
+    return {**out, "mean_diff": c.gain, "lo": c.gain_ci[0], "hi": c.gain_ci[1], "pct": 100 * c.relative_gain,
+            "pct_lo": 100 * c.relative_gain_ci[0], "pct_hi": 100 * c.relative_gain_ci[1],
+            "share_better": float(np.mean(c.episode_gain > 0)), "p_improvement": c.probability_of_improvement}
 
 
 rows = []
 for (system, lab), g in pd.concat([paired, rl_all], ignore_index=True).groupby(["system", "label"], sort=False):
-    r = bootstrap(g.total_novf.to_numpy(float), g.total_vf.to_numpy(float))
+    r = bootstrap(g)
     rows.append({"system": system, "label": lab, "kind": g.kind.iloc[0], "N_fixed": int(g.N_fixed.iloc[0]), **r})
 ablation = pd.DataFrame(rows)
 if not ablation.empty:
@@ -421,7 +416,7 @@ else:
 # %%
 vf_rows = []
 for system in SYSTEMS:
-    for path in sorted(rec.fixed_dir(system).glob("N*/value_function.json")):
+    for path in sorted(rec.fixed_dir(system).glob("r0/N*/value_function.json")):  # replicate 0 of each horizon
         vf_rows.append({"system": system, "label": f"N={int(path.parent.name[1:])}", "path": path})
     for path in sorted(rec.rl_dir(system).glob("seed*/value_function.json")):
         vf_rows.append({"system": system, "label": f"RL s{int(path.parent.name[4:])}", "path": path})

@@ -486,3 +486,17 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, d
     for name in names:
         written += save(makers[name](), out, name, formats, dpi)
     return written
+
+
+def performance_profiles(cfg: Config, root: Path, systems=SYSTEMS) -> list[Path]:
+    """``reports/figures/performance_profile_<system>.png``: the fraction of (run, episode) totals of
+    the evaluation set at most tau, per policy (:func:`ahmpc.evaluation.metrics.profile_scores`), with
+    rliable's bootstrap bands (``statistics`` params)."""
+    from ahmpc.evaluation.intervals import performance_profile_figure
+    from ahmpc.evaluation.metrics import profile_scores
+
+    st = cfg.statistics
+    return [performance_profile_figure(profile_scores(root, system), rec.Records(root).performance_profile(system),
+                                       st.seed, st.reps, confidence=st.confidence,
+                                       title=f"{SYSTEM_TITLES[system]}: evaluation set, with value function")
+            for system in systems]

@@ -14,7 +14,8 @@ from typing import Any
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, Config
-from ahmpc.evaluation.records import RL, Records, horizon_of, load_ablations, load_timings, policy_order
+from ahmpc.evaluation.records import (ITERATIVE_DEEPENING, ORACLE, RL, SUPERVISED, Records, horizon_of, load_ablations,
+                                      load_timings, policy_order)
 from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, PARTS, abrupt_change, ablation_stats, policy_totals,
                                          short_long_split)
 
@@ -104,7 +105,7 @@ def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[t
         return "; ".join(f"{SYSTEM_TITLES[s]}: {fn(s, metrics[s], stats[s])}" for s in names)
 
     def beats(s, m, st) -> str:
-        totals = policy_totals(st, True)
+        totals = policy_totals(st, True).drop(ORACLE, errors="ignore")
         rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
         verdict = "yes" if m["rl_beats_all_fixed"] else "no"
         return f"{verdict} (RL rank {rank} of {len(totals)}, {fmt(m['rl_cost_mean'])} vs best fixed " \
@@ -165,7 +166,7 @@ def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[t
     rows.append(("Long horizons benefit least from the value function", "yes, both systems", per_system(short_long)))
 
     def rl_vf(s, m, st) -> str:
-        totals = policy_totals(st, False)
+        totals = policy_totals(st, False).drop(ORACLE, errors="ignore")
         rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
         return f"VF improvement of RL {pct(m['vf_improvement_pct'].get(RL))}; RL without VF ranks {rank} of " \
                f"{len(totals)} policies without VF"
@@ -180,6 +181,77 @@ def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[t
 
     rows.append(("RL converges within about 15k steps", "about 15k steps, both systems", per_system(conv)))
     return rows
+
+
+VERDICT = {"better": "confirmed", "worse": "contradicted", "not distinguishable": "not distinguishable"}
+
+
+def interval(lo: float, hi: float) -> str:
+    return f"[{fmt(lo)}, {fmt(hi)}]"
+
+
+def interval_table(pr: Any) -> str:
+    """Per policy of a :class:`ahmpc.evaluation.metrics.Protocol`: runs, mean and IQM of the episode
+    total with their intervals; the oracle and the baselines included, the best fixed horizon marked."""
+    lines = ["| policy | VF | runs | episodes | mean total [CI] | IQM [CI] |", "|---|---|---:|---:|---:|---:|"]
+    rows = pr.table.assign(name=pr.table.policy.str.rsplit("/", n=1).str[0],
+                           vf=pr.table.policy.str.endswith("/vf")).set_index(["name", "vf"])
+    for vf in (True, False):
+        for name in policy_order(rows.xs(vf, level="vf").index) if vf in rows.index.get_level_values("vf") else []:
+            r = rows.loc[(name, vf)]
+            label = f"**{name}** (best on validation)" if name == f"N={pr.best_N}" and vf else name
+            lines.append(f"| {label} | {'yes' if vf else 'no'} | {int(r.runs)} | {int(r.episodes)} | "
+                         f"{fmt(r['mean'])} {interval(r.mean_lo, r.mean_hi)} | {fmt(r['iqm'])} {interval(r.iqm_lo, r.iqm_hi)} |")
+    return "\n".join(lines)
+
+
+def verdict_rows(protocols: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
+    """(paper finding, paper, system, verdict, ours with interval) at the protocol's confidence."""
+    rows = []
+    for system, pr in protocols.items():
+        c = pr.rl
+        rows.append(("RL beats the best fixed horizon (with value function)", "yes (about 4 % / 8 %)",
+                     SYSTEM_TITLES[system], VERDICT[c.verdict],
+                     f"gain {fmt(c.gain)} {interval(*c.gain_ci)} ({pct(100 * c.relative_gain)}) over N={pr.best_N}; "
+                     f"P(RL cheaper) {fmt(c.probability_of_improvement)} {interval(*c.probability_of_improvement_ci)}"))
+        for name in (ITERATIVE_DEEPENING, SUPERVISED):
+            c = pr.baselines_vs_best[name]
+            rows.append((f"(not in the paper) {name} beats the best fixed horizon", "–", SYSTEM_TITLES[system],
+                         VERDICT[c.verdict], f"gain {fmt(c.gain)} {interval(*c.gain_ci)}"))
+        helps = {p: VERDICT[c.verdict] for p, c in pr.vf_effect.items()}
+        counts = ", ".join(f"{v}: {', '.join(p for p, w in helps.items() if w == v)}"
+                           for v in VERDICT.values() if v in helps.values())
+        rows.append(("The value function lowers the cost (per policy)", "yes, most at short horizons",
+                     SYSTEM_TITLES[system], "per policy", counts or "–"))
+    return rows
+
+
+def protocol_section(protocols: dict[str, Any], confidence: float) -> list[str]:
+    """The study's own answer: verdicts, per-policy intervals, the oracle's headroom and the gap RL closes."""
+    if not protocols:
+        return []
+    level = f"{100 * confidence:.0f} %"
+    out = ["## The answer with intervals (evaluation set)", "",
+           f"Every number of this section is measured on the **evaluation** set; the best fixed horizon is "
+           f"chosen on the **validation** set (docs/protocol.md). Intervals: {level} stratified-bootstrap "
+           "percentile intervals over (replicate or seed) x episode (rliable; `statistics` in params.yaml); "
+           "a comparison against the best fixed horizon is paired by episode. Verdict at "
+           f"{level}: *confirmed* when the gain's interval lies above 0, *contradicted* below 0, "
+           "*not distinguishable* when it contains 0.", "",
+           "| paper finding | paper | system | verdict | ours (evaluation set) |", "|---|---|---|---|---|"]
+    out += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in verdict_rows(protocols)]
+    out.append("")
+    for system, pr in protocols.items():
+        g = pr.gap
+        gap = ("no headroom: the best fixed horizon is the oracle in every episode" if not math.isfinite(g.share)
+               else f"RL closes **{pct(100 * g.share)}** {interval(100 * g.ci[0], 100 * g.ci[1])} (in %) of it")
+        out += [f"### {SYSTEM_TITLES[system]} (evaluation set, {pr.rl.episode_gain.size} episodes)", "",
+                f"Headroom: the per-episode oracle (in each episode the fixed horizon cheapest in hindsight, with "
+                f"value function) costs {fmt(g.headroom)} less than the best fixed horizon N={pr.best_N}; {gap}.", "",
+                interval_table(pr), "",
+                f"![Performance profiles, {SYSTEM_TITLES[system]}, evaluation set](figures/performance_profile_{system}.png)",
+                ""]
+    return out
 
 
 def _hms(seconds: float) -> str:
@@ -212,15 +284,18 @@ def bench_table(path: Path) -> str | None:
     return "\n".join(lines)
 
 
-def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> str:
+def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dict[str, pd.DataFrame],
+                   protocols: dict[str, Any] | None = None) -> str:
     root = Path(root)
     out = ["# Results", "",
            "_This page is generated by the pipeline stage `report` (`python -m ahmpc.stages.report`) from the "
            "saved evaluation records; do not edit it by hand. Every number below is computed from "
            "`reports/eval/`, `reports/rl/` and `reports/timings/`._", "",
            f"![{FIGURES[MAIN_FIGURE]}](figures/{MAIN_FIGURE}.png)", "",
-           "## Paper findings against this reproduction", "",
-           "| paper finding | paper | ours |", "|---|---|---|"]
+           *protocol_section(protocols or {}, cfg.statistics.confidence),
+           "## Paper findings against this reproduction (test set)", "",
+           "The paper's 10 test episodes, as in the paper (no intervals; the section above has them).", "",
+           "| paper finding | paper | ours (test set) |", "|---|---|---|"]
     out += [f"| {a} | {b} | {c} |" for a, b, c in findings(metrics, stats)]
     out += ["", f"*Convergence steps*: with `c(s)` the mean over seeds of the test-set total cost at evaluation "
             f"step `s` and `F` the mean of `c` over the last two evaluations, the first evaluation step `s` such "
@@ -233,9 +308,11 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
         m = metrics[system]
         lam = getattr(cfg.horizon_policy, system).lambda_N
         out += [f"## {SYSTEM_TITLES[system]}", "",
-                f"Test set: {_n_test_episodes(stats[system])} episodes; computation cost `lambda_N · sum N` with `lambda_N = {lam:g}`. "
+                f"Test set (this table): {_n_test_episodes(stats[system])} episodes; computation cost `lambda_N · sum N` with `lambda_N = {lam:g}`. "
                 "Cells are mean ± std over episodes; for RL the bracket is the std over seeds of the per-seed "
-                "means (the mean is the mean of the seed means). Counts are over all episodes (and seeds).", "",
+                "means (the mean is the mean of the seed means); fixed horizons with VF are over their collection "
+                "replicates too. *oracle*: per episode the fixed horizon cheapest in hindsight. Counts are over "
+                "all episodes (and seeds or replicates).", "",
                 policy_table(stats[system], system), "",
                 f"- Best fixed horizon (with VF): **N={m['best_fixed_horizon']}**, mean total "
                 f"{fmt(m['best_fixed_cost'])}; second best N={m['second_best_fixed_horizon']}, "
@@ -273,4 +350,4 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
 
 def _n_test_episodes(stats: pd.DataFrame) -> int:
     row = stats.iloc[0]
-    return int(row["episodes"] // max(1, int(row["seeds"])))
+    return int(row["episodes"] // max(1, int(row.get("runs", row["seeds"]))))

@@ -1,20 +1,25 @@
 """The numbers of ``reports/metrics.json``, per system, from the evaluation records.
 
 :func:`compute` loads the records (:mod:`ahmpc.evaluation.records`) and applies
-:mod:`ahmpc.evaluation.statistics`; :func:`clean` makes the result plain JSON.
+:mod:`ahmpc.evaluation.statistics` (the test set, the table against the paper) and, with the
+``statistics`` params, :func:`protocol` (the study's own answer with intervals: best fixed
+horizon chosen on the validation set, everything else on the evaluation set, by
+:mod:`ahmpc.evaluation.intervals`); :func:`clean` makes the result plain JSON.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from ahmpc.config import SYSTEMS
-from ahmpc.evaluation.records import RL, horizon_of, load_curve, load_episodes, policy_order
+from ahmpc.config import SYSTEMS, StatisticsConfig
+from ahmpc.evaluation.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, horizon_of,
+                                      load_curve, load_episodes, policy_order)
 from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, improvement_pct, policy_stats,
                                          ranked_fixed, short_long_split, vf_improvement)
 
@@ -88,12 +93,140 @@ def clean(obj: Any) -> Any:
     return obj
 
 
-def compute(root: Path, systems=SYSTEMS) -> tuple[dict[str, dict], dict[str, pd.DataFrame]]:
-    """Metrics and per-policy statistics of every system from the saved records."""
-    metrics, stats = {}, {}
+def with_oracle(eps: pd.DataFrame) -> pd.DataFrame:
+    """``eps`` and, per value-function setting, the per-episode oracle's rows: in every episode the
+    full rows of the fixed horizon that was cheapest in hindsight (mean over its replicates; ties:
+    the shorter; :func:`ahmpc.evaluation.intervals.oracle_per_episode`), relabelled ``oracle``."""
+    from ahmpc.evaluation import intervals as st
+
+    frames = [eps]
+    fixed = eps[eps.kind == "fixed"]
+    for vf in (True, False):
+        d = fixed[fixed.vf == vf]
+        if d.empty:
+            continue
+        chosen = st.oracle_per_episode(d, run="replicate")[["episode", "N_fixed"]].drop_duplicates()
+        frames.append(d.merge(chosen, on=["episode", "N_fixed"]).assign(policy=ORACLE, kind=ORACLE))
+    return pd.concat(frames, ignore_index=True)
+
+
+def compute(root: Path, systems=SYSTEMS, statistics: StatisticsConfig | None = None
+            ) -> tuple[dict[str, dict], dict[str, pd.DataFrame], dict[str, Protocol]]:
+    """Metrics, per-policy test-set statistics and (given ``statistics``) the :class:`Protocol`
+    of every system from the saved records; the protocol's numbers are in the metrics too."""
+    metrics, stats, protocols = {}, {}, {}
     for system in systems:
         eps = load_episodes(root, system)
         curve = load_curve(root, system)
-        stats[system] = policy_stats(eps)
+        stats[system] = policy_stats(with_oracle(eps))
         metrics[system] = system_metrics(eps, curve, goals=system == "collision_avoidance")
-    return metrics, stats
+        if statistics is not None:
+            protocols[system] = protocol(root, system, statistics)
+            metrics[system].update(protocol_metrics(protocols[system], statistics))  # its keys are new ones
+    return metrics, stats, protocols
+
+
+# --------------------------------------------------------------------------- the protocol
+@dataclass(frozen=True)
+class Protocol:
+    """The study's answer for one system, with intervals (``statistics`` params, rliable).
+
+    ``best_N`` is chosen on the validation set; everything else is measured on ``episode_set``
+    (the evaluation set). ``table``: one row per policy (``<policy>/vf|novf``, the oracle
+    rows included) of :func:`ahmpc.evaluation.intervals.interval_estimates`; ``scores`` its
+    ``(runs, episodes)`` matrices; ``rl`` the paired comparison of RL against the best fixed
+    horizon, ``vf_effect`` per fixed horizon and RL the paired comparison with against without
+    value function, ``gap`` the share of the oracle's headroom RL closes.
+    """
+
+    episode_set: str
+    best_N: int
+    scores: dict[str, np.ndarray]
+    table: pd.DataFrame
+    rl: Any
+    gap: Any
+    baselines_vs_best: dict[str, Any]
+    vf_effect: dict[str, Any]
+
+
+def score_matrices_of(eps: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Score matrices of an episode table of one set: runs are replicates for fixed horizons and
+    baselines (:data:`records.RUN`), seeds for RL; the per-episode oracle of the fixed horizons
+    (with and without value function) added as ``oracle/vf``, ``oracle/novf``."""
+    from ahmpc.evaluation import intervals as st
+
+    scores: dict[str, np.ndarray] = {}
+    for kind, d in eps.groupby("kind", sort=False):
+        scores.update(st.score_matrices(d, run=RUN.get(kind, "replicate")))
+    fixed = eps[eps.kind == "fixed"]
+    for vf in (True, False):
+        d = fixed[fixed.vf == vf]
+        if not d.empty:
+            scores.update(st.score_matrices(st.oracle_per_episode(d, run="replicate"), run="seed"))
+    return scores
+
+
+def best_fixed_on_validation(root: Path, system: str) -> int:
+    """The fixed horizon (with value function) of the lowest mean validation total (ties: the shorter)."""
+    from ahmpc.evaluation import intervals as st
+
+    validation = load_episodes(root, system, kinds=("fixed",), episode_set="validation")
+    if validation.empty:
+        raise ValueError(f"{system}: no validation-set rows in the fixed-horizon records (rerun evaluate_fixed_horizons)")
+    return st.best_fixed_horizon(validation[validation.vf], run="replicate")
+
+
+def profile_scores(root: Path, system: str, episode_set: str = "evaluation") -> dict[str, np.ndarray]:
+    """The policies the performance profile shows (with value function, on ``episode_set``): RL,
+    the best fixed horizon (chosen on validation), the per-episode oracle and the two baselines."""
+    best_N = best_fixed_on_validation(root, system)
+    scores = score_matrices_of(load_episodes(root, system, kinds=(*KINDS, BASELINES), episode_set=episode_set))
+    return {f"{name}/vf": scores[f"{name}/vf"] for name in (RL, f"N={best_N}", ORACLE, ITERATIVE_DEEPENING, SUPERVISED)}
+
+
+def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = "evaluation") -> Protocol:
+    """The :class:`Protocol` of ``system`` from its records of every set (validation: the choice)."""
+    from ahmpc.evaluation import intervals as st
+
+    best_N = best_fixed_on_validation(root, system)
+    eps = load_episodes(root, system, kinds=(*KINDS, BASELINES), episode_set=episode_set)
+    scores = score_matrices_of(eps)
+    boot = {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence}
+    best = scores[f"N={best_N}/vf"]
+    table = st.interval_estimates(scores, **boot)
+    rl = st.paired_comparison(scores[f"{RL}/vf"], best, **boot)
+    gap = st.gap_closed(scores[f"{RL}/vf"], best, scores["oracle/vf"], **boot)
+    baselines = {name: st.paired_comparison(scores[f"{name}/vf"], best, **boot)
+                 for name in (ORACLE, ITERATIVE_DEEPENING, SUPERVISED)}
+    vf_effect = {p: st.paired_comparison(scores[f"{p}/vf"], scores[f"{p}/novf"], **boot)
+                 for p in policy_order(k.rsplit("/", 1)[0] for k in scores)
+                 if f"{p}/vf" in scores and f"{p}/novf" in scores and p != ORACLE}
+    return Protocol(episode_set, best_N, scores, table, rl, gap, baselines, vf_effect)
+
+
+def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
+    """The protocol's numbers in ``metrics.json`` (``ci95``: the ``statistics.confidence`` interval)."""
+    rows = pr.table.set_index("policy")
+
+    def estimate(key: str) -> dict[str, Any]:
+        r = rows.loc[key]
+        return {"mean": r["mean"], "ci95": [r.mean_lo, r.mean_hi], "iqm": r["iqm"], "iqm_ci95": [r.iqm_lo, r.iqm_hi],
+                "runs": int(r.runs), "vs_best_fixed": pr.baselines_vs_best[key.rsplit("/", 1)[0]].as_dict()}
+
+    fixed_vf = [k for k in pr.scores if horizon_of(k.rsplit("/", 1)[0]) is not None and k.endswith("/vf")]
+    return {
+        "episode_set": pr.episode_set,
+        "evaluation_episodes": int(pr.scores[f"{RL}/vf"].shape[1]),
+        "vf_replicates": int(min(pr.scores[k].shape[0] for k in fixed_vf)),
+        "sac_seeds": int(pr.scores[f"{RL}/vf"].shape[0]),
+        "best_fixed_horizon_validation": pr.best_N,
+        "rl_vs_best_fixed": pr.rl.as_dict(),
+        "gap_closed": pr.gap.as_dict(),
+        "baselines": {"oracle_per_episode": estimate(f"{ORACLE}/vf"),
+                      "iterative_deepening": estimate(f"{ITERATIVE_DEEPENING}/vf"),
+                      "supervised": estimate(f"{SUPERVISED}/vf")},
+        "policies": {r.policy: {"mean": r["mean"], "ci95": [r.mean_lo, r.mean_hi], "iqm": r["iqm"],
+                                "iqm_ci95": [r.iqm_lo, r.iqm_hi], "runs": int(r.runs)} for r in pr.table.itertuples()},
+        "vf_effect": {p: c.as_dict() for p, c in pr.vf_effect.items()},
+        "bootstrap": {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence},
+    }

@@ -343,6 +343,9 @@ class Records:
     def figures_dir(self) -> Path:
         return self.reports / "figures"
 
+    def performance_profile(self, system: str) -> Path:
+        return self.figures_dir / f"performance_profile_{system}.png"
+
     @property
     def metrics(self) -> Path:
         return self.reports / "metrics.json"

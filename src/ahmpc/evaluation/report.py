@@ -2,9 +2,11 @@
 
 Computed from the saved records only (written by earlier pipeline stages):
 
-* ``reports/eval/<system>_fixed_episodes.csv`` (stage ``evaluate_fixed_horizons``) and
-  ``reports/eval/<system>_rl_episodes.csv`` (stage ``evaluate_horizon_policy``): one row per
-  (policy, vf, seed, episode);
+* ``reports/eval/<system>_fixed_episodes.csv`` (stage ``evaluate_fixed_horizons``),
+  ``reports/eval/<system>_rl_episodes.csv`` (stage ``evaluate_horizon_policy``) and
+  ``reports/eval/<system>_baselines_episodes.csv`` (stage ``evaluate_baselines``): one row per
+  (set, policy, vf, replicate or seed, episode); the paper's table reads the test set, the
+  protocol (:func:`ahmpc.evaluation.metrics.protocol`) the validation and evaluation sets;
 * ``reports/rl/<system>_curve.csv`` (stage ``train_horizon_policy``): test-set cost during
   training;
 * ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``);
@@ -29,8 +31,8 @@ from ahmpc.evaluation.records import Records
 def write_report(cfg: Config, root: Path) -> tuple[Path, Path]:
     """Write ``reports/metrics.json`` and ``reports/results.md``; returns both paths."""
     rec = Records(root)
-    metrics, stats = compute(rec.root)
+    metrics, stats, protocols = compute(rec.root, statistics=cfg.statistics)
     rec.reports.mkdir(parents=True, exist_ok=True)
     rec.metrics.write_text(json.dumps(clean(metrics), indent=1, allow_nan=False) + "\n")
-    rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats))
+    rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats, protocols))
     return rec.results_page, rec.metrics

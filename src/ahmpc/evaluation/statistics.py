@@ -3,7 +3,9 @@
 Conventions, used everywhere:
 
 * a policy's mean cost is the mean over its test episodes; for the RL policy the mean over
-  seeds of the per-seed means (identical when every seed has the same episodes);
+  seeds of the per-seed means (identical when every seed has the same episodes); a fixed
+  horizon with value function has one run per collection replicate (column ``replicate``),
+  its mean is over replicates and episodes (``runs``: seeds x replicates);
 * std over episodes and std over seeds are sample standard deviations (``ddof = 1``);
 * improvements are ``(reference - new) / reference * 100``: positive when ``new`` is cheaper;
 * ``convergence_steps``: see :func:`convergence_step`.
@@ -47,8 +49,9 @@ def policy_stats(eps: pd.DataFrame) -> pd.DataFrame:
             if d.empty:
                 continue
             by_seed = d.groupby("seed")
+            runs = d.groupby(["seed", "replicate"]).ngroups if "replicate" in d else d.seed.nunique()
             row: dict[str, Any] = {"policy": policy, "vf": vf, "N_fixed": horizon_of(policy),
-                                   "episodes": len(d), "seeds": d.seed.nunique()}
+                                   "episodes": len(d), "seeds": d.seed.nunique(), "runs": runs}
             for part in PARTS + ("mean_N", "mean_solve_time_ms"):
                 seed_means = by_seed[part].mean()
                 row[f"{part}_mean"] = float(seed_means.mean())

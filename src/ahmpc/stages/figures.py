@@ -4,8 +4,9 @@ Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_c
 ``data/eval/<system>/{fixed,rl}_steps.parquet``, ``data/episode_sets/test/collision_avoidance.json`` and
 ``reports/ablations/collision_avoidance_episodes.csv``; writes ``reports/figures/<name>.{png,pdf}``
 for ``test_costs``, ``vf_improvement``, ``training_curves``, ``ca_episode``, ``solve_time``,
-``rl_horizons`` and ``ablations``, and
-``reports/timings/figures.json``.
+``rl_horizons`` and ``ablations`` (the test set), ``reports/figures/performance_profile_<system>.png``
+(the evaluation set, with ``reports/eval/<system>_baselines_episodes.csv``; the validation set
+chooses the best fixed horizon shown), and ``reports/timings/figures.json``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from ahmpc.stages.common import Timer, load, parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.evaluation.figures import DPI, FIGURE_NAMES, FORMATS, make_figures
+    from ahmpc.evaluation.figures import DPI, FIGURE_NAMES, FORMATS, make_figures, performance_profiles
 
     p = parser(__doc__)
     p.add_argument("--only", nargs="+", choices=list(FIGURE_NAMES), default=list(FIGURE_NAMES),
@@ -29,6 +30,8 @@ def main(argv: list[str] | None = None) -> None:
     root = Path(args.root)
     with Timer(root, "figures"):
         paths = make_figures(cfg, root, args.only, args.formats, args.dpi)
+        if args.only == list(FIGURE_NAMES):  # the whole stage: the evaluation set's profiles too
+            paths += performance_profiles(cfg, root)
     for path in paths:
         print(f"[figures] wrote {path}")
 
