@@ -225,7 +225,7 @@ def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
         "baselines": {"oracle_per_episode": estimate(f"{ORACLE}/vf"),
                       "iterative_deepening": estimate(f"{ITERATIVE_DEEPENING}/vf"),
                       "supervised": estimate(f"{SUPERVISED}/vf")},
-        "policies": {r.policy: {"mean": r["mean"], "ci95": [r.mean_lo, r.mean_hi], "iqm": r["iqm"],
+        "policies": {r.policy: {"mean": r.mean, "ci95": [r.mean_lo, r.mean_hi], "iqm": r.iqm,
                                 "iqm_ci95": [r.iqm_lo, r.iqm_hi], "runs": int(r.runs)} for r in pr.table.itertuples()},
         "vf_effect": {p: c.as_dict() for p, c in pr.vf_effect.items()},
         "bootstrap": {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence},

@@ -1,0 +1,192 @@
+"""The evaluation protocol wired into the pipeline: replicate seeds, the rollout charging every
+horizon a solving policy tries, resumable evaluation jobs, the report's protocol numbers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ahmpc.agents.baselines import IterativeDeepening
+from ahmpc.config import StatisticsConfig
+from ahmpc.envs import make_horizon_env
+from ahmpc.evaluation import metrics, records
+from ahmpc.evaluation.rollout import evaluate_policy
+from ahmpc.mpc import make_mpc
+from ahmpc.seeding import replicate_seed
+from ahmpc.stages.common import KeptJobs, fingerprint
+from ahmpc.stages.evaluate_baselines import choose_vf_horizon
+from ahmpc.value_function import QuadraticValueFunction
+
+
+def test_replicate_zero_is_the_root_seed_and_the_others_differ():
+    assert replicate_seed(1000, 0) == 1000  # today's collection is replicate 0
+    seeds = [replicate_seed(1000, r) for r in range(5)]
+    assert len(set(seeds)) == 5
+    assert seeds == [replicate_seed(1000, r) for r in range(5)]  # deterministic
+    assert replicate_seed(1001, 1) != replicate_seed(1000, 1)
+    with pytest.raises(ValueError, match="replicate must be >= 0"):
+        replicate_seed(1000, -1)
+
+
+def test_iterative_deepening_is_charged_for_every_horizon_it_tries(cfg):
+    """Known answer: the grid is tried in order, so a step that tried k horizons costs
+    lambda_N * (sum of the first k grid horizons), and the total moves by the same amount."""
+    import dataclasses
+
+    small = dataclasses.replace(cfg, cart_pendulum=dataclasses.replace(cfg.cart_pendulum, max_steps=8))
+    mpc = make_mpc(small, "cart_pendulum")
+    rng = np.random.default_rng(0)
+    B = rng.normal(size=(mpc.model.nz, mpc.model.nz))
+    env = make_horizon_env(small, "cart_pendulum", mpc=mpc,
+                           terminal_cost=QuadraticValueFunction(P=B @ B.T, q=np.zeros(mpc.model.nz), c=0.0))
+    grid = (3, 6, 12)
+    episode = env.plant.sample_episode(np.random.default_rng(1))
+    steps, eps = evaluate_policy(env, IterativeDeepening(env, grid, alpha=0.9), [episode], {"policy": "ID"})
+    lam = env.cost.lambda_N
+    assert steps.horizons_tried.between(1, len(grid)).all()
+    expected = lam * steps.horizons_tried.map(lambda k: sum(grid[:k]))
+    np.testing.assert_allclose(steps.cost_computation, expected)
+    assert steps.N.tolist() == [grid[k - 1] for k in steps.horizons_tried]  # the last tried is the one applied
+    np.testing.assert_allclose(steps.cost_total, steps.cost_performance + steps.cost_constraint + steps.cost_computation)
+    assert eps.computation.iloc[0] == pytest.approx(expected.sum())
+
+
+def test_choice_of_iterative_deepenings_value_function():
+    val = pd.DataFrame({"vf_N": [5, 5, 10, 10, 20, 20], "total": [3.0, 1.0, 2.0, 2.0, 2.5, 1.5]})
+    assert choose_vf_horizon(val) == (5, {5: 2.0, 10: 2.0, 20: 2.0})  # a three-way tie: the shortest
+    val.loc[val.vf_N == 10, "total"] = 1.0
+    assert choose_vf_horizon(val)[0] == 10
+
+
+CALLS: list[str] = []
+
+
+def _fake_job(name: str, value: float):
+    CALLS.append(name)
+    steps = pd.DataFrame({"t": [0, 1], "cost_total": [value, value], "name": [name, name]})
+    eps = pd.DataFrame({"policy": [name], "kind": ["fixed"], "episode": [0], "total": [2 * value]})
+    return (steps, eps), {f"{name}.rrd": name.encode()}
+
+
+def test_kept_jobs_resume_without_rerunning_and_write_in_job_order(tmp_path):
+    rec = records.Records(tmp_path)
+    stamp = "stamp-1"
+    groups = {"cart_pendulum": [("a/x", ("a_x", 1.0)), ("b", ("b", 2.0))]}
+    CALLS.clear()
+    first = KeptJobs(rec, "fixed", groups, stamp)
+    first.run({"cart_pendulum": groups["cart_pendulum"][:1]}, _fake_job, 1, "test", "process")
+    assert CALLS == ["a_x"] and first.partials["cart_pendulum"].done("a/x")  # a nested job name
+    # a new run of the stage (same stamp) keeps the finished job and runs only the other
+    again = KeptJobs(rec, "fixed", groups, stamp)
+    tables = again.run(groups, _fake_job, 1, "test", "process")
+    assert CALLS == ["a_x", "b"]
+    assert tables["cart_pendulum"].policy.tolist() == ["a_x", "b"]
+    out = again.write()["cart_pendulum"]
+    assert out.total.tolist() == [2.0, 4.0]
+    assert pd.read_csv(rec.episodes("cart_pendulum", "fixed")).policy.tolist() == ["a_x", "b"]
+    assert sorted(p.name for p in rec.recordings("cart_pendulum", "fixed").iterdir()) == ["a_x.rrd", "b.rrd"]
+    assert not again.partials["cart_pendulum"].path.exists()
+    # another stamp (config, inputs or code changed) starts over
+    CALLS.clear()
+    KeptJobs(rec, "fixed", groups, "stamp-2").run(groups, _fake_job, 1, "test", "process")
+    assert CALLS == ["a_x", "b"]
+
+
+# ------------------------------------------------------------------ the protocol's numbers
+HORIZONS = (5, 10)
+
+
+def _rows(episode_set: str, n_episodes: int, rng: np.random.Generator) -> list[dict]:
+    """Fixed horizons (3 replicates with VF, one run without), RL (5 seeds), the baselines (3
+    replicates): costs 10 + episode difficulty, N=10 cheaper by 2, RL cheaper than N=10 by 1,
+    small run noise; the no-VF runs dearer by 3."""
+    rows = []
+    difficulty = rng.gamma(2.0, 5.0, size=n_episodes)
+
+    def add(labels, base, runs, run_key):
+        for r in runs:
+            for e in range(n_episodes):
+                rows.append({**labels, run_key: r, "episode": e,
+                             "total": 10 + difficulty[e] + base + 0.01 * rng.normal()})
+
+    for N in HORIZONS:
+        for vf in (True, False):
+            labels = {**records.fixed_labels(N, 0, episode_set), "vf": vf}
+            add(labels, (2.0 if N == 5 else 0.0) + (0 if vf else 3.0), range(3) if vf else [-1], "replicate")
+    for vf in (True, False):
+        add({**records.rl_labels(0, episode_set), "vf": vf}, -1.0 + (0 if vf else 3.0), range(5), "seed")
+    for name, base in ((records.ITERATIVE_DEEPENING, 0.5), (records.SUPERVISED, 1.0)):
+        add({**records.baseline_labels(name, 10, 0, episode_set), "vf": True}, base, range(3), "replicate")
+    return rows
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("protocol")
+    rec = records.Records(root)
+    rng = np.random.default_rng(7)
+    rows = _rows("validation", 20, rng) + _rows("test", 10, rng) + _rows("evaluation", 50, rng)
+    frame = pd.DataFrame(rows)
+    for kind in ("fixed", "rl", "baselines"):
+        path = rec.episodes("cart_pendulum", kind)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        frame[frame.kind == kind].to_csv(path, index=False)
+    return root
+
+
+STATS = StatisticsConfig(seed=3, reps=400, confidence=0.95)
+
+
+def test_protocol_numbers_have_known_answers(project):
+    pr = metrics.protocol(project, "cart_pendulum", STATS)
+    m = metrics.clean(metrics.protocol_metrics(pr, STATS))
+    assert (m["evaluation_episodes"], m["vf_replicates"], m["sac_seeds"]) == (50, 3, 5)
+    assert m["best_fixed_horizon_validation"] == 10
+    ev = records.load_episodes(project, "cart_pendulum", kinds=("fixed", "rl"), episode_set="evaluation")
+    mean = lambda d: d.groupby("episode").total.mean().mean()  # noqa: E731
+    rl, best = ev[(ev.policy == "RL") & ev.vf], ev[(ev.policy == "N=10") & ev.vf]
+    gain = m["rl_vs_best_fixed"]
+    assert gain["mean_gain"] == pytest.approx(mean(best) - mean(rl))  # the paired point estimate
+    assert gain["mean_gain"] == pytest.approx(1.0, abs=0.01)  # RL is built 1 cheaper
+    lo, hi = gain["ci95"]
+    assert lo < gain["mean_gain"] < hi and lo > 0  # a difference of 1 with noise 0.01: clearly better
+    assert gain["verdict"] == "better" and gain["probability_of_improvement"] > 0.99
+    # the oracle: per episode the cheaper horizon (always N=10 here), so it is N=10 itself
+    oracle = m["baselines"]["oracle_per_episode"]
+    assert oracle["mean"] == pytest.approx(mean(best))
+    assert oracle["ci95"][0] <= oracle["mean"] <= oracle["ci95"][1]
+    for name, base in (("iterative_deepening", 0.5), ("supervised", 1.0)):
+        b = m["baselines"][name]
+        assert b["mean"] == pytest.approx(mean(best) + base, abs=0.01)
+        assert b["ci95"][0] < b["mean"] < b["ci95"][1]
+    assert m["gap_closed"]["gap_closed"] is None  # no headroom: the best fixed horizon is the oracle
+    assert m["vf_effect"]["N=5"]["mean_gain"] == pytest.approx(3.0, abs=0.01)
+    json.dumps(m, allow_nan=False)  # plain JSON
+
+
+def test_results_page_states_the_set_and_the_verdict(project):
+    from ahmpc.evaluation.markdown import interval_table, protocol_section
+
+    pr = metrics.protocol(project, "cart_pendulum", STATS)
+    text = "\n".join(protocol_section({"cart_pendulum": pr}, STATS.confidence))
+    assert "**evaluation** set" in text and "**validation** set" in text
+    assert "| RL beats the best fixed horizon (with value function) | yes (about 4 % / 8 %) | Cart-pendulum | confirmed |" in text
+    table = interval_table(pr)
+    assert "| oracle | yes |" in table and "| oracle | no |" in table
+    assert "**N=10** (best on validation)" in table
+
+
+def test_oracle_rows_of_the_test_table_pick_the_cheapest_horizon_per_episode():
+    eps = pd.DataFrame([{**records.fixed_labels(N, r), "vf": True, "episode": e, "total": float(t), "violation": False}
+                        for N, r, e, t in [(5, 0, 0, 1), (5, 1, 0, 3), (10, 0, 0, 2.5), (10, 1, 0, 2.5),
+                                           (5, 0, 1, 9), (5, 1, 1, 9), (10, 0, 1, 4), (10, 1, 1, 6)]])
+    out = metrics.with_oracle(eps)
+    oracle = out[out.policy == records.ORACLE]
+    # episode 0: N=5 (mean 2) beats N=10 (2.5); episode 1: N=10 (5) beats N=5 (9); both replicates kept
+    assert sorted(map(tuple, oracle[["episode", "N_fixed", "replicate"]].to_numpy().tolist())) == [
+        (0, 5, 0), (0, 5, 1), (1, 10, 0), (1, 10, 1)]
+    assert oracle.total.mean() == pytest.approx((1 + 3 + 4 + 6) / 4)
