@@ -60,7 +60,7 @@ def evaluation_root(cfg, tmp_path_factory) -> Path:
     from ahmpc.value_function import QuadraticValueFunction
 
     root = tmp_path_factory.mktemp("evaluation_root")
-    small = replace(cfg, test=replace(cfg.test, episodes=2),
+    small = replace(cfg, test=replace(cfg.test, episodes=2), statistics=replace(cfg.statistics, reps=200),
                     cart_pendulum=replace(cfg.cart_pendulum, max_steps=12),
                     collision_avoidance=replace(cfg.collision_avoidance, max_steps=12))
     (root / "params.yaml").write_text(yaml.safe_dump(to_dict(small), sort_keys=False))

@@ -226,10 +226,12 @@ def verdict_rows(protocols: dict[str, Any]) -> list[tuple[str, str, str, str, st
     return rows
 
 
-def protocol_section(protocols: dict[str, Any], confidence: float) -> list[str]:
-    """The study's own answer: verdicts, per-policy intervals, the oracle's headroom and the gap RL closes."""
+def protocol_section(protocols: dict[str, Any], confidence: float, missing: dict[str, str] | None = None) -> list[str]:
+    """The study's own answer: verdicts, per-policy intervals, the oracle's headroom and the gap RL
+    closes; ``missing``: per system why it could not be computed (said on the page)."""
+    notes = [f"- {SYSTEM_TITLES[s]}: not computed, {why}." for s, why in (missing or {}).items()]
     if not protocols:
-        return []
+        return ["## The answer with intervals (evaluation set)", "", *notes, ""] if notes else []
     level = f"{100 * confidence:.0f} %"
     out = ["## The answer with intervals (evaluation set)", "",
            f"Every number of this section is measured on the **evaluation** set; the best fixed horizon is "
@@ -240,7 +242,7 @@ def protocol_section(protocols: dict[str, Any], confidence: float) -> list[str]:
            "*not distinguishable* when it contains 0.", "",
            "| paper finding | paper | system | verdict | ours (evaluation set) |", "|---|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in verdict_rows(protocols)]
-    out.append("")
+    out += ["", *notes, ""] if notes else [""]
     for system, pr in protocols.items():
         g = pr.gap
         gap = ("no headroom: the best fixed horizon is the oracle in every episode" if not math.isfinite(g.share)
@@ -292,7 +294,8 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
            "saved evaluation records; do not edit it by hand. Every number below is computed from "
            "`reports/eval/`, `reports/rl/` and `reports/timings/`._", "",
            f"![{FIGURES[MAIN_FIGURE]}](figures/{MAIN_FIGURE}.png)", "",
-           *protocol_section(protocols or {}, cfg.statistics.confidence),
+           *protocol_section(protocols or {}, cfg.statistics.confidence,
+                             {s: m["protocol_not_computed"] for s, m in metrics.items() if "protocol_not_computed" in m}),
            "## Paper findings against this reproduction (test set)", "",
            "The paper's 10 test episodes, as in the paper (no intervals; the section above has them).", "",
            "| paper finding | paper | ours (test set) |", "|---|---|---|"]

@@ -18,8 +18,8 @@ import numpy as np
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, StatisticsConfig
-from ahmpc.evaluation.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, horizon_of,
-                                      load_curve, load_episodes, policy_order)
+from ahmpc.evaluation.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, WRITER,
+                                      Records, horizon_of, load_curve, load_episodes, policy_order)
 from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, improvement_pct, policy_stats,
                                          ranked_fixed, short_long_split, vf_improvement)
 
@@ -121,8 +121,12 @@ def compute(root: Path, systems=SYSTEMS, statistics: StatisticsConfig | None = N
         stats[system] = policy_stats(with_oracle(eps))
         metrics[system] = system_metrics(eps, curve, goals=system == "collision_avoidance")
         if statistics is not None:
-            protocols[system] = protocol(root, system, statistics)
-            metrics[system].update(protocol_metrics(protocols[system], statistics))  # its keys are new ones
+            why = protocol_inputs_missing(root, system)
+            if why is None:
+                protocols[system] = protocol(root, system, statistics)
+                metrics[system].update(protocol_metrics(protocols[system], statistics))  # its keys are new ones
+            else:
+                metrics[system]["protocol_not_computed"] = why
     return metrics, stats, protocols
 
 
@@ -182,6 +186,20 @@ def profile_scores(root: Path, system: str, episode_set: str = "evaluation") -> 
     best_N = best_fixed_on_validation(root, system)
     scores = score_matrices_of(load_episodes(root, system, kinds=(*KINDS, BASELINES), episode_set=episode_set))
     return {f"{name}/vf": scores[f"{name}/vf"] for name in (RL, f"N={best_N}", ORACLE, ITERATIVE_DEEPENING, SUPERVISED)}
+
+
+def protocol_inputs_missing(root: Path, system: str) -> str | None:
+    """Why :func:`protocol` cannot run on the records under ``root`` (``None``: it can): a missing
+    baselines table, or tables without the validation and evaluation sets' rows."""
+    rec = Records(root)
+    for kind, sets in (("fixed", ("validation", "evaluation")), ("rl", ("evaluation",)), (BASELINES, ("evaluation",))):
+        path = rec.episodes(system, kind)
+        if not path.is_file():
+            return f"{path} not found (stage `{WRITER[kind].format(system=system)}`)"
+        have = set(pd.read_csv(path, usecols=lambda c: c == "set").get("set", pd.Series(dtype=str)))
+        if not set(sets) <= have:
+            return f"{path} has no rows of the {' and '.join(sets)} set(s) (stage `{WRITER[kind].format(system=system)}`)"
+    return None
 
 
 def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = "evaluation") -> Protocol:
