@@ -228,9 +228,10 @@ def fig_training_curves(data: dict[str, dict]) -> plt.Figure:
 
 
 def pick_ca_episode(eps: pd.DataFrame, best_fixed: str, seed: int) -> tuple[int, float, float]:
-    """Test episode where RL (seed, with VF) and the best fixed horizon differ most in total cost."""
+    """Test episode where RL (seed, with VF) and the best fixed horizon (its value function of
+    collection replicate 0: one trajectory is drawn) differ most in total cost."""
     rl = eps[(eps.policy == rec.RL) & (eps.seed == seed) & eps.vf].set_index("episode").total
-    fx = eps[(eps.policy == best_fixed) & eps.vf].set_index("episode").total
+    fx = eps[(eps.policy == best_fixed) & eps.vf & (eps.replicate == 0)].set_index("episode").total
     common = rl.index.intersection(fx.index)
     if common.empty:
         raise ValueError(f"no common episodes of RL seed {seed} and {best_fixed}")
@@ -273,7 +274,8 @@ def fig_ca_episode(cfg: Config, data: dict, test_episodes: list[dict]) -> plt.Fi
     sel = steps[steps.episode == ep]
     for label, d, color, cost in (
             (f"RL (seed {seed}, with VF)", sel[(sel.policy == rec.RL) & (sel.seed == seed) & sel.vf], RL_COLOR, rl_cost),
-            (f"best fixed {best} (with VF)", sel[(sel.policy == best) & sel.vf], colors.get(m["best_fixed_horizon"]),
+            (f"best fixed {best} (with VF)", sel[(sel.policy == best) & sel.vf & (sel.replicate == 0)],
+             colors.get(m["best_fixed_horizon"]),
              fx_cost)):
         d = d.sort_values("t")
         if d.empty:
