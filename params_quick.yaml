@@ -30,7 +30,7 @@ statistics:
 baselines:
   iterative_deepening:
     horizons: [5, 20]
-    vf_horizons: [5, 20]
+    vf_horizons: [20]   # one candidate (the choice itself is tested in tests/test_protocol.py)
   supervised:
     horizons: [5, 20]
     episodes: 1

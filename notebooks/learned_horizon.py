@@ -84,8 +84,9 @@ if rl_all.empty:
 
 # %%
 rl = rl_all[rl_all.vf == RL_VF].copy()
-fx = fx_all[fx_all.vf == RL_VF].copy() if not fx_all.empty else fx_all
-fx_ep = fx_ep_all[fx_ep_all.vf == RL_VF].copy() if not fx_ep_all.empty else fx_ep_all
+# one run per fixed horizon: with the value function, that of collection replicate 0 (replicate -1: without)
+fx = fx_all[(fx_all.vf == RL_VF) & (fx_all.replicate <= 0)].copy() if not fx_all.empty else fx_all
+fx_ep = fx_ep_all[(fx_ep_all.vf == RL_VF) & (fx_ep_all.replicate <= 0)].copy() if not fx_ep_all.empty else fx_ep_all
 rl_ep = rl_ep_all[rl_ep_all.vf == RL_VF].copy() if not rl_ep_all.empty else rl_ep_all
 
 # state features the horizon may depend on (x is the state at which N was chosen)

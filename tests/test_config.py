@@ -133,6 +133,12 @@ def test_horizons_follow_a_smaller_horizon_max(raw):
     data["collect"]["horizons"] = [5, 10, 20]
     _raises_naming(data, "ablations.horizons")
     data["ablations"]["horizons"] = [5, 20]
+    _raises_naming(data, "baselines.iterative_deepening.horizons")
+    data["baselines"]["iterative_deepening"]["horizons"] = [5, 10, 20]
+    _raises_naming(data, "baselines.supervised.horizons")
+    data["baselines"]["supervised"]["horizons"] = [5, 10, 20]
+    _raises_naming(data, "baselines.iterative_deepening.vf_horizons")  # 30 and 50 are not collected now
+    data["baselines"]["iterative_deepening"]["vf_horizons"] = [10, 20]
     assert config_from_dict(data).mpc.horizon_max == 20
 
 
@@ -181,7 +187,7 @@ def test_values_that_fail_late_are_refused_early(raw, key, value):
 def test_duplicate_key_is_named_with_its_lines(tmp_path):
     text = PARAMS.read_text()
     dup = tmp_path / "dup.yaml"
-    dup.write_text(text.replace("  seeds: [0, 1, 2]\n", "  seeds: [0, 1, 2]\n  seeds: [5]\n"))
+    dup.write_text(text.replace("  seeds: [0, 1, 2, 3, 4]\n", "  seeds: [0, 1, 2, 3, 4]\n  seeds: [5]\n"))
     with pytest.raises(ConfigError, match=r"dup\.yaml: duplicate key 'seeds' \(line \d+ and line \d+\)"):
         load_config(dup)
 

@@ -77,7 +77,8 @@ def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEED
             for labels, N_of_t in policies:
                 for vf in (True, False):
                     for ep in range(episodes):
-                        lab = {**labels, "vf": vf, "episode": ep}
+                        run = {"replicate": (0 if vf else -1) if kind == "fixed" else -1, "set": "test"}
+                        lab = {**labels, **run, "vf": vf, "episode": ep}
                         rows = _steps(system, rng, lab, int(rng.integers(*steps)), N_of_t)
                         step_rows += rows
                         ep_rows.append({**lab, **episode_summary(pd.DataFrame(rows))})
@@ -87,7 +88,7 @@ def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEED
             (root / "reports" / "eval").mkdir(parents=True, exist_ok=True)
             pd.DataFrame(ep_rows).to_csv(root / "reports" / "eval" / f"{system}_{kind}_episodes.csv", index=False)
         for N in horizons:
-            _vf(root / "data" / "fixed" / system / f"N{N}" / "value_function.json", rng)
+            _vf(root / "data" / "fixed" / system / "r0" / f"N{N}" / "value_function.json", rng)
         for s in seeds:
             _vf(root / "data" / "rl" / system / f"seed{s}" / "value_function.json", rng)
     return root

@@ -33,7 +33,8 @@ def _episode_rows(system: str) -> tuple[list[dict], list[dict]]:
     def row(policy, kind, N, seed, vf, ep, total):
         comp = 0.01 * (N if N > 0 else 12) * 50
         violation = total >= 20.0
-        return {"policy": policy, "kind": kind, "N_fixed": N, "seed": seed, "vf": vf, "episode": ep, "steps": 50,
+        return {"policy": policy, "kind": kind, "N_fixed": N, "seed": seed, "set": "test", "episode": ep, "steps": 50,
+                "replicate": (0 if vf else -1) if kind == "fixed" else -1, "vf": vf,
                 "performance": total - comp - (5.0 if violation else 0.0), "computation": comp,
                 "constraint": 5.0 if violation else 0.0, "total": total, "violation": violation,
                 "goal_reached": (not violation) and ep == 0, "solver_failures": 0, "fallback_used": 0,
@@ -66,7 +67,8 @@ def _steps(system: str, episodes: list[dict]) -> pd.DataFrame:
                          "cost_constraint": 0.0, "cost_total": 1.0 + 0.01 * N, "violation": False,
                          "goal_reached": False, "solve_time_s": 1e-3 * (0.5 + 0.1 * N) * rng.uniform(0.8, 1.2),
                          "iterations": 5, "success": True, "fallback_used": False, "plan_reused": False,
-                         **labels, "vf": vf, "episode": ep}
+                         **labels, "vf": vf, "episode": ep, "set": "test",
+                         "replicate": (0 if vf else -1) if labels["kind"] == "fixed" else -1}
                     if system == "cart_pendulum":
                         r.update(x0=0.01 * t, x1=0.0, x2=0.1 * np.sin(t), x3=0.0, u0=0.1,
                                  reference=0.5 if t < 6 else -0.5)
@@ -195,7 +197,7 @@ def test_metrics_match_hand_computation(project: Path):
     assert "goals_reached" not in metrics["cart_pendulum"]
     text = (project / "reports" / "results.md").read_text()
     assert text.startswith("# Results") and "generated" in text
-    assert "figures/test_costs.png" in text and "| paper finding | paper | ours |" in text
+    assert "figures/test_costs.png" in text and "| paper finding | paper | ours (test set) |" in text
     assert "101.5" in text  # total wall time of the stages
 
 

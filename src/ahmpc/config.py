@@ -409,6 +409,8 @@ class Config:
             seen[seed] = name
         check(all(1 <= N <= self.mpc.horizon_max for N in self.collect.horizons), "collect.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
+        check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",
+              f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.ablations.horizons))
         for key, grid in (("baselines.iterative_deepening.horizons", self.baselines.iterative_deepening.horizons),
                           ("baselines.supervised.horizons", self.baselines.supervised.horizons)):
             check(all(1 <= N <= self.mpc.horizon_max for N in grid), key,
@@ -418,8 +420,6 @@ class Config:
             check(all(N in self.collect.horizons for N in needed), key,
                   f"horizons whose value functions are collected (collect.horizons = {list(self.collect.horizons)})",
                   list(needed))
-        check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",
-              f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.ablations.horizons))
 
 
 def with_solver_options(cfg: Config, systems: Iterable[str], **changes: Any) -> Config:

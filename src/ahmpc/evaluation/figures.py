@@ -495,10 +495,16 @@ def performance_profiles(cfg: Config, root: Path, systems=SYSTEMS) -> list[Path]
     the evaluation set at most tau, per policy (:func:`ahmpc.evaluation.metrics.profile_scores`), with
     rliable's bootstrap bands (``statistics`` params)."""
     from ahmpc.evaluation.intervals import performance_profile_figure
-    from ahmpc.evaluation.metrics import profile_scores
+    from ahmpc.evaluation.metrics import profile_scores, protocol_inputs_missing
 
     st = cfg.statistics
-    return [performance_profile_figure(profile_scores(root, system), rec.Records(root).performance_profile(system),
-                                       st.seed, st.reps, confidence=st.confidence,
-                                       title=f"{SYSTEM_TITLES[system]}: evaluation set, with value function")
-            for system in systems]
+    written = []
+    for system in systems:
+        why = protocol_inputs_missing(root, system)
+        if why is not None:  # the results page says so too
+            print(f"[figures] no performance profile of {system}: {why}")
+            continue
+        written.append(performance_profile_figure(
+            profile_scores(root, system), rec.Records(root).performance_profile(system), st.seed, st.reps,
+            confidence=st.confidence, title=f"{SYSTEM_TITLES[system]}: evaluation set, with value function"))
+    return written
