@@ -43,11 +43,15 @@ ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PY
 HANG_S = 30  # a stopped pool exits long before this; only a hang reaches it
 
 TINY = {
-    "collect": {"horizons": [5, 10], "steps": 60, "workers": 1},
+    "collect": {"horizons": [5, 10], "steps": 60, "replicates": 2, "workers": 1},
     "value_function": {"refit_every": 30, "min_samples": 20},
+    "validation": {"episodes": 1},
     "test": {"episodes": 1},
+    "evaluation": {"episodes": 1},
     "sac": {"seeds": [0, 1]},
     "mpc": {s: {"jit": False} for s in SYSTEMS},
+    "baselines": {"iterative_deepening": {"horizons": [5, 10], "vf_horizons": [10]},  # collected horizons only
+                  "supervised": {"horizons": [5, 10], "episodes": 1, "max_iter": 100}},
 }
 
 

@@ -156,6 +156,8 @@ TINY = {
     "validation": {"episodes": 1}, "evaluation": {"episodes": 1},
     "recordings": {"rerun": True},
     "mpc": {s: {"jit": False} for s in SYSTEMS},  # as the session's cfg: nothing compiled
+    "baselines": {"iterative_deepening": {"horizons": [5, 10], "vf_horizons": [10]},  # collected horizons only
+                  "supervised": {"horizons": [5, 10], "episodes": 1, "max_iter": 100}},
 }
 
 
