@@ -69,7 +69,7 @@ def cluster():
 def test_ray_cluster_gives_the_process_pools_records(cfg, cluster):
     assert len([n for n in ray.nodes() if n["Alive"]]) == 2
     episodes = {s: draw_test_set(cfg, s)[:1] for s in SYSTEMS}
-    jobs = [(cfg, s, N, False, episodes[s], True, {}) for s in SYSTEMS for N in (3, 6)]
+    jobs = [(cfg, s, N, -1, "test", episodes[s], True, {}) for s in SYSTEMS for N in (3, 6)]  # -1: no VF
     by_process = run_pool(evaluate_stage._job, jobs, 2, "process")
     nodes, by_ray = zip(*run_pool(_on_node, jobs, 2, "ray", backend="ray"))
     assert len(by_ray) == len(jobs)
