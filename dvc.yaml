@@ -10,8 +10,7 @@ stages:
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
@@ -39,15 +38,13 @@ stages:
     cmd: python -m ahmpc.stages.collect_fixed_horizon --system ${item.system}
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/sac.py
+      - src/ahmpc/agents
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
@@ -92,13 +89,16 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
+      - data/episode_sets/validation/${item.system}.json
       - data/episode_sets/test/${item.system}.json
+      - data/episode_sets/evaluation/${item.system}.json
       - data/fixed/${item.system}
     params:
       - ${item.system}
       - mpc
       - horizon_policy.${item.system}
       - collect.horizons
+      - collect.replicates
       - recordings
     outs:
       - data/eval/${item.system}/fixed_steps.parquet
@@ -229,6 +229,96 @@ stages:
       - reports/timings/evaluate_horizon_policy.json:
           cache: false
 
+  train_supervised_predictor:
+    # the supervised horizon predictor (Gardezi and Hasan 2018) of both systems
+    cmd: python -m ahmpc.stages.train_supervised_predictor
+    deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/agents
+      - src/ahmpc/config.py
+      - src/ahmpc/envs
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging
+      - src/ahmpc/mpc
+      - src/ahmpc/registration.py
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/stages/train_supervised_predictor.py
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
+      - data/fixed/cart_pendulum
+      - data/fixed/collision_avoidance
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - horizon_policy
+      - baselines.supervised
+    outs:
+      - data/baselines/cart_pendulum
+      - data/baselines/collision_avoidance
+      - reports/baselines/cart_pendulum_supervised.json:
+          cache: false
+      - reports/baselines/collision_avoidance_supervised.json:
+          cache: false
+      - reports/timings/train_supervised_predictor.json:
+          cache: false
+
+  evaluate_baselines:
+    # iterative deepening (its value function chosen on validation) and the supervised predictor
+    cmd: python -m ahmpc.stages.evaluate_baselines
+    deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/agents
+      - src/ahmpc/config.py
+      - src/ahmpc/envs
+      - src/ahmpc/evaluation/jobs.py
+      - src/ahmpc/evaluation/records.py
+      - src/ahmpc/evaluation/rollout.py
+      - src/ahmpc/evaluation/runner.py
+      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/logging
+      - src/ahmpc/mpc
+      - src/ahmpc/registration.py
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/common.py
+      - src/ahmpc/stages/evaluate_baselines.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
+      - data/episode_sets
+      - data/fixed/cart_pendulum
+      - data/fixed/collision_avoidance
+      - data/baselines/cart_pendulum
+      - data/baselines/collision_avoidance
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - horizon_policy
+      - collect.replicates
+      - baselines
+      - recordings
+    outs:
+      - data/eval/cart_pendulum/baselines_steps.parquet
+      - data/eval/collision_avoidance/baselines_steps.parquet
+      - data/recordings/cart_pendulum/baselines
+      - data/recordings/collision_avoidance/baselines
+      - reports/eval/cart_pendulum_baselines_episodes.csv:
+          cache: false
+      - reports/eval/collision_avoidance_baselines_episodes.csv:
+          cache: false
+      - reports/baselines/cart_pendulum_choice.json:
+          cache: false
+      - reports/baselines/collision_avoidance_choice.json:
+          cache: false
+      - reports/timings/evaluate_baselines.json:
+          cache: false
+
   notebooks:
     # executes the analysis notebooks headlessly; they read pipeline outputs only
     cmd: python -m ahmpc.stages.notebooks
@@ -271,14 +361,14 @@ stages:
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/figures.py
+      - src/ahmpc/evaluation/intervals.py
       - src/ahmpc/evaluation/markdown.py
       - src/ahmpc/evaluation/metrics.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/report.py
       - src/ahmpc/evaluation/statistics.py
       - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging/__init__.py
-      - src/ahmpc/logging/scene.py
+      - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
       - src/ahmpc/seeding.py
@@ -299,10 +389,13 @@ stages:
       - data/eval/collision_avoidance/rl_steps.parquet
       - data/episode_sets/test/collision_avoidance.json
       - reports/ablations/collision_avoidance_episodes.csv
+      - reports/eval/cart_pendulum_baselines_episodes.csv
+      - reports/eval/collision_avoidance_baselines_episodes.csv
     params:
       - collision_avoidance
       - mpc.horizon_max
       - mpc.collision_avoidance.solver
+      - statistics
     outs:
       - reports/figures:
           cache: false
@@ -314,6 +407,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/evaluation/intervals.py
       - src/ahmpc/evaluation/markdown.py
       - src/ahmpc/evaluation/metrics.py
       - src/ahmpc/evaluation/records.py
@@ -329,6 +423,8 @@ stages:
       - reports/eval/collision_avoidance_rl_episodes.csv
       - reports/rl/cart_pendulum_curve.csv
       - reports/rl/collision_avoidance_curve.csv
+      - reports/eval/cart_pendulum_baselines_episodes.csv
+      - reports/eval/collision_avoidance_baselines_episodes.csv
       - reports/timings/make_episode_sets.json
       - reports/timings/collect_fixed_horizon_cart_pendulum.json
       - reports/timings/collect_fixed_horizon_collision_avoidance.json
@@ -339,9 +435,12 @@ stages:
       - reports/timings/notebooks.json
       - reports/timings/figures.json
       - reports/timings/ablations.json
+      - reports/timings/train_supervised_predictor.json
+      - reports/timings/evaluate_baselines.json
       - reports/ablations/collision_avoidance_episodes.csv
       - reports/bench/mpc.json
     params:
+      - statistics
       - horizon_policy.cart_pendulum.lambda_N
       - horizon_policy.collision_avoidance.lambda_N
       - collision_avoidance.vf_features

@@ -43,11 +43,15 @@ ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PY
 HANG_S = 30  # a stopped pool exits long before this; only a hang reaches it
 
 TINY = {
-    "collect": {"horizons": [5, 10], "steps": 60, "workers": 1},
+    "collect": {"horizons": [5, 10], "steps": 60, "replicates": 2, "workers": 1},
     "value_function": {"refit_every": 30, "min_samples": 20},
+    "validation": {"episodes": 1},
     "test": {"episodes": 1},
+    "evaluation": {"episodes": 1},
     "sac": {"seeds": [0, 1]},
     "mpc": {s: {"jit": False} for s in SYSTEMS},
+    "baselines": {"iterative_deepening": {"horizons": [5, 10], "vf_horizons": [10]},  # collected horizons only
+                  "supervised": {"horizons": [5, 10], "episodes": 1, "max_iter": 100}},
 }
 
 
@@ -99,7 +103,8 @@ def project(tmp_path_factory) -> Path:
     for system in SYSTEMS:
         nz = make_model(cfg, system).nz
         for N in cfg.collect.horizons:
-            QuadraticValueFunction.zero(nz).save(records.fixed_value_function(system, N))
+            for r in range(cfg.collect.replicates):
+                QuadraticValueFunction.zero(nz).save(records.fixed_value_function(system, N, r))
         for kind in ("fixed", "rl"):
             for path in (records.steps(system, kind), records.episodes(system, kind),
                          records.recordings(system, kind) / "old_ep00.rrd"):
@@ -388,7 +393,7 @@ def test_workers_die_with_their_parent(tmp_path):
 
 RESUMABLE = {  # stage module, its arguments, the folder it publishes, the job finished first, the job after
     "collect": ("ahmpc.stages.collect_fixed_horizon", ["--system", "cart_pendulum"],
-                lambda r: r.fixed_dir("cart_pendulum"), "N10", "N5"),
+                lambda r: r.fixed_dir("cart_pendulum"), "r0/N10", "r1/N10"),
     "train": ("ahmpc.stages.train_horizon_policy", ["--systems", "cart_pendulum"],
               lambda r: r.rl_dir("cart_pendulum"), "seed0", "seed1"),
 }
