@@ -7,6 +7,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/test_set.py
@@ -41,6 +42,7 @@ stages:
       - src/ahmpc/agents
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/runner.py
@@ -73,6 +75,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
@@ -115,6 +118,7 @@ stages:
       - src/ahmpc/agents
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
@@ -153,6 +157,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/rollout.py
@@ -191,6 +196,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
@@ -236,6 +242,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/evaluation/test_set.py
@@ -274,6 +281,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/jobs.py
       - src/ahmpc/evaluation/records.py
@@ -325,6 +333,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/evaluation/records.py
       - src/ahmpc/registration.py
       - src/ahmpc/stages/__init__.py
@@ -359,6 +368,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/envs
       - src/ahmpc/evaluation/figures.py
       - src/ahmpc/evaluation/intervals.py
@@ -407,6 +417,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/errors.py
       - src/ahmpc/evaluation/intervals.py
       - src/ahmpc/evaluation/markdown.py
       - src/ahmpc/evaluation/metrics.py
