@@ -46,10 +46,14 @@ collision_avoidance:
   bias_mode: episode          # episode: bias drawn once per episode [authors' code]; step: redrawn every step [paper text]
   soft_radius_factor: 1.5     # soft constraint dist >= factor * r_hat
   slack_weight: 1000.0        # cost per metre of slack
-  # value-function input z (5 numbers either way): goal = [px, py, theta, gx, gy] (SPEC 3);
-  # reference = [px - tx, py - ty, theta, gx - tx, gy - ty] relative to the step's reference
-  # point tau, which the stage cost measures against. Both are scored by the stage
-  # `ablations` (reports/results.md, "Design choices"): goal is better at N = 10, 20, 30.
+  # value-function input z(x, p), a function of the MPC's terminal state and stage parameter
+  # (ahmpc.systems.collision_avoidance.features), with tau the step's reference point, which
+  # the stage cost measures against, and g the goal:
+  #   goal           = [px, py, theta, gx, gy] (SPEC 3)
+  #   reference      = [px - tx, py - ty, theta, gx - tx, gy - ty]
+  #   reference_time = reference + [time-to-go of the reference |g - tau| / ref_step * dt (s)]
+  #   heading        = [px - tx, py - ty, gx - tx, gy - ty, cos e, sin e], e = heading error to the goal
+  # Scored by the stage `ablations` on the validation episodes (reports/results.md, "Design choices").
   vf_features: goal
 
 mpc:
@@ -82,6 +86,12 @@ value_function:
   ridge: 1.0e-6         # Tikhonov weight on normalised coefficients
   min_samples: 200      # no fit before this many transitions
   solver: CLARABEL      # cvxpy solver for the PSD-constrained least squares
+  structure: full       # full: P with every cross term; diagonal: P diagonal (the authors' variant)
+  fit_mode: joint       # fixed-horizon collection: joint = refit every refit_every steps and used as the
+                        # MPC's terminal cost from then on; offline = collected without value function, one fit at the end
+  polyak: 1.0           # a refit moves theta this fraction of the way to the new fit (1: replacement; RL and joint collection)
+  violation: none       # target after a violation: none = no continuation; penalty = the horizon env's
+                        # constraint cost lambda_C (t_max - t) as terminal value (horizon_policy.<system>.lambda_C)
 
 collect:
   horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
@@ -120,14 +130,20 @@ test:
 evaluation:
   record_rerun: true
 
-# Design choices of the unicycle MPC, measured on its test set (stage `ablations`):
-# the NLP solver (no value function) and the value-function features (each learned
-# from `steps` closed-loop steps at that horizon, as in collect_fixed_horizon).
+# Design choices of the unicycle MPC, scored on the `episode_set` episodes (stage `ablations`),
+# one option varied at a time from the defaults above: the NLP solver (no value function) and
+# the value-function design (each value function learned from `steps` closed-loop steps at
+# that horizon, as in collect_fixed_horizon).
 ablations:
   horizons: [5, 10, 20, 30]
   steps: 5000
-  solvers: [fatrop, ipopt]
-  vf_features: [goal, reference]
+  episode_set: validation
+  solvers: [fatrop, ipopt]                                    # mpc.collision_avoidance.solver
+  vf_features: [goal, reference, reference_time, heading]     # collision_avoidance.vf_features
+  structure: [full, diagonal]                                 # value_function.structure
+  fit_mode: [joint, offline]                                  # value_function.fit_mode
+  polyak: [1.0, 0.5]                                          # value_function.polyak
+  violation: [none, penalty]                                  # value_function.violation
 
 # Where the jobs of a stage run; never changes a result (docs/cluster.md).
 workers:

@@ -295,7 +295,8 @@ def test_save_load_round_trip(tmp_path) -> None:
 
 
 def _cfg(**kw) -> ValueFunctionConfig:
-    base = dict(n_step=3, refit_every=20, iterations=3, ridge=1e-8, min_samples=30, solver="CLARABEL")
+    base = dict(n_step=3, refit_every=20, iterations=3, ridge=1e-8, min_samples=30, solver="CLARABEL",
+                structure="full", fit_mode="joint", polyak=1.0, violation="none")
     base.update(kw)
     return ValueFunctionConfig(**base)
 

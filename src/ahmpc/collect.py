@@ -1,8 +1,13 @@
-"""Fixed-horizon data collection with joint value-function learning (paper 3.3, SPEC 3).
+"""Fixed-horizon data collection with value-function learning (paper 3.3, SPEC 3).
 
 For one horizon ``N``: ``collect.steps`` closed-loop steps of the MPC with that horizon
-(:func:`ahmpc.evaluation.runner.closed_loop` from seeded resets), the value function refitted every ``value_function.refit_every`` steps and used as the
-MPC's terminal cost from then on, then a final fit on all the data.
+(:func:`ahmpc.evaluation.runner.closed_loop` from seeded resets), then a final fit on all the
+data. ``value_function.fit_mode`` says what the MPC's terminal cost is meanwhile:
+
+* ``joint`` (paper): the value function refitted every ``value_function.refit_every`` steps
+  and used as the MPC's terminal cost from then on;
+* ``offline``: no value function in the loop (the data do not depend on any fit), one fit on
+  all the steps at the end, the same as :func:`fit_stored` on the stored transitions.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from tqdm import tqdm
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import Config
 from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import horizon_cost
 from ahmpc.evaluation.runner import closed_loop
 from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
@@ -40,28 +46,51 @@ def transitions_frame(arrays: dict[str, np.ndarray], extra: dict[str, np.ndarray
     return pd.DataFrame(cols)
 
 
-def frame_arrays(df: pd.DataFrame) -> dict[str, np.ndarray]:
-    """Inverse of :func:`transitions_frame` (for refits from stored data)."""
+def frame_arrays(df: pd.DataFrame, cfg: Config | None = None, system: str | None = None) -> dict[str, np.ndarray]:
+    """Inverse of :func:`transitions_frame` (for refits from stored data).
+
+    With ``cfg`` and ``system`` also ``terminal_value``, the horizon env's constraint cost of each
+    transition recomputed from its ``t`` and ``violation`` columns (what the learner was given).
+    """
     nz = sum(1 for c in df.columns if c.startswith("z") and not c.startswith("z_next"))
-    return {"z": df[[f"z{i}" for i in range(nz)]].to_numpy(), "z_next": df[[f"z_next{i}" for i in range(nz)]].to_numpy(),
-            "l": df["l"].to_numpy(), "terminated": df["terminated"].to_numpy(bool),
-            "episode_end": df["episode_end"].to_numpy(bool)}
+    arrays = {"z": df[[f"z{i}" for i in range(nz)]].to_numpy(),
+              "z_next": df[[f"z_next{i}" for i in range(nz)]].to_numpy(),
+              "l": df["l"].to_numpy(), "terminated": df["terminated"].to_numpy(bool),
+              "episode_end": df["episode_end"].to_numpy(bool)}
+    if cfg is not None and system is not None:
+        cost, t_max = getattr(cfg.horizon_policy, system), cfg.system(system).max_steps
+        arrays["terminal_value"] = np.array([horizon_cost(0.0, bool(v), int(t) + 1, t_max, 0, cost)["cost_constraint"]
+                                             for t, v in zip(df["t"], df["violation"])])
+    return arrays
+
+
+def fit_stored(cfg: Config, system: str, df: pd.DataFrame) -> QuadraticValueFunction:
+    """One fit (``value_function.iterations`` sweeps from zero) on stored transitions ``df``."""
+    learner = ValueFunctionLearner(len([c for c in df.columns if c.startswith("z_next")]), cfg.value_function,
+                                   cfg.mpc.gamma)
+    learner.extend(frame_arrays(df, cfg, system))
+    return learner.fit()
 
 
 def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = None,
                           progress: bool = True) -> CollectionResult:
-    """Run the MPC of horizon ``N`` for ``steps`` steps, learning its value function."""
+    """Run the MPC of horizon ``N`` for ``steps`` steps, learning its value function
+    (jointly or offline, ``value_function.fit_mode``)."""
     steps = cfg.collect.steps if steps is None else steps
     t0 = time.perf_counter()
     ss = seed_sequence(cfg.collect.seed, "collect", system, N)
     env = make_horizon_env(cfg, system)
     learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma)
+    joint = cfg.value_function.fit_mode == "joint"
     seeds = episode_seeds(ss, steps + 1)  # at most one episode per step
     extra: dict[str, list] = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}
     episodes, violations, goals = 0, 0, 0
     with tqdm(total=steps, desc=f"collect {system} N={N}", mininterval=5.0, disable=not progress) as bar:
-        for step in closed_loop(env, FixedHorizon(N), seeds=seeds, steps=steps, terminal_cost=learner):
+        for step in closed_loop(env, FixedHorizon(N), seeds=seeds, steps=steps, terminal_cost=learner if joint else None):
             info = step.info
+            if not joint:  # the env adds transitions to a learner in the loop only; here they are stored
+                learner.add(info["z"], info["stage_cost"], info["z_next"], step.terminated, step.done,
+                            terminal_value=info["cost_constraint"], refit=False)
             for key, value in (("episode", step.episode), ("t", info["t"]), ("solve_time_s", step.record.solve_time_s),
                                ("success", info["success"]), ("violation", info["violation"])):
                 extra[key].append(value)

@@ -52,6 +52,10 @@ def check(cond: bool, key: str, expected: str, value: Any) -> None:
         raise ConfigError(f"'{key}' must be {expected}, got {value!r}")
 
 
+# value-function inputs z of the unicycle (ahmpc.systems.collision_avoidance.features)
+VFFeatures = Literal["goal", "reference", "reference_time", "heading"]
+
+
 @dataclass(frozen=True)
 class CartPendulumConfig:
     """Cart-pendulum of paper eq. (10) and its episode distribution (SPEC 1.1)."""
@@ -115,7 +119,7 @@ class CollisionAvoidanceConfig:
     bias_r_max: float  # m
     bias_distance_scale: float  # m
     bias_mode: Literal["episode", "step"]
-    vf_features: Literal["goal", "reference"]
+    vf_features: VFFeatures
     soft_radius_factor: float
     slack_weight: float
 
@@ -168,17 +172,24 @@ class MPCConfig:
 
 @dataclass(frozen=True)
 class ValueFunctionConfig:
+    """Learning the MPC's terminal cost (``ahmpc.value_function``, ``ahmpc.collect``)."""
+
     n_step: int  # Bellman bootstrap length [n]
     refit_every: int  # steps [K]
     iterations: int  # fitted value iteration sweeps per refit
     ridge: float
     min_samples: int
     solver: str
+    structure: Literal["full", "diagonal"]  # P with every cross term, or diagonal (authors' variant)
+    fit_mode: Literal["joint", "offline"]  # collection: refit in the loop, or no VF in the loop and one fit at the end
+    polyak: float  # refit moves theta this fraction of the way to the new fit (1: replacement)
+    violation: Literal["none", "penalty"]  # target after a violation: nothing, or the horizon env's constraint cost
 
     def validate(self, key: str) -> None:
         for name in ("n_step", "refit_every", "iterations", "min_samples"):
             check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
         check(self.ridge >= 0, f"{key}.ridge", ">= 0", self.ridge)
+        check(0 < self.polyak <= 1, f"{key}.polyak", "in (0, 1]", self.polyak)
         import cvxpy  # the solvers this machine has; the fit needs one of them
 
         installed = cvxpy.installed_solvers()
@@ -282,17 +293,34 @@ class WorkersConfig:
 
 @dataclass(frozen=True)
 class AblationsConfig:
-    """Design choices of the unicycle MPC whose effect the stage ``ablations`` measures."""
+    """Design choices of the unicycle MPC whose effect the stage ``ablations`` measures.
+
+    Each list holds the variants of one option (``solvers`` -> ``mpc.collision_avoidance.solver``,
+    ``vf_features`` -> ``collision_avoidance.vf_features``, the others ->
+    ``value_function.<option>``); one option is varied at a time from the defaults.
+    """
 
     horizons: tuple[int, ...]  # fixed horizons each variant is scored at
-    steps: int  # closed-loop steps of value-function data per (feature set, horizon)
+    steps: int  # closed-loop steps of value-function data per (variant, horizon)
+    episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
     solvers: tuple[Literal["fatrop", "ipopt"], ...]
-    vf_features: tuple[Literal["goal", "reference"], ...]
+    vf_features: tuple[VFFeatures, ...]
+    structure: tuple[Literal["full", "diagonal"], ...]
+    fit_mode: tuple[Literal["joint", "offline"], ...]
+    polyak: tuple[float, ...]
+    violation: tuple[Literal["none", "penalty"], ...]
 
     def validate(self, key: str) -> None:
-        for name in ("horizons", "solvers", "vf_features"):
-            check(len(getattr(self, name)) > 0, f"{key}.{name}", "a non-empty list", list(getattr(self, name)))
+        for name in ("horizons", *ABLATION_OPTIONS):
+            values = list(getattr(self, name))
+            check(len(values) > 0, f"{key}.{name}", "a non-empty list", values)
+            check(len(set(values)) == len(values), f"{key}.{name}", "without duplicates", values)
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
+        check(all(0 < r <= 1 for r in self.polyak), f"{key}.polyak", "rates in (0, 1]", list(self.polyak))
+
+
+# the options of AblationsConfig, in the order of the report's table
+ABLATION_OPTIONS = ("solvers", "vf_features", "structure", "fit_mode", "polyak", "violation")
 
 
 @dataclass(frozen=True)

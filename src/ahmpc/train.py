@@ -5,6 +5,12 @@ The SB3 agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` (built by
 ``value_function.refit_every`` steps (pushed into the MPC as NLP parameters). A callback
 scores the deterministic policy on the stored test set every ``sac.eval_every`` steps
 (the training curve), with the value function as it is at that moment.
+
+The learner's refits follow ``value_function`` (:class:`~ahmpc.value_function.ValueFunctionLearner`):
+``polyak < 1`` smooths them (the replay buffer then sees a slowly moving terminal cost rather
+than a jump every ``refit_every`` steps), ``structure`` and ``violation`` shape the fit.
+``value_function.fit_mode`` is the fixed-horizon collection's (:mod:`ahmpc.collect`): the agent
+always learns its value function jointly.
 """
 
 from __future__ import annotations

@@ -9,12 +9,26 @@ PSD so that the MPC stays convex in its terminal cost. It is learned by fitted v
 iteration: n-step Bellman targets are computed with the current fit, a new fit is obtained by
 least squares under the constraint ``P >= 0`` (cvxpy), and this is repeated.
 
+Design choices, each a parameter of ``params.yaml`` (``value_function``) and scored by the stage
+``ablations`` (``docs/vf_design_notes.md``):
+
+* ``structure``: ``full`` (every cross term of ``P``) or ``diagonal`` (``P`` diagonal, ``>= 0``:
+  the authors' variant), a constraint of :func:`fit_quadratic`;
+* ``polyak``: a refit of :class:`ValueFunctionLearner` moves the parameters ``theta`` only part
+  of the way, ``theta <- polyak * theta_fit + (1 - polyak) * theta`` (1: replacement);
+* ``violation``: a transition that violated a constraint ends its target with no continuation
+  (``none``) or with a terminal value (``penalty``): the constraint cost the horizon env charges
+  for it, ``lambda_C (t_max - t)`` (:func:`ahmpc.envs.horizon.horizon_cost`), which the env
+  hands to :meth:`ValueFunctionLearner.add` as ``terminal_value``;
+* ``fit_mode`` (``joint`` / ``offline``) is the data collection's (:mod:`ahmpc.collect`).
+
 Public interface (other modules rely on it):
 
 * :func:`n_params` -- length of the flat parameter vector ``theta`` the MPC receives.
 * :class:`QuadraticValueFunction` -- immutable ``(P, q, c)`` with evaluation and (de)serialisation.
 * :func:`n_step_targets` -- vectorised n-step Bellman targets, cut at episode ends.
 * :func:`fit_quadratic` -- PSD-constrained least-squares fit, reduced to the normal equations.
+* :func:`polyak_average` -- the smoothed update of the parameters.
 * :class:`ValueFunctionLearner` -- transition buffer plus periodic refitting.
 """
 
@@ -38,7 +52,10 @@ __all__ = [
     "fit_quadratic",
     "n_params",
     "n_step_targets",
+    "polyak_average",
 ]
+
+STRUCTURES = ("full", "diagonal")  # value_function.structure
 
 # A z column whose std is below this (relative to max(1, |mean|)) is treated as constant.
 _STD_FLOOR = 1e-8
@@ -188,10 +205,12 @@ def n_step_targets(
     gamma: float,
     n: int,
     V: Callable[[np.ndarray], np.ndarray],
+    terminal_value: np.ndarray | None = None,
 ) -> np.ndarray:
     """n-step Bellman targets ``y_t = sum_{i<n'} gamma^i l_{t+i} + gamma^{n'} V(z_next_{t+n'-1})``.
 
-    The bootstrap term is omitted when transition ``t+n'-1`` terminated.
+    When transition ``t+n'-1`` terminated, ``V(z_next)`` is replaced by its ``terminal_value``
+    (default 0: no continuation; a violation penalty otherwise, see the module docstring).
 
     Arrays are aligned per transition ``t`` (in time order, episodes concatenated):
 
@@ -214,6 +233,8 @@ def n_step_targets(
         gamma: discount factor in ``(0, 1]``.
         n: maximal window length, ``>= 1``.
         V: value function, called once on an ``(T, nz)`` array, returning ``(T,)``.
+        terminal_value: ``(T,)`` value after a terminated transition (read only there);
+            ``None``: zeros.
 
     Returns:
         ``(T,)`` float64 array of targets.
@@ -236,6 +257,11 @@ def n_step_targets(
         raise ValueError(f"gamma must be in (0, 1], got {gamma}")
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    if terminal_value is None:
+        terminal_value = np.zeros(T)
+    terminal_value = np.asarray(terminal_value, dtype=np.float64).reshape(-1)
+    if terminal_value.shape != (T,) or not np.all(np.isfinite(terminal_value)):
+        raise ValueError(f"terminal_value must be {T} finite numbers, got shape {terminal_value.shape}")
     if T == 0:
         return np.zeros(0)
 
@@ -261,7 +287,7 @@ def n_step_targets(
     v_next = np.asarray(V(z_next), dtype=np.float64).reshape(-1)
     if v_next.shape != (T,):
         raise ValueError(f"V must map ({T}, nz) to ({T},), got shape {v_next.shape}")
-    bootstrap = np.where(terminated[last], 0.0, np.power(gamma, length) * v_next[last])
+    bootstrap = np.power(gamma, length) * np.where(terminated[last], terminal_value[last], v_next[last])
     return acc + bootstrap
 
 
@@ -277,37 +303,50 @@ class _FitProblem:
     problem: cp.Problem
     F: cp.Parameter  # square root of the regularised normal matrix
     g: cp.Parameter  # matching right-hand side
-    P: cp.Variable  # normalised P (PSD)
+    P: cp.Expression  # normalised P (PSD; diagonal with a nonnegative diagonal for "diagonal")
     q: cp.Variable
     c: cp.Variable
 
 
-_PROBLEMS: dict[int, _FitProblem] = {}
+_PROBLEMS: dict[tuple[int, str], _FitProblem] = {}
 
 
-def _triu(nz: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row/column indices of the upper triangle (with diagonal) of an ``nz x nz`` matrix."""
+def _check_structure(structure: str) -> None:
+    if structure not in STRUCTURES:
+        raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+
+
+def _triu(nz: int, structure: str = "full") -> tuple[np.ndarray, np.ndarray]:
+    """Row/column indices of the free entries of ``P``: the upper triangle with the diagonal
+    (``full``) or the diagonal only (``diagonal``)."""
+    if structure == "diagonal":
+        return np.arange(nz), np.arange(nz)
     return np.triu_indices(nz)
 
 
-def _fit_problem(nz: int) -> _FitProblem:
-    """The cvxpy problem ``min ||F w - g||^2`` with ``w = [triu(P), q, c]``, ``P >= 0``."""
-    if nz in _PROBLEMS:
-        return _PROBLEMS[nz]
-    rows, cols = _triu(nz)
+def _fit_problem(nz: int, structure: str) -> _FitProblem:
+    """The cvxpy problem ``min ||F w - g||^2`` with ``w = [free entries of P, q, c]``, ``P >= 0``."""
+    if (nz, structure) in _PROBLEMS:
+        return _PROBLEMS[(nz, structure)]
+    rows, cols = _triu(nz, structure)
     n_feat = rows.size + nz + 1
-    P = cp.Variable((nz, nz), PSD=True)
     q = cp.Variable(nz)
     c = cp.Variable(1)
-    # Constant selection matrix: triu(P) = S @ vec_C(P), so w is affine in the variables.
-    S = np.zeros((rows.size, nz * nz))
-    S[np.arange(rows.size), rows * nz + cols] = 1.0
-    w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
+    if structure == "diagonal":  # diagonal P is PSD iff its diagonal is nonnegative
+        d = cp.Variable(nz, nonneg=True)
+        P: cp.Expression = cp.diag(d)
+        w = cp.hstack([d, q, c])
+    else:
+        P = cp.Variable((nz, nz), PSD=True)
+        # Constant selection matrix: triu(P) = S @ vec_C(P), so w is affine in the variables.
+        S = np.zeros((rows.size, nz * nz))
+        S[np.arange(rows.size), rows * nz + cols] = 1.0
+        w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
     F = cp.Parameter((n_feat, n_feat))
     g = cp.Parameter(n_feat)
     problem = cp.Problem(cp.Minimize(cp.norm(F @ w - g, 2)))
     fp = _FitProblem(problem=problem, F=F, g=g, P=P, q=q, c=c)
-    _PROBLEMS[nz] = fp
+    _PROBLEMS[(nz, structure)] = fp
     return fp
 
 
@@ -343,8 +382,13 @@ def fit_quadratic(
     y: np.ndarray,
     ridge: float = 1e-6,
     solver: str = "CLARABEL",
+    structure: str = "full",
 ) -> QuadraticValueFunction:
     """Least-squares fit of ``V(z) = z'Pz + q'z + c`` to targets ``y`` with ``P`` PSD.
+
+    With ``structure="diagonal"`` the cross terms of ``P`` are fixed at zero (then ``P >= 0``
+    means a nonnegative diagonal); normalisation is a diagonal congruence, so a diagonal
+    normalised ``P`` stays diagonal in raw coordinates.
 
     Minimises ``mean((V(z_i) - y_i)^2)`` (in normalised coordinates, see below) plus
     ``ridge * (||P_n||_F^2 + ||q_n||^2)`` over all cross terms of ``P`` subject to ``P >= 0``.
@@ -374,6 +418,7 @@ def fit_quadratic(
         ridge: ``>= 0`` penalty on normalised coefficients.
         solver: cvxpy solver name; if it fails, the other installed of CLARABEL / SCS are tried
             (with a RuntimeWarning).
+        structure: ``full`` or ``diagonal`` (see above).
 
     Raises:
         ValueError: on bad shapes or non-finite data.
@@ -389,6 +434,7 @@ def fit_quadratic(
         raise ValueError("z and y must be finite")
     if ridge < 0:
         raise ValueError(f"ridge must be >= 0, got {ridge}")
+    _check_structure(structure)
     N, nz = z.shape
 
     # 1. Normalisation.
@@ -404,7 +450,7 @@ def fit_quadratic(
     yn = (y - y_mean) / y_scale
 
     # 2. Features w = [triu(P_n), q_n, c_n]; off-diagonal P entries appear twice in z'Pz.
-    rows, cols = _triu(nz)
+    rows, cols = _triu(nz, structure)
     off = rows != cols
     quad = zn[:, rows] * zn[:, cols]
     quad[:, off] *= 2.0
@@ -435,14 +481,17 @@ def fit_quadratic(
     if np.linalg.eigvalsh(P_free)[0] >= 0.0:
         P_n, q_n, c_n = P_free, w_free[rows.size : rows.size + nz], float(w_free[-1])
     else:
-        fp = _fit_problem(nz)
+        fp = _fit_problem(nz, structure)
         fp.F.value = F
         fp.g.value = g
         P_n, q_n, c_n = _solve(fp, solver)
 
     # The solver meets the cone only to its tolerance: project P_n onto the PSD cone exactly.
-    w_eig, V_eig = np.linalg.eigh(0.5 * (P_n + P_n.T))
-    P_n = (V_eig * np.maximum(w_eig, 0.0)) @ V_eig.T
+    if structure == "diagonal":
+        P_n = np.diag(np.maximum(np.diag(P_n), 0.0))
+    else:
+        w_eig, V_eig = np.linalg.eigh(0.5 * (P_n + P_n.T))
+        P_n = (V_eig * np.maximum(w_eig, 0.0)) @ V_eig.T
     P_n[constant, :] = 0.0
     P_n[:, constant] = 0.0
     q_n = np.where(constant, 0.0, q_n)
@@ -471,6 +520,11 @@ class ValueFunctionLearner:
     "n-step targets with the current fit, then refit". :meth:`fit` may also be called directly
     (e.g. for the final fit after data collection), whatever the buffer size.
 
+    ``cfg.structure`` constrains the fit, ``cfg.polyak`` smooths the refits
+    (:func:`polyak_average`; the first fit, from the zero function, is always taken whole) and
+    ``cfg.violation == "penalty"`` puts each violating transition's ``terminal_value`` into the
+    targets (:func:`n_step_targets`).
+
     Attributes:
         nz: dimension of ``z``.
         cfg: value-function settings.
@@ -494,6 +548,7 @@ class ValueFunctionLearner:
         self._z_next: list[np.ndarray] = []
         self._terminated: list[bool] = []
         self._episode_end: list[bool] = []
+        self._terminal_value: list[float] = []
 
     def __len__(self) -> int:
         return len(self._l)
@@ -506,28 +561,36 @@ class ValueFunctionLearner:
             raise ValueError(f"{name} must be finite, got {z}")
         return z
 
-    def add(self, z: np.ndarray, l: float, z_next: np.ndarray, terminated: bool, episode_end: bool) -> bool:
+    def add(self, z: np.ndarray, l: float, z_next: np.ndarray, terminated: bool, episode_end: bool,
+            terminal_value: float = 0.0, refit: bool = True) -> bool:
         """Append one transition ``(z, l, z_next)``; refit when due. Returns True if it refit.
 
         ``terminated`` implies an episode end. A buffer whose last transition is not marked
         ``episode_end`` is treated as ending there (bootstrap), see :func:`n_step_targets`.
+        ``terminal_value``: the constraint cost of a violating transition (used by
+        ``violation: penalty`` only). ``refit=False`` only stores (an offline fit).
         """
         l = float(l)
         if not np.isfinite(l):
             raise ValueError(f"stage cost l must be finite, got {l}")
+        terminal_value = float(terminal_value)
+        if not np.isfinite(terminal_value):
+            raise ValueError(f"terminal_value must be finite, got {terminal_value}")
         self._z.append(self._as_z(z, "z"))
         self._l.append(l)
         self._z_next.append(self._as_z(z_next, "z_next"))
         self._terminated.append(bool(terminated))
         self._episode_end.append(bool(episode_end) or bool(terminated))
+        self._terminal_value.append(terminal_value)
         n = len(self)
-        if n >= self.cfg.min_samples and n % self.cfg.refit_every == 0:
+        if refit and n >= self.cfg.min_samples and n % self.cfg.refit_every == 0:
             self.fit()
             return True
         return False
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The buffer as arrays: ``z`` and ``z_next`` ``(T, nz)``, ``l`` ``(T,)``, flags bool ``(T,)``."""
+        """The buffer as arrays: ``z`` and ``z_next`` ``(T, nz)``, ``l`` and ``terminal_value``
+        ``(T,)``, flags bool ``(T,)``."""
         T = len(self)
         return {
             "z": np.array(self._z, dtype=np.float64).reshape(T, self.nz),
@@ -535,27 +598,50 @@ class ValueFunctionLearner:
             "z_next": np.array(self._z_next, dtype=np.float64).reshape(T, self.nz),
             "terminated": np.array(self._terminated, dtype=bool),
             "episode_end": np.array(self._episode_end, dtype=bool),
+            "terminal_value": np.array(self._terminal_value, dtype=np.float64),
         }
+
+    def extend(self, arrays: dict[str, np.ndarray]) -> None:
+        """Append stored transitions (the layout of :meth:`arrays`; ``terminal_value`` optional)
+        without refitting."""
+        T = len(arrays["l"])
+        tv = arrays.get("terminal_value", np.zeros(T))
+        for i in range(T):
+            self.add(arrays["z"][i], arrays["l"][i], arrays["z_next"][i], arrays["terminated"][i],
+                     arrays["episode_end"][i], tv[i], refit=False)
 
     def fit(self) -> QuadraticValueFunction:
         """Run ``cfg.iterations`` fitted-value-iteration sweeps on the whole buffer.
 
-        Each sweep computes n-step targets with the current :attr:`vf` and replaces it by the
-        PSD least-squares fit to them. Returns the new :attr:`vf`.
+        Each sweep computes n-step targets with the current fit and replaces it by the PSD
+        least-squares fit to them; the result is then blended into :attr:`vf` by
+        :func:`polyak_average` with ``cfg.polyak`` (the first fit is taken whole). Returns the
+        new :attr:`vf`.
         """
         if len(self) == 0:
             raise ValueError("cannot fit a value function on an empty buffer")
         data = self.arrays()
-        for _ in range(self.cfg.iterations):
-            y = n_step_targets(
-                data["l"],
-                data["z_next"],
-                data["terminated"],
-                data["episode_end"],
-                self.gamma,
-                self.cfg.n_step,
-                self.vf,
-            )
-            self.vf = fit_quadratic(data["z"], y, self.cfg.ridge, self.cfg.solver)
+        cfg = self.cfg
+        terminal_value = data["terminal_value"] if cfg.violation == "penalty" else None
+        vf = self.vf
+        for _ in range(cfg.iterations):
+            y = n_step_targets(data["l"], data["z_next"], data["terminated"], data["episode_end"], self.gamma,
+                               cfg.n_step, vf, terminal_value)
+            vf = fit_quadratic(data["z"], y, cfg.ridge, cfg.solver, cfg.structure)
+        self.vf = vf if self.n_fits == 0 else polyak_average(self.vf, vf, cfg.polyak)
         self.n_fits += 1
         return self.vf
+
+
+def polyak_average(old: QuadraticValueFunction, new: QuadraticValueFunction, rate: float) -> QuadraticValueFunction:
+    """``theta = rate * theta_new + (1 - rate) * theta_old``; ``rate = 1`` returns ``new`` itself.
+
+    A convex combination of PSD matrices is PSD, so the average is a valid value function.
+    """
+    if not 0.0 < rate <= 1.0:
+        raise ValueError(f"polyak rate must be in (0, 1], got {rate}")
+    if old.nz != new.nz:
+        raise ValueError(f"cannot average value functions of nz={old.nz} and nz={new.nz}")
+    if rate == 1.0:
+        return new
+    return QuadraticValueFunction.from_theta(rate * new.theta + (1.0 - rate) * old.theta, new.nz)

@@ -161,7 +161,7 @@ class HorizonEnv(gym.Env):
         refit = False
         if self.learner is not None:
             refit = self.learner.add(pinfo["z"], pinfo["stage_cost"], pinfo["z_next"], terminated,
-                                     terminated or truncated)
+                                     terminated or truncated, terminal_value=parts["cost_constraint"])
         # The full solve record (predictions, measured wall time) is ``self.last_record``;
         # info keeps only what is deterministic (same seed, same info) and of fixed shape.
         info: dict[str, Any] = {

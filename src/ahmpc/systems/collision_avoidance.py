@@ -41,6 +41,44 @@ def pack_stage_parameters(tau: np.ndarray, goal: np.ndarray, obstacles: np.ndarr
     return np.hstack([tau, np.broadcast_to(goal, (K, 2)), obstacles.reshape(K, -1)])
 
 
+# keeps the square roots of the features differentiable where their argument vanishes (m^2)
+_SQRT_EPS = 1e-9
+
+
+def features(cfg: CollisionAvoidanceConfig, x: ca.SX, p: ca.SX) -> ca.SX:
+    """Value-function input ``z(x, p)`` for ``cfg.vf_features`` (``params.yaml`` lists them).
+
+    A function of the state and the stage parameter only, so that it is the MPC's terminal cost
+    input at the last prediction step as well as the label input of the closed loop:
+
+    * ``goal``: ``[px, py, theta, gx, gy]`` (SPEC 3);
+    * ``reference``: ``[px - tx, py - ty, theta, gx - tx, gy - ty]``, relative to the reference
+      point ``tau`` the stage cost measures against;
+    * ``reference_time``: ``reference`` plus the time-to-go of the reference,
+      ``|g - tau| / ref_step * dt`` (s): the reference advances ``ref_step`` per step on a
+      straight line and stops at the goal, so its distance to the goal counts its remaining steps;
+    * ``heading``: ``[px - tx, py - ty, gx - tx, gy - ty, cos e, sin e]`` with ``e`` the angle
+      from the heading ``theta`` to the direction of the goal, computed without ``atan2``:
+      ``cos e = (c, s) . d / |d|``, ``sin e = (c, s) x d / |d|`` with ``d = g - pos`` and
+      ``(c, s) = (cos theta, sin theta)``.
+    """
+    pos, tau, goal = x[0:2], p[0:2], p[2:4]
+    kind = cfg.vf_features
+    if kind == "goal":
+        return ca.vertcat(x, goal)
+    rel = ca.vertcat(pos - tau, x[2], goal - tau)
+    if kind == "reference":
+        return rel
+    if kind == "reference_time":
+        return ca.vertcat(rel, ca.sqrt(ca.sumsqr(goal - tau) + _SQRT_EPS) / cfg.ref_step * cfg.dt)
+    if kind == "heading":
+        d = goal - pos
+        dist = ca.sqrt(ca.sumsqr(d) + _SQRT_EPS)
+        c, s = ca.cos(x[2]), ca.sin(x[2])
+        return ca.vertcat(pos - tau, goal - tau, (c * d[0] + s * d[1]) / dist, (c * d[1] - s * d[0]) / dist)
+    raise ValueError(f"collision_avoidance.vf_features: unknown feature set {kind!r}")
+
+
 def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
     n = cfg.n_obstacles
     x = ca.SX.sym("x", 3)
@@ -57,11 +95,7 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         soft.append(ca.sqrt(d2 + 1e-9) - cfg.soft_radius_factor * o[2])
     hard_f = ca.Function("hard", [x, p], [ca.vertcat(*hard) if hard else ca.SX(0, 1)], ["x", "p"], ["h"])
     soft_f = ca.Function("soft", [x, p], [ca.vertcat(*soft) if soft else ca.SX(0, 1)], ["x", "p"], ["h"])
-    if cfg.vf_features == "goal":  # SPEC 3: z = [x, goal]
-        z_expr = ca.vertcat(x, p[2:4])
-    else:  # "reference": position and goal relative to the reference point tau of the step
-        z_expr = ca.vertcat(pos - p[0:2], x[2], p[2:4] - p[0:2])
-    z = ca.Function("z_unicycle", [x, p], [z_expr], ["x", "p"], ["z"])
+    z = ca.Function("z_unicycle", [x, p], [features(cfg, x, p)], ["x", "p"], ["z"])
     big = np.inf
     return SystemModel(
         name="collision_avoidance",
