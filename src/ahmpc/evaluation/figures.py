@@ -420,24 +420,30 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
 
 
 # ------------------------------------------------------------------------- driver
-def fig_ablations(abl: pd.DataFrame, default_solver: str, default_features: str) -> plt.Figure:
-    """Unicycle design choices: episode cost and solve time per solver, cost per VF feature set."""
+def fig_ablations(abl: pd.DataFrame, defaults: dict[str, str]) -> plt.Figure:
+    """Unicycle design choices: cost and solve time per solver, cost per variant of every
+    value-function option (``defaults``: :func:`statistics.ablation_defaults`)."""
     stats = statistics.ablation_stats(abl)
-    fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.0))
-    panels = [("solver", "total", "mean episode cost (no value function)", default_solver),
-              ("solver", "solve_ms", "mean solve time per step (ms)", default_solver),
-              ("vf_features", "total", "mean episode cost (with value function)", default_features)]
-    for ax, (ablation, col, ylabel, default) in zip(axes, panels):
+    panels = [("solver", "total", "mean episode cost (no value function)"),
+              ("solver", "solve_ms", "mean solve time per step (ms)")]
+    panels += [(a, "total", "mean episode cost (with value function)") for a in dict.fromkeys(stats.ablation)
+               if a != "solver"]
+    cols = 4
+    rows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.8 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (ablation, col, ylabel) in zip(axes.flat, panels):
         st = stats[stats.ablation == ablation].copy()
-        st["variant"] = [f"{v} (used)" if v == default else v for v in st.variant]
+        st["variant"] = [f"{v} (used)" if v == defaults.get(ablation) else v for v in st.variant]
         sns.barplot(data=st, x="N_fixed", y=col, hue="variant", ax=ax, palette="deep")
         if col == "total" and st[col].max() > 20 * max(st[col].min(), 1e-9):
             ax.set_yscale("log")
         ax.set_xlabel("fixed horizon N")
         ax.set_ylabel(ylabel)
-        ax.set_title({"solver": "NLP solver", "vf_features": "value-function features"}[ablation])
-        ax.legend(fontsize=8, title=None)
-    fig.suptitle("Collision avoidance: design choices on the test set", fontweight="bold")
+        ax.set_title(statistics.ABLATION_TITLES.get(ablation, (ablation,))[0], fontsize=10)
+        ax.legend(fontsize=7, title=None)
+    fig.suptitle("Collision avoidance: design choices on the validation episodes", fontweight="bold")
     fig.tight_layout()
     return fig
 
@@ -479,8 +485,7 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, d
                                              load_test_episodes(root, "collision_avoidance")),
         "solve_time": lambda: fig_solve_time({s: d["steps"] for s, d in data.items()}),
         "rl_horizons": lambda: fig_rl_horizons(data),
-        "ablations": lambda: fig_ablations(rec.load_ablations(root), cfg.mpc.collision_avoidance.solver,
-                                           cfg.collision_avoidance.vf_features),
+        "ablations": lambda: fig_ablations(rec.load_ablations(root), statistics.ablation_defaults(cfg)),
     }
     written = []
     for name in names:

@@ -15,7 +15,8 @@ import pandas as pd
 
 from ahmpc.config import SYSTEMS, Config
 from ahmpc.evaluation.records import RL, Records, horizon_of, load_ablations, load_timings, policy_order
-from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, PARTS, abrupt_change, ablation_stats, policy_totals,
+from ahmpc.evaluation.statistics import (ABLATION_TITLES, CONVERGENCE_TOL, PARTS, abrupt_change, ablation_defaults,
+                                         ablation_stats, policy_totals,
                                          short_long_split)
 
 SYSTEM_TITLES = {"cart_pendulum": "Cart-pendulum", "collision_avoidance": "Collision avoidance"}
@@ -27,7 +28,7 @@ FIGURES = {  # name -> caption, in the order of the results page
     "ca_episode": "A collision-avoidance test episode: true and projected obstacles, RL and best fixed horizon (paper Fig. 1).",
     "solve_time": "Measured MPC solve time against the horizon N, all test steps (not measured in the paper).",
     "rl_horizons": "The horizon the RL policy chooses along test episodes, next to the state that explains it.",
-    "ablations": "Design choices of the unicycle MPC: NLP solver (cost and solve time) and value-function features.",
+    "ablations": "Design choices of the unicycle MPC on the validation episodes: NLP solver (cost and solve time) and value-function design.",
 }
 
 MAIN_FIGURE = "test_costs"
@@ -93,6 +94,23 @@ def ablation_table(stats: pd.DataFrame, ablation: str) -> str:
             cells += [f"{fmt(r.total)} ± {fmt(r.total_sd)}", f"{int(r.goals)}/{int(r.episodes)}", fmt(r.solve_ms)]
         lines.append(f"| {N} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def design_choices(cfg: Config, abl: pd.DataFrame) -> list[str]:
+    """The report's "Design choices" section: one table per option of the stage ``ablations``."""
+    a = cfg.ablations
+    out = ["## Design choices of the unicycle MPC", "",
+           f"Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the `{a.episode_set}` "
+           "episodes with fixed horizons, one option changed at a time from the defaults of `params.yaml`; "
+           f"every value function learned from {a.steps:,} closed-loop steps at its horizon "
+           "(`collect_fixed_horizon`). Cells: mean ± std of the episode total, goals reached, mean solve time "
+           "per step. Defaults are chosen on these episodes only, never on the test or evaluation episodes.", ""]
+    defaults = ablation_defaults(cfg)
+    for ablation in dict.fromkeys(abl.ablation):
+        title, key = ABLATION_TITLES.get(ablation, (ablation, ablation))
+        out += [f"**{title}** (`{key}`; this study uses `{defaults.get(ablation, '?')}`):", "",
+                ablation_table(abl, ablation), ""]
+    return out
 
 
 def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[tuple[str, str, str]]:
@@ -249,17 +267,7 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                 "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
                                                  else "not converged")
                 + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).", ""]
-    abl = ablation_stats(load_ablations(root))
-    ca = cfg.collision_avoidance
-    out += ["## Design choices of the unicycle MPC", "",
-            "Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the test set with fixed "
-            "horizons, one design choice changed at a time. Cells: mean ± std of the episode total over the "
-            "test episodes, goals reached, mean solve time per step.", "",
-            f"**NLP solver**, without value function, so only the solver differs (this study uses "
-            f"`{cfg.mpc.collision_avoidance.solver}`):", "", ablation_table(abl, "solver"), "",
-            f"**Value-function features** `z` (`collision_avoidance.vf_features`; this study uses `{ca.vf_features}`), "
-            f"each value function learned from {cfg.ablations.steps:,} closed-loop steps at its horizon:", "",
-            ablation_table(abl, "vf_features"), ""]
+    out += design_choices(cfg, ablation_stats(load_ablations(root)))
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
             timings_table(load_timings(root)), ""]
     bench = bench_table(Records(root).bench)

@@ -132,8 +132,27 @@ def short_long_split(horizons: list[int]) -> tuple[list[int], list[int]]:
     return horizons[:k], horizons[k:]
 
 
+# ablation label (stage ``ablations``) -> what it varies and the params.yaml key of its default
+ABLATION_TITLES = {
+    "solver": ("NLP solver, without value function", "mpc.collision_avoidance.solver"),
+    "vf_features": ("Value-function features z", "collision_avoidance.vf_features"),
+    "structure": ("Structure of P", "value_function.structure"),
+    "fit_mode": ("Fit during collection", "value_function.fit_mode"),
+    "polyak": ("Polyak rate of the refits", "value_function.polyak"),
+    "violation": ("Targets after a violation", "value_function.violation"),
+}
+
+
+def ablation_defaults(cfg: Any) -> dict[str, str]:
+    """Per ablation label, the variant ``params.yaml`` uses (as the ``variant`` column spells it)."""
+    vf = cfg.value_function
+    return {"solver": cfg.mpc.collision_avoidance.solver, "vf_features": cfg.collision_avoidance.vf_features,
+            "structure": vf.structure, "fit_mode": vf.fit_mode, "polyak": str(vf.polyak), "violation": vf.violation}
+
+
 def ablation_stats(df: pd.DataFrame) -> pd.DataFrame:
     """Per (ablation, variant, horizon): mean and std of the episode total, counts, solve time."""
+    df = df.assign(variant=df.variant.astype(str))
     g = df.groupby(["ablation", "variant", "N_fixed"], sort=False)
     return g.agg(total=("total", "mean"), total_sd=("total", sd), violations=("violation", "sum"),
                  goals=("goal_reached", "sum"), solve_ms=("mean_solve_time_ms", "mean"),

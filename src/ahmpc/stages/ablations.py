@@ -1,16 +1,25 @@
-"""Stage ``ablations``: the effect of two design choices of the unicycle MPC on its test set.
+"""Stage ``ablations``: the design choices of the unicycle MPC, scored on stored episodes.
 
-* ``solver``: the NLP solver (``ablations.solvers``), every horizon of ``ablations.horizons``
-  without a value function, so only the solver differs: episode cost and solve time.
-* ``vf_features``: the value-function input ``z`` (``ablations.vf_features``, see
-  ``collision_avoidance.vf_features`` in ``params.yaml``): for each feature set and horizon a
-  value function is learned from ``ablations.steps`` closed-loop steps exactly as in
-  ``collect_fixed_horizon``, then the MPC is scored with it.
+Every option of ``ablations`` in ``params.yaml`` (:data:`ahmpc.config.ABLATION_OPTIONS`) is
+varied alone from the defaults of ``params.yaml``, at every fixed horizon of
+``ablations.horizons``, on the episode set ``ablations.episode_set`` (the validation episodes:
+design choices are made there, never on the test or evaluation episodes):
 
-Writes ``reports/ablations/collision_avoidance_episodes.csv`` (one row per episode, columns
-``ablation``, ``variant`` plus the usual episode record) and the value functions under
-``data/ablations/collision_avoidance/<features>/N<N>/value_function.json`` (the folder is
-built aside and swapped in whole once every job has finished; the test set is checked first).
+* ``solver``: the NLP solver (``ablations.solvers``) without a value function, so only the
+  solver differs: episode cost and solve time;
+* the value-function design, each variant's value function learned from ``ablations.steps``
+  closed-loop steps exactly as in :func:`ahmpc.collect.collect_fixed_horizon`, then the MPC is
+  scored with it: ``vf_features`` (``collision_avoidance.vf_features``), ``structure``,
+  ``fit_mode``, ``polyak`` and ``violation`` (``value_function.<option>``).
+
+A variant equal to the default is the same configuration for every option, so it is learned and
+scored once (:func:`variant_key`) and its rows appear under each option.
+
+Writes ``reports/ablations/collision_avoidance_episodes.csv`` (one row per option, variant and
+episode: columns ``ablation`` (the option), ``variant`` plus the usual episode record) and the
+value functions under ``data/ablations/collision_avoidance/<key>/N<N>/value_function.json``
+(``<key>`` is ``default`` or ``<option>=<variant>``; the folder is built aside and swapped in
+whole once every job has finished; the episode set is checked first).
 """
 
 from __future__ import annotations
@@ -22,7 +31,7 @@ import pandas as pd
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon
-from ahmpc.config import Config, with_solver_options
+from ahmpc.config import ABLATION_OPTIONS, Config, to_dict, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records
 from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads,
@@ -30,28 +39,50 @@ from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, pars
 from ahmpc.stages.inputs import read_test_set
 
 SYSTEM = "collision_avoidance"
+# option of AblationsConfig -> the name of its ablation in the records (the solver's kept from before)
+LABELS = {"solvers": "solver"}
 
 
-def variant_config(cfg: Config, ablation: str, variant: str) -> Config:
-    """``cfg`` with one design choice of the unicycle MPC set to ``variant``."""
+def variant_config(cfg: Config, ablation: str, variant: str | float) -> Config:
+    """``cfg`` with one design choice of the unicycle MPC (an ablation label) set to ``variant``."""
     if ablation == "solver":
         return with_solver_options(cfg, [SYSTEM], solver=variant)
     if ablation == "vf_features":
         return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, vf_features=variant))
+    if ablation in ("structure", "fit_mode", "polyak", "violation"):
+        return replace(cfg, value_function=replace(cfg.value_function, **{ablation: variant}))
     raise ValueError(f"unknown ablation {ablation!r}")
 
 
-def _ablate(folder: Path, cfg: Config, ablation: str, variant: str, N: int, episodes: list) -> pd.DataFrame:
+def uses_value_function(ablation: str) -> bool:
+    """The solver is compared without a value function, every other option with one."""
+    return ablation != "solver"
+
+
+def variant_key(cfg: Config, ablation: str, variant: str | float) -> str:
+    """Folder name of a variant's configuration: ``default`` when it equals ``cfg``'s."""
+    vcfg = variant_config(cfg, ablation, variant)
+    same = (to_dict(vcfg) == to_dict(cfg))
+    return f"{'default' if same else f'{ablation}={variant}'}{'' if uses_value_function(ablation) else '-novf'}"
+
+
+def variants(cfg: Config) -> list[tuple[str, str | float]]:
+    """Every (ablation, variant) of ``cfg.ablations``, in the order of the report's table."""
+    return [(LABELS.get(option, option), v) for option in ABLATION_OPTIONS for v in getattr(cfg.ablations, option)]
+
+
+def _ablate(folder: Path, cfg: Config, ablation: str, variant: str | float, key: str, N: int,
+            episodes: list) -> pd.DataFrame:
     vcfg = variant_config(cfg, ablation, variant)
     vf_path = None
-    if ablation == "vf_features":
+    if uses_value_function(ablation):
         result = collect_fixed_horizon(vcfg, SYSTEM, N, steps=cfg.ablations.steps, progress=False)
-        vf_path = folder / variant / f"N{N}" / "value_function.json"
+        vf_path = folder / key / f"N{N}" / "value_function.json"
         result.value_function.save(vf_path)
-    labels = {"ablation": ablation, "variant": variant, "policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}
+    labels = {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}
     _, eps = evaluate_job(vcfg, SYSTEM, FixedHorizon(N), str(vf_path) if vf_path else None, vf_path is not None,
                           episodes, labels, None)
-    print(f"[ablations] {ablation}={variant} N={N}: mean total {eps.total.mean():.2f}, "
+    print(f"[ablations] {key} N={N}: mean total {eps.total.mean():.2f}, "
           f"mean solve {eps.mean_solve_time_ms.mean():.2f} ms", flush=True)
     return eps
 
@@ -66,15 +97,23 @@ def main(argv: list[str] | None = None) -> None:
     cfg = load(args)
     records = Records(args.root)
     episodes = read_test_set(cfg, args.root, SYSTEM)
-    a = cfg.ablations
-    jobs = [(cfg, "vf_features", f, N, episodes) for f in a.vf_features for N in a.horizons]
-    jobs += [(cfg, "solver", s, N, episodes) for s in a.solvers for N in a.horizons]
+    # one job per distinct configuration and horizon; rows are labelled per (ablation, variant)
+    jobs: dict[tuple[str, int], tuple] = {}
+    rows: list[tuple[str, str | float, str, int]] = []
+    for ablation, variant in variants(cfg):
+        key = variant_key(cfg, ablation, variant)
+        for N in cfg.ablations.horizons:
+            jobs.setdefault((key, N), (cfg, ablation, variant, key, N, episodes))
+            rows.append((ablation, variant, key, N))
     with Timer(args.root, "ablations"):
-        results = run_pool(_job, jobs, cfg.collect.workers, "ablations", cfg.workers.backend)
-        eps = pd.concat([r[0] for r in results], ignore_index=True)
+        results = dict(zip(jobs, run_pool(_job, list(jobs.values()), cfg.collect.workers, "ablations",
+                                          cfg.workers.backend)))
+        eps = pd.concat([results[(key, N)][0].assign(ablation=ablation, variant=str(variant))
+                         for ablation, variant, key, N in rows], ignore_index=True)
+        eps = eps[["ablation", "variant"] + [c for c in eps.columns if c not in ("ablation", "variant")]]
         with atomic_file(records.ablation_episodes(SYSTEM)) as tmp:
             eps.to_csv(tmp, index=False)
-        replace_dir_with_files(records.ablation_dir(SYSTEM), [files for _, files in results])
+        replace_dir_with_files(records.ablation_dir(SYSTEM), [files for _, files in results.values()])
         print(eps.groupby(["ablation", "variant", "N_fixed"], sort=False)[["total", "mean_solve_time_ms"]].mean().to_string())
 
 
