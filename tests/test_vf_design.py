@@ -1,0 +1,261 @@
+"""The value-function design options (issue 11): fit quality, features, Polyak, violations, offline fit.
+
+Every option is a parameter (``value_function.*``, ``collision_avoidance.vf_features``); these
+tests check what each one must do, with known answers where there is one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from ahmpc.collect import collect_fixed_horizon, fit_stored, frame_arrays
+from ahmpc.config import ConfigError, ValueFunctionConfig, config_from_dict, load_config, to_dict, with_solver_options
+from ahmpc.systems import collision_avoidance
+from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner, fit_quadratic, n_step_targets, polyak_average
+
+
+def _vcfg(**kw) -> ValueFunctionConfig:
+    base = dict(n_step=32, refit_every=10**6, iterations=3, ridge=1e-8, min_samples=1, solver="CLARABEL",
+                structure="full", fit_mode="joint", polyak=1.0, violation="none")
+    base.update(kw)
+    return ValueFunctionConfig(**base)
+
+
+# ------------------------------------------------------------------------------------------
+# The fit recovers a known cost-to-go: discounted LQR
+# ------------------------------------------------------------------------------------------
+
+
+def _discounted_lqr(A, B, Q, R, gamma):
+    """P and K of the discounted LQR problem: the DARE of (sqrt(gamma) A, sqrt(gamma) B)."""
+    P = scipy.linalg.solve_discrete_are(np.sqrt(gamma) * A, np.sqrt(gamma) * B, Q, R)
+    K = gamma * np.linalg.solve(R + gamma * B.T @ P @ B, B.T @ P @ A)
+    return P, K
+
+
+@pytest.mark.parametrize("structure", ["full", "diagonal"])
+def test_fit_recovers_discounted_lqr_value_from_closed_loop_data(structure: str) -> None:
+    # Double integrator under its discounted-LQR feedback; the value of that closed loop is
+    # V(x) = x' P x with P from the discounted Riccati equation. Episodes of 30 steps end in a
+    # time-out, so the targets bootstrap and fitted value iteration must converge to P.
+    dt, gamma = 0.1, 0.95
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[0.0], [dt]])
+    Q = np.diag([1.0, 0.5])
+    R = np.array([[0.1]])
+    P_true, K = _discounted_lqr(A, B, Q, R, gamma)
+    # the closed loop's own value (a Lyapunov equation) is the DARE solution: a check of the helper
+    Acl = A - B @ K
+    np.testing.assert_allclose(scipy.linalg.solve_discrete_lyapunov(np.sqrt(gamma) * Acl.T, Q + K.T @ R @ K),
+                               P_true, rtol=1e-8)
+    learner = ValueFunctionLearner(2, _vcfg(iterations=40, n_step=30, structure=structure), gamma)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        x = rng.normal(size=2) * 2.0
+        for k in range(30):
+            u = -K @ x
+            x_next = A @ x + B @ u
+            learner.add(x, x @ Q @ x + u @ R @ u, x_next, terminated=False, episode_end=k == 29)
+            x = x_next
+    vf = learner.fit()
+    if structure == "full":  # the true P has cross terms: recovered
+        np.testing.assert_allclose(vf.P, P_true, rtol=2e-3)
+        assert np.max(np.abs(vf.q)) < 1e-3 * np.max(np.abs(P_true)) and abs(vf.c) < 1e-3
+    else:  # diagonal: the cross terms are zero by construction, whatever the data
+        assert vf.P[0, 1] == 0.0 and vf.P[1, 0] == 0.0
+        assert np.all(np.diag(vf.P) >= 0)
+
+
+def test_diagonal_structure_recovers_a_diagonal_quadratic_and_drops_cross_terms() -> None:
+    rng = np.random.default_rng(3)
+    z = rng.normal(size=(400, 3)) * [1.0, 3.0, 0.2] + [0.5, -1.0, 2.0]
+    P = np.diag([2.0, 0.5, 0.0])
+    q, c = np.array([1.0, -2.0, 0.3]), 4.0
+    y = np.einsum("ni,ij,nj->n", z, P, z) + z @ q + c
+    vf = fit_quadratic(z, y, ridge=0.0, structure="diagonal")
+    np.testing.assert_allclose(vf.P, P, atol=1e-7)
+    np.testing.assert_allclose(vf.q, q, atol=1e-6)
+    assert vf.c == pytest.approx(c, abs=1e-6)
+    # a target with a cross term: the diagonal fit keeps P diagonal and PSD; the full fit does not need to
+    y2 = y + 3.0 * z[:, 0] * z[:, 1]
+    vd = fit_quadratic(z, y2, ridge=0.0, structure="diagonal")
+    assert np.count_nonzero(vd.P - np.diag(np.diag(vd.P))) == 0 and np.all(np.diag(vd.P) >= 0)
+    assert abs(fit_quadratic(z, y2, ridge=0.0).P[0, 1]) > 1.0
+    with pytest.raises(ValueError, match="structure"):
+        fit_quadratic(z, y, structure="banded")
+
+
+# ------------------------------------------------------------------------------------------
+# Unicycle features: the value decreases toward the goal along a straight reference
+# ------------------------------------------------------------------------------------------
+
+
+def _unicycle_episode(cfg, model, F, rng):
+    """A pursuit controller along a straight reference (no obstacles): (x, p) per step, l, ends."""
+    ca = cfg.collision_avoidance
+    heading = np.deg2rad(rng.uniform(-ca.ref_heading_max_deg, ca.ref_heading_max_deg))
+    length = int(rng.integers(ca.ref_length_min, ca.ref_length_max + 1))
+    d = np.array([np.cos(heading), np.sin(heading)])
+    start = rng.uniform(-5, 5, size=2)
+    goal = start + length * ca.ref_step * d
+    x = np.array([*(start + rng.normal(size=2)), heading + rng.uniform(-1, 1)])
+    rows = []
+    for t in range(ca.max_steps):
+        tau = start + min(t, length) * ca.ref_step * d
+        p = collision_avoidance.pack_stage_parameters(tau[None], goal, np.zeros((1, 0, 3)))[0]
+        e = tau - x[:2]
+        bearing = np.arctan2(e[1], e[0])
+        turn = np.clip(4.0 * np.angle(np.exp(1j * (bearing - x[2]))), -ca.uw_max, ca.uw_max)
+        u = np.array([np.clip(2.0 * np.linalg.norm(e), 0.0, ca.us_max), turn])
+        l = float(model.stage_cost(x, u, p))
+        x_next = np.asarray(F(x, u)).ravel()
+        tau_next = start + min(t + 1, length) * ca.ref_step * d
+        p_next = collision_avoidance.pack_stage_parameters(tau_next[None], goal, np.zeros((1, 0, 3)))[0]
+        done = np.linalg.norm(x_next[:2] - goal) <= ca.goal_tolerance
+        rows.append((x, p, l, x_next, p_next, done, t == ca.max_steps - 1))
+        x = x_next
+        if done:
+            break
+    return rows, start, goal, d, length
+
+
+@pytest.mark.parametrize("features", ["goal", "reference", "reference_time", "heading"])
+def test_unicycle_value_decreases_toward_the_goal_along_a_straight_reference(cfg, features: str) -> None:
+    ca = dataclasses.replace(cfg.collision_avoidance, n_obstacles=0, vf_features=features)
+    ucfg = dataclasses.replace(cfg, collision_avoidance=ca)
+    model = collision_avoidance.model(ca)
+    F = model.discrete(ca.plant_substeps)
+    learner = ValueFunctionLearner(model.nz, _vcfg(), cfg.mpc.gamma)
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        rows, *_ = _unicycle_episode(ucfg, model, F, rng)
+        for x, p, l, x_next, p_next, done, timeout in rows:
+            learner.add(np.asarray(model.z(x, p)).ravel(), l, np.asarray(model.z(x_next, p_next)).ravel(),
+                        terminated=done, episode_end=done or timeout)
+    vf = learner.fit()
+    # a fresh episode: the vehicle rides the reference at its steady lag; V at its states along the way
+    rows, start, goal, d, length = _unicycle_episode(ucfg, model, F, np.random.default_rng(99))
+    v = np.array([vf(np.asarray(model.z(x, p)).ravel()) for x, p, *_ in rows])
+    dist = np.array([np.linalg.norm(goal - x[:2]) for x, *_ in rows])
+    # after the initial transient (first 10 steps): V falls with the distance to the goal
+    late = slice(10, None)
+    assert v[-1] < v[len(v) // 2] < v[10], (features, v[10], v[len(v) // 2], v[-1])
+    rho = np.corrcoef(np.argsort(np.argsort(v[late])), np.argsort(np.argsort(dist[late])))[0, 1]
+    assert rho > 0.9, (features, rho)
+
+
+# ------------------------------------------------------------------------------------------
+# Polyak-averaged refits
+# ------------------------------------------------------------------------------------------
+
+
+def _two_refits(polyak: float) -> tuple[QuadraticValueFunction, QuadraticValueFunction, QuadraticValueFunction]:
+    """(fit after batch 1, replacement fit after batch 2, the learner's vf after batch 2)."""
+    learner = ValueFunctionLearner(1, _vcfg(n_step=3, polyak=polyak), 0.9)
+    rng = np.random.default_rng(5)
+    for x in rng.uniform(-2, 2, size=30):
+        learner.add([x], x**2, [0.5 * x], terminated=False, episode_end=True)
+    first = learner.fit()
+    for x in rng.uniform(-2, 2, size=30):
+        learner.add([x], 3 * x**2 + 1, [0.2 * x], terminated=False, episode_end=True)
+    replacement = ValueFunctionLearner(1, _vcfg(n_step=3), 0.9)
+    replacement.extend(learner.arrays())
+    replacement.vf = first
+    replacement.n_fits = 1
+    return first, replacement.fit(), learner.fit()
+
+
+def test_polyak_one_is_replacement_and_half_is_the_average() -> None:
+    first, new, vf = _two_refits(1.0)
+    np.testing.assert_array_equal(vf.theta, new.theta)
+    first, new, vf = _two_refits(0.5)
+    assert not np.allclose(first.theta, new.theta)
+    np.testing.assert_allclose(vf.theta, 0.5 * first.theta + 0.5 * new.theta, rtol=1e-12)
+    # the first fit (from the zero function) is never averaged with zero
+    learner = ValueFunctionLearner(1, _vcfg(n_step=3, polyak=0.5), 0.9)
+    for x in np.linspace(-2, 2, 20):
+        learner.add([x], x**2, [0.5 * x], terminated=True, episode_end=True)
+    assert learner.fit().P[0, 0] == pytest.approx(1.0, rel=1e-6)
+    with pytest.raises(ValueError, match="polyak"):
+        polyak_average(first, new, 0.0)
+
+
+# ------------------------------------------------------------------------------------------
+# Violation penalty in the targets
+# ------------------------------------------------------------------------------------------
+
+
+def test_penalty_ends_the_target_of_a_violating_transition() -> None:
+    # two episodes: [l=1, l=2 violating] and [l=5 timed out]; V(z) = 10 everywhere; n = 3
+    gamma = 0.9
+    l = np.array([1.0, 2.0, 5.0])
+    z_next = np.zeros((3, 1))
+    terminated = np.array([False, True, False])
+    episode_end = np.array([False, True, True])
+    tv = np.array([0.0, 40.0, 0.0])  # the horizon env's constraint cost of the violation
+
+    def V(z):
+        return np.full(len(z), 10.0)
+
+    none = n_step_targets(l, z_next, terminated, episode_end, gamma, 3, V)
+    pen = n_step_targets(l, z_next, terminated, episode_end, gamma, 3, V, terminal_value=tv)
+    np.testing.assert_allclose(none, [1 + gamma * 2, 2, 5 + gamma * 10])
+    np.testing.assert_allclose(pen, [1 + gamma * 2 + gamma**2 * 40, 2 + gamma * 40, 5 + gamma * 10])
+    # the learner passes the penalty only with violation: penalty
+    for violation, expected in (("none", 2.0), ("penalty", 2.0 + gamma * 40)):
+        learner = ValueFunctionLearner(1, _vcfg(violation=violation, iterations=1), gamma)
+        for _ in range(20):
+            learner.add([1.0], 2.0, [0.0], terminated=True, episode_end=True, terminal_value=40.0)
+        assert learner.fit()(np.array([1.0])) == pytest.approx(expected, rel=1e-6)
+
+
+def test_frame_arrays_recomputes_the_env_constraint_cost(cfg) -> None:
+    import pandas as pd
+
+    df = pd.DataFrame({"z0": [0.0, 0.0], "z_next0": [0.0, 0.0], "l": [1.0, 1.0], "terminated": [False, True],
+                       "episode_end": [False, True], "t": [3, 4], "violation": [False, True]})
+    cost = cfg.horizon_policy.cart_pendulum
+    tv = frame_arrays(df, cfg, "cart_pendulum")["terminal_value"]
+    np.testing.assert_allclose(tv, [0.0, cost.lambda_C * (cfg.cart_pendulum.max_steps - 5)])
+
+
+# ------------------------------------------------------------------------------------------
+# Offline fit = one fit on the stored data
+# ------------------------------------------------------------------------------------------
+
+
+def test_offline_collection_is_one_fit_on_its_stored_transitions(cfg) -> None:
+    vf_cfg = dataclasses.replace(cfg.value_function, fit_mode="offline", violation="penalty", refit_every=20,
+                                 min_samples=20)
+    ocfg = with_solver_options(dataclasses.replace(cfg, value_function=vf_cfg), ["cart_pendulum"], jit=False)
+    result = collect_fixed_horizon(ocfg, "cart_pendulum", 3, steps=120, progress=False)
+    assert result.summary["fits"] == 1  # no refit in the loop, one at the end
+    assert result.transitions["violation"].any()  # the penalty path is exercised
+    again = fit_stored(ocfg, "cart_pendulum", result.transitions)
+    np.testing.assert_array_equal(again.theta, result.value_function.theta)
+    # joint mode, same schedule: refits in the loop
+    joint = dataclasses.replace(ocfg, value_function=dataclasses.replace(vf_cfg, fit_mode="joint"))
+    joint_result = collect_fixed_horizon(joint, "cart_pendulum", 3, steps=120, progress=False)
+    assert joint_result.summary["fits"] > 1
+
+
+# ------------------------------------------------------------------------------------------
+# Parameters: validation names the key
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("section", "key", "value"), [
+    ("value_function", "polyak", 0.0), ("value_function", "polyak", 1.5), ("value_function", "structure", "banded"),
+    ("value_function", "fit_mode", "online"), ("value_function", "violation", "clip"),
+    ("collision_avoidance", "vf_features", "angle"), ("ablations", "polyak", [1.0, 1.0]),
+    ("ablations", "episode_set", "train"),
+])
+def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> None:
+    data = to_dict(load_config())
+    data[section][key] = value
+    with pytest.raises(ConfigError, match=rf"'{section}\.{key}"):
+        config_from_dict(data)
