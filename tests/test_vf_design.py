@@ -259,3 +259,21 @@ def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> 
     data[section][key] = value
     with pytest.raises(ConfigError, match=rf"'{section}\.{key}"):
         config_from_dict(data)
+
+
+def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
+    import pandas as pd
+
+    from ahmpc.evaluation import markdown, statistics
+
+    rows = []
+    for ablation, totals in (("structure", {"full": [10.0, 30.0], "diagonal": [5.0, 7.0]}),
+                             ("violation", {"none": [1.0, 2.0], "penalty": [4.0, 9.0]})):
+        for variant, (t5, t10) in totals.items():
+            for N, total in ((5, t5), (10, t10)):
+                rows.append({"ablation": ablation, "variant": variant, "N_fixed": N, "total": total,
+                             "violation": False, "goal_reached": True, "mean_solve_time_ms": 1.0})
+    text = "\n".join(markdown.design_choices(cfg, statistics.ablation_stats(pd.DataFrame(rows))))
+    assert "(`value_function.structure`; this study uses `full`; lowest mean total over the horizons: `diagonal`)" in text
+    assert "(`value_function.violation`; this study uses `none`; lowest mean total over the horizons: `none`)" in text
+    assert f"the `{cfg.ablations.episode_set}` episodes" in text

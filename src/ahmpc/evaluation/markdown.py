@@ -108,8 +108,13 @@ def design_choices(cfg: Config, abl: pd.DataFrame) -> list[str]:
     defaults = ablation_defaults(cfg)
     for ablation in dict.fromkeys(abl.ablation):
         title, key = ABLATION_TITLES.get(ablation, (ablation, ablation))
-        out += [f"**{title}** (`{key}`; this study uses `{defaults.get(ablation, '?')}`):", "",
-                ablation_table(abl, ablation), ""]
+        st = abl[abl.ablation == ablation]
+        # every variant at every horizon it shares with the others: the mean of its per-horizon means
+        common = set.intersection(*(set(g.N_fixed) for _, g in st.groupby("variant")))
+        means = st[st.N_fixed.isin(common)].groupby("variant", sort=False).total.mean()
+        best = str(means.idxmin()) if len(means) else "–"
+        out += [f"**{title}** (`{key}`; this study uses `{defaults.get(ablation, '?')}`; lowest mean total over "
+                f"the horizons: `{best}`):", "", ablation_table(abl, ablation), ""]
     return out
 
 
