@@ -9,8 +9,13 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 import scipy.linalg
+
+from ahmpc.agents import FixedHorizon
+from ahmpc.envs import make_horizon_env
+from ahmpc.evaluation.runner import closed_loop
 
 from ahmpc.collect import collect_fixed_horizon, fit_stored, frame_arrays
 from ahmpc.config import ConfigError, ValueFunctionConfig, config_from_dict, load_config, to_dict, with_solver_options
@@ -214,8 +219,6 @@ def test_penalty_ends_the_target_of_a_violating_transition() -> None:
 
 
 def test_frame_arrays_recomputes_the_env_constraint_cost(cfg) -> None:
-    import pandas as pd
-
     df = pd.DataFrame({"z0": [0.0, 0.0], "z_next0": [0.0, 0.0], "l": [1.0, 1.0], "terminated": [False, True],
                        "episode_end": [False, True], "t": [3, 4], "violation": [False, True]})
     cost = cfg.horizon_policy.cart_pendulum
@@ -237,10 +240,21 @@ def test_offline_collection_is_one_fit_on_its_stored_transitions(cfg) -> None:
     assert result.transitions["violation"].any()  # the penalty path is exercised
     again = fit_stored(ocfg, "cart_pendulum", result.transitions)
     np.testing.assert_array_equal(again.theta, result.value_function.theta)
-    # joint mode, same schedule: refits in the loop
+    # joint mode, same schedule: refits in the loop, and the env hands the learner the
+    # constraint cost it charged (the stored table's recomputation agrees)
     joint = dataclasses.replace(ocfg, value_function=dataclasses.replace(vf_cfg, fit_mode="joint"))
-    joint_result = collect_fixed_horizon(joint, "cart_pendulum", 3, steps=120, progress=False)
-    assert joint_result.summary["fits"] > 1
+    env = make_horizon_env(joint, "cart_pendulum")
+    learner = ValueFunctionLearner(env.plant.model.nz, joint.value_function, joint.mpc.gamma)
+    rows = []
+    for step in closed_loop(env, FixedHorizon(3), seeds=range(100, 140), steps=120, terminal_cost=learner):
+        rows.append({"t": step.info["t"], "violation": step.info["violation"], "charged": step.info["cost_constraint"]})
+    assert learner.n_fits > 1
+    df = pd.DataFrame(rows)
+    assert df.violation.any()
+    np.testing.assert_array_equal(learner.arrays()["terminal_value"], df.charged.to_numpy())
+    np.testing.assert_allclose(frame_arrays(df.assign(**{"z0": 0.0, "z_next0": 0.0, "l": 0.0, "terminated": False,
+                                                         "episode_end": False}), joint, "cart_pendulum")["terminal_value"],
+                               df.charged.to_numpy(), rtol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------
@@ -262,8 +276,6 @@ def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> 
 
 
 def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
-    import pandas as pd
-
     from ahmpc.evaluation import markdown, statistics
 
     rows = []
