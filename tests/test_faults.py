@@ -29,7 +29,7 @@ from ahmpc.evaluation.records import Records
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
 from ahmpc.stages import evaluate_horizon_policy as evaluate_rl_stage
-from ahmpc.stages import make_test_sets as test_set_stage
+from ahmpc.stages import make_episode_sets as test_set_stage
 from ahmpc.stages.common import Partial, atomic_file, cli, fingerprint
 from ahmpc.systems import make_model
 from ahmpc.tools.quick import MARKER, check_target, merge, prepare
@@ -260,7 +260,7 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
     _save_model(wrong, "cart_pendulum")
     before = snapshot(root)
     missing = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
-    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "not found")
+    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "no such model file")
     assert snapshot(root) == before
 
 
@@ -402,7 +402,7 @@ def test_interrupted_stage_resumes_its_finished_jobs(tmp_path, stage):
     root = tmp_path / "root"
     args = [sys.executable, "-m", module, *extra, "--params", str(params), "--root", str(root)]
     if stage == "train":
-        subprocess.run([sys.executable, "-m", "ahmpc.stages.make_test_sets", "--params", str(params),
+        subprocess.run([sys.executable, "-m", "ahmpc.stages.make_episode_sets", "--params", str(params),
                         "--root", str(root)], env=ENV, check=True, capture_output=True)
     out = out_of(Records(root))
     partial = out.with_name(out.name + ".partial")
@@ -413,10 +413,10 @@ def test_interrupted_stage_resumes_its_finished_jobs(tmp_path, stage):
         assert time.monotonic() < deadline
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=HANG_S)
+    _, err = proc.communicate(timeout=HANG_S)
     if proc.returncode == 0:
         pytest.skip("the second job finished before the signal arrived")
-    assert proc.returncode == 128 + signal.SIGTERM
+    assert proc.returncode == 128 + signal.SIGTERM, err
     kept = snapshot(partial / first)
     assert not out.exists()  # nothing half-published
     rerun = subprocess.run(args, env=ENV, capture_output=True, text=True)

@@ -1,5 +1,6 @@
-"""SAC horizon policy (SPEC 4): a short training run end to end, reproducibility, and SAC
-learning the horizon on a synthetic problem whose cost depends on N only."""
+"""SAC horizon policy (SPEC 4): a short training run end to end, reproducibility (both
+backends, to the byte of ``model.zip``), and SAC learning the horizon on a synthetic problem
+whose cost depends on N only. Backend details: ``tests/test_sac_backends.py``."""
 
 from __future__ import annotations
 
@@ -12,12 +13,12 @@ import pandas as pd
 import pytest
 import torch
 
-from ahmpc.agents import SACHorizon
+from ahmpc.agents.sac import BACKENDS, SACHorizon, load_sac, make_sac
 from ahmpc.envs import make_horizon_env
 from ahmpc.envs.horizon import action_to_horizon, horizon_to_action
 from ahmpc.evaluation.rollout import evaluate_policy
 from ahmpc.evaluation.test_set import draw_test_set
-from ahmpc.train import make_sac, train_horizon_policy
+from ahmpc.train import train_horizon_policy
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
@@ -63,8 +64,6 @@ def two_runs(tiny, tmp_path_factory):
 
 
 def test_training_runs_end_to_end(tiny, two_runs):
-    from stable_baselines3 import SAC
-
     (d, summary), episodes = two_runs[0][0], two_runs[1]
     for name in ("model.zip", "value_function.json", "curve.csv"):
         assert (d / name).is_file(), name
@@ -77,7 +76,7 @@ def test_training_runs_end_to_end(tiny, two_runs):
     assert summary["final_test_total"] == pytest.approx(curve.total.iloc[-1])
     vf = QuadraticValueFunction.load(d / "value_function.json")
     assert np.any(vf.theta != 0)  # jointly learned, not the initial zero function
-    model = SAC.load(d / "model.zip", device="cpu")
+    model = load_sac(d / "model.zip", "sb3", tiny, "cart_pendulum")
     assert model.num_timesteps == TOTAL_STEPS
     assert curve.gradient_steps.iloc[-1] == model._n_updates == TOTAL_STEPS - tiny.sac.learning_starts  # one per step after learning_starts
     env = make_horizon_env(tiny, "cart_pendulum")
@@ -96,15 +95,33 @@ def test_training_is_reproducible(two_runs):
     pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
     assert sa["final_test_total"] == sb["final_test_total"]
     assert json.loads((da / "value_function.json").read_text()) == json.loads((db / "value_function.json").read_text())
-    from stable_baselines3 import SAC
-
-    ma, mb = SAC.load(da / "model.zip", device="cpu"), SAC.load(db / "model.zip", device="cpu")
+    # the saved model is byte-identical (no wall-clock metadata), so its DVC hash is stable
+    assert (da / "model.zip").read_bytes() == (db / "model.zip").read_bytes()
+    ma, mb = load_sac(da / "model.zip", "sb3"), load_sac(db / "model.zip", "sb3")
     pa, pb = ma.policy.actor.state_dict(), mb.policy.actor.state_dict()
     assert pa.keys() == pb.keys()
     for k in pa:
         assert torch.equal(pa[k], pb[k]), k
     for (k, a), b in zip(ma.policy.critic.state_dict().items(), mb.policy.critic.state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_sbx_training_is_reproducible(tiny, two_runs, tmp_path):
+    """The same tiny run with ``sac.backend: sbx``: the same seed gives the same curve, value
+    function and model bytes; the stage's loader reads the model back for its system."""
+    episodes = two_runs[1]
+    c = dataclasses.replace(tiny, sac=dataclasses.replace(tiny.sac, backend="sbx"))
+    dirs = [tmp_path / "a", tmp_path / "b"]
+    for d in dirs:
+        _clear_fit_cache()
+        train_horizon_policy(c, "cart_pendulum", 0, episodes, d, total_steps=TOTAL_STEPS, progress=False)
+    ca, cb = (pd.read_csv(d / "curve.csv") for d in dirs)
+    pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
+    assert ca.gradient_steps.iloc[-1] == TOTAL_STEPS - c.sac.learning_starts
+    assert (dirs[0] / "value_function.json").read_text() == (dirs[1] / "value_function.json").read_text()
+    assert (dirs[0] / "model.zip").read_bytes() == (dirs[1] / "model.zip").read_bytes()
+    model = load_sac(dirs[0] / "model.zip", "sbx", c, "cart_pendulum")  # checks it was saved by sbx
+    assert model.num_timesteps == TOTAL_STEPS and model._n_updates == ca.gradient_steps.iloc[-1]
 
 
 def test_value_function_fit_does_not_depend_on_earlier_fits(cfg):
@@ -140,35 +157,38 @@ TARGET = 17
 
 
 class HorizonBandit(gym.Env):
-    """One-step episodes, constant observation; the cost depends on the horizon only:
-    ``R = ((N - TARGET) / 10)^2`` with ``N = action_to_horizon(a, 50)``."""
+    """One-step episodes, constant observation ``obs_value * ones(3)``; the cost depends on the
+    horizon only: ``R = ((N - TARGET) / 10)^2`` with ``N = action_to_horizon(a, 50)``."""
 
-    def __init__(self, target: int = TARGET, reward_scale: float = 0.6):
+    def __init__(self, target: int = TARGET, reward_scale: float = 0.6, obs_value: float = 0.0):
         self.target, self.reward_scale = target, reward_scale
+        self.obs = np.full(3, obs_value, dtype=np.float32)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        return np.zeros(3, dtype=np.float32), {}
+        return self.obs.copy(), {}
 
     def step(self, action):
         N = action_to_horizon(action, 50)
         cost = ((N - self.target) / 10.0) ** 2
-        return np.zeros(3, dtype=np.float32), -self.reward_scale * cost, True, False, {"N": N}
+        return self.obs.copy(), -self.reward_scale * cost, True, False, {"N": N}
 
 
-def _greedy_N(model) -> int:
-    return SACHorizon(model, 50).horizon(np.zeros(3, dtype=np.float32))
+def _greedy_N(model, env: HorizonBandit) -> int:
+    return SACHorizon(model, 50).horizon(env.obs)
 
 
-def _train_bandit(cfg, target: int, steps: int, seed: int) -> tuple[int, int]:
+def _train_bandit(cfg, target: int, steps: int, seed: int, backend: str = "sb3",
+                  obs_value: float = 0.0) -> tuple[int, int]:
     torch.set_num_threads(1)
-    c = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, learning_starts=100))
-    model = make_sac(c, HorizonBandit(target), seed, "cart_pendulum")
-    before = _greedy_N(model)
+    c = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, learning_starts=100, backend=backend))
+    env = HorizonBandit(target, obs_value=obs_value)
+    model = make_sac(c, env, seed, "cart_pendulum")
+    before = _greedy_N(model, env)
     model.learn(total_timesteps=steps)
-    return before, _greedy_N(model)
+    return before, _greedy_N(model, env)
 
 
 def test_bandit_env_is_a_valid_env():
@@ -179,9 +199,15 @@ def test_bandit_env_is_a_valid_env():
     assert info["N"] == TARGET and r == 0.0 and term
 
 
-def test_sac_learns_the_best_horizon(cfg):
-    """With the study's SAC settings, 600 steps suffice (it converges near 500)."""
-    before, after = _train_bandit(cfg, TARGET, 600, seed=0)
+@pytest.mark.parametrize("backend, obs_value", [("sb3", 0.0), ("sb3", 1.0), ("sbx", 1.0)])
+def test_sac_learns_the_best_horizon(cfg, backend, obs_value):
+    """With the study's SAC settings, 600 steps suffice (SB3 converges near 500), with either backend.
+
+    Not sbx at observation 0: flax initialises biases to zero, so at a zero input every ReLU
+    sits at 0 with gradient 0 and only the output biases learn (the run is then the same for
+    every seed and reaches N = 17 +- 2 only after about 1200 steps, measured for seeds 0-2).
+    """
+    before, after = _train_bandit(cfg, TARGET, 600, seed=0, backend=backend, obs_value=obs_value)
     assert abs(before - TARGET) > 2, "the untrained policy should not already pick the target"
     assert abs(after - TARGET) <= 2, f"learned N={after}, expected {TARGET} +- 2"
 

@@ -28,14 +28,18 @@ from typing import Any, Literal
 
 import yaml
 
+from ahmpc.errors import UserError
+
 SYSTEMS = ("cart_pendulum", "collision_avoidance")
+# the stored episode sets (params sections of the same names; docs/protocol.md says which set decides what)
+EPISODE_SETS = ("validation", "test", "evaluation")
 
 
 PARAMS_FILE = "params.yaml"  # the study's parameters, in the working directory
 DEFAULT_PARAMS = Path(__file__).with_name("params.yaml")  # the copy shipped with the package
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A bad params file: the message names the file (once loaded from one) and the key."""
 
 
@@ -243,6 +247,8 @@ class SACConfig:
     policy_layers: tuple[int, ...]
     critic_layers: tuple[int, ...]
     workers: int
+    backend: Literal["sb3", "sbx"]  # the SAC implementation (ahmpc.agents.sac)
+    device: Literal["auto", "cpu", "cuda"]  # auto: the GPU when the backend sees one
 
     def validate(self, key: str) -> None:
         check(len(self.seeds) > 0, f"{key}.seeds", "a non-empty list", list(self.seeds))
@@ -265,7 +271,10 @@ class SACConfig:
 
 
 @dataclass(frozen=True)
-class TestConfig:
+class EpisodeSetConfig:
+    """One stored episode set (params sections ``validation``, ``test``, ``evaluation``): its
+    size and the root seed of its own stream (``ahmpc.evaluation.test_set.draw_episode_set``)."""
+
     episodes: int
     seed: int
 
@@ -274,9 +283,14 @@ class TestConfig:
         check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
 
 
+TestConfig = EpisodeSetConfig  # the name of the test set's section class before the three sets
+
+
 @dataclass(frozen=True)
-class EvaluationConfig:
-    record_rerun: bool
+class RecordingsConfig:
+    """What the evaluations record besides their tables."""
+
+    rerun: bool  # one rerun recording per test-set episode (never for validation/evaluation: disk)
 
 
 @dataclass(frozen=True)
@@ -334,8 +348,10 @@ class Config:
     collect: CollectConfig
     horizon_policy: HorizonPolicyConfig
     sac: SACConfig
-    test: TestConfig
-    evaluation: EvaluationConfig
+    validation: EpisodeSetConfig
+    test: EpisodeSetConfig
+    evaluation: EpisodeSetConfig
+    recordings: RecordingsConfig
     ablations: AblationsConfig
     workers: WorkersConfig
 
@@ -343,7 +359,17 @@ class Config:
         check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
         return getattr(self, name)
 
+    def episode_set(self, name: str) -> EpisodeSetConfig:
+        """The params section of the episode set ``name`` (one of ``EPISODE_SETS``)."""
+        check(name in EPISODE_SETS, "episode set", f"one of {EPISODE_SETS}", name)
+        return getattr(self, name)
+
     def validate(self, key: str) -> None:
+        seen: dict[int, str] = {}
+        for name in EPISODE_SETS:  # each set its own stream: distinct root seeds
+            seed = self.episode_set(name).seed
+            check(seed not in seen, f"{name}.seed", f"distinct from {seen.get(seed)}.seed", seed)
+            seen[seed] = name
         check(all(1 <= N <= self.mpc.horizon_max for N in self.collect.horizons), "collect.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.collect.horizons))
         check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",

@@ -19,12 +19,11 @@ from ahmpc.stages.inputs import check_model, check_value_function, read_test_set
 
 def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, episodes: list, record: bool,
               inputs: Path):
-    from stable_baselines3 import SAC
 
-    from ahmpc.agents import SACHorizon
+    from ahmpc.agents.sac import SACHorizon, load_sac
     from ahmpc.evaluation.jobs import evaluate_job
 
-    policy = SACHorizon(SAC.load(inputs / "model.zip", device="cpu"), cfg.mpc.horizon_max)
+    policy = SACHorizon(load_sac(inputs / "model.zip", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
     steps, eps = evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
                               {"policy": "RL", "kind": "rl", "N_fixed": -1, "seed": seed},
                               str(folder) if record else None)
@@ -51,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
             check_model(cfg, system, run_dir / "model.zip")
             check_value_function(cfg, system, run_dir / "value_function.json", "train_horizon_policy")
             inputs = {name: (run_dir / name).read_bytes() for name in ("model.zip", "value_function.json")}
-            jobs += [(cfg, system, s, use_vf, episodes, cfg.evaluation.record_rerun, inputs) for use_vf in (True, False)]
+            jobs += [(cfg, system, s, use_vf, episodes, cfg.recordings.rerun, inputs) for use_vf in (True, False)]
     with Timer(args.root, "evaluate_horizon_policy"):
         results = run_pool(_job, jobs, cfg.sac.workers, "evaluate RL", cfg.workers.backend)
         for system in args.systems:
