@@ -36,7 +36,7 @@ from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records
 from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads,
                                  replace_dir_with_files, run_pool)
-from ahmpc.stages.inputs import read_test_set
+from ahmpc.stages.inputs import read_episode_set
 
 SYSTEM = "collision_avoidance"
 # option of AblationsConfig -> the name of its ablation in the records (the solver's kept from before)
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser(__doc__).parse_args(argv)
     cfg = load(args)
     records = Records(args.root)
-    episodes = read_test_set(cfg, args.root, SYSTEM)
+    episodes = read_episode_set(cfg, args.root, SYSTEM, cfg.ablations.episode_set)
     # one job per distinct configuration and horizon; rows are labelled per (ablation, variant)
     jobs: dict[tuple[str, int], tuple] = {}
     rows: list[tuple[str, str | float, str, int]] = []
