@@ -70,6 +70,9 @@ mpc:
     # stages: one library per system for every horizon and both solvers (~5 s of gcc), but
     # measured no faster than jit: false (docs/speed_notes.md)
     jit_scheme: horizon
+    starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
+    starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
+    stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
   collision_avoidance:
     solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
     fallback: ipopt
@@ -78,6 +81,12 @@ mpc:
     tol: 1.0e-6
     jit: true
     jit_scheme: horizon
+    # warm start, then the detours left and right of the blocking obstacle after a stall (speed 0):
+    # on 10 validation episodes (seed 999) N = 10/20/30 totals 6102/2989/342 -> 135/118/163, goals
+    # 100 % at 1.01-1.02 solves per step; the cold start (starts: 4) never won (docs/multistart_notes.md)
+    starts: 3
+    starts_mode: stall
+    stall_tol: 1.0e-3
 
 value_function:
   n_step: 32            # Bellman bootstrap length [n]
