@@ -1,6 +1,8 @@
 # The study as a DAG. Each stage lists exactly the params sections and source it reads
 # (the source deps are the import closure of its module: tests/test_dvc_deps.py checks them).
 # dvc runs stages one after another; stages with heavy work use both cores internally.
+# Every output is `persist: true`: DVC would otherwise delete it before the stage runs, i.e.
+# before the stage has checked its inputs; each stage replaces its outputs atomically itself.
 stages:
   make_episode_sets:
     cmd: python -m ahmpc.stages.make_episode_sets
@@ -30,8 +32,10 @@ stages:
     outs:
       - data/episode_sets:
           cache: false
+          persist: true
       - reports/timings/make_episode_sets.json:
           cache: false
+          persist: true
 
   collect_fixed_horizon:
     matrix:
@@ -61,11 +65,14 @@ stages:
       - value_function
       - collect
     outs:
-      - data/fixed/${item.system}
+      - data/fixed/${item.system}:
+          persist: true
       - reports/fixed/${item.system}_collection.csv:
           cache: false
+          persist: true
       - reports/timings/collect_fixed_horizon_${item.system}.json:
           cache: false
+          persist: true
 
   evaluate_fixed_horizons:
     matrix:
@@ -104,12 +111,16 @@ stages:
       - collect.replicates
       - recordings
     outs:
-      - data/eval/${item.system}/fixed_steps.parquet
-      - data/recordings/${item.system}/fixed
+      - data/eval/${item.system}/fixed_steps.parquet:
+          persist: true
+      - data/recordings/${item.system}/fixed:
+          persist: true
       - reports/eval/${item.system}_fixed_episodes.csv:
           cache: false
+          persist: true
       - reports/timings/evaluate_fixed_horizons_${item.system}.json:
           cache: false
+          persist: true
 
   ablations:
     cmd: python -m ahmpc.stages.ablations
@@ -143,12 +154,16 @@ stages:
       - collect
       - horizon_policy
       - ablations
+      - validation
     outs:
-      - data/ablations/collision_avoidance
+      - data/ablations/collision_avoidance:
+          persist: true
       - reports/ablations/collision_avoidance_episodes.csv:
           cache: false
+          persist: true
       - reports/timings/ablations.json:
           cache: false
+          persist: true
 
   train_horizon_policy:
     # one stage for both systems: its 6 runs share both cores (see the stage docstring)
@@ -183,12 +198,16 @@ stages:
       - horizon_policy
       - sac
     outs:
-      - data/rl/cart_pendulum
-      - data/rl/collision_avoidance
+      - data/rl/cart_pendulum:
+          persist: true
+      - data/rl/collision_avoidance:
+          persist: true
       - reports/rl:
           cache: false
+          persist: true
       - reports/timings/train_horizon_policy.json:
           cache: false
+          persist: true
 
   evaluate_horizon_policy:
     cmd: python -m ahmpc.stages.evaluate_horizon_policy
@@ -224,16 +243,23 @@ stages:
       - sac.seeds
       - recordings
     outs:
-      - data/eval/cart_pendulum/rl_steps.parquet
-      - data/eval/collision_avoidance/rl_steps.parquet
-      - data/recordings/cart_pendulum/rl
-      - data/recordings/collision_avoidance/rl
+      - data/eval/cart_pendulum/rl_steps.parquet:
+          persist: true
+      - data/eval/collision_avoidance/rl_steps.parquet:
+          persist: true
+      - data/recordings/cart_pendulum/rl:
+          persist: true
+      - data/recordings/collision_avoidance/rl:
+          persist: true
       - reports/eval/cart_pendulum_rl_episodes.csv:
           cache: false
+          persist: true
       - reports/eval/collision_avoidance_rl_episodes.csv:
           cache: false
+          persist: true
       - reports/timings/evaluate_horizon_policy.json:
           cache: false
+          persist: true
 
   train_supervised_predictor:
     # the supervised horizon predictor (Gardezi and Hasan 2018) of both systems
@@ -265,14 +291,19 @@ stages:
       - horizon_policy
       - baselines.supervised
     outs:
-      - data/baselines/cart_pendulum
-      - data/baselines/collision_avoidance
+      - data/baselines/cart_pendulum:
+          persist: true
+      - data/baselines/collision_avoidance:
+          persist: true
       - reports/baselines/cart_pendulum_supervised.json:
           cache: false
+          persist: true
       - reports/baselines/collision_avoidance_supervised.json:
           cache: false
+          persist: true
       - reports/timings/train_supervised_predictor.json:
           cache: false
+          persist: true
 
   evaluate_baselines:
     # iterative deepening (its value function chosen on validation) and the supervised predictor
@@ -312,20 +343,29 @@ stages:
       - baselines
       - recordings
     outs:
-      - data/eval/cart_pendulum/baselines_steps.parquet
-      - data/eval/collision_avoidance/baselines_steps.parquet
-      - data/recordings/cart_pendulum/baselines
-      - data/recordings/collision_avoidance/baselines
+      - data/eval/cart_pendulum/baselines_steps.parquet:
+          persist: true
+      - data/eval/collision_avoidance/baselines_steps.parquet:
+          persist: true
+      - data/recordings/cart_pendulum/baselines:
+          persist: true
+      - data/recordings/collision_avoidance/baselines:
+          persist: true
       - reports/eval/cart_pendulum_baselines_episodes.csv:
           cache: false
+          persist: true
       - reports/eval/collision_avoidance_baselines_episodes.csv:
           cache: false
+          persist: true
       - reports/baselines/cart_pendulum_choice.json:
           cache: false
+          persist: true
       - reports/baselines/collision_avoidance_choice.json:
           cache: false
+          persist: true
       - reports/timings/evaluate_baselines.json:
           cache: false
+          persist: true
 
   notebooks:
     # executes the analysis notebooks headlessly; they read pipeline outputs only
@@ -360,8 +400,10 @@ stages:
     outs:
       - reports/notebooks:
           cache: false
+          persist: true
       - reports/timings/notebooks.json:
           cache: false
+          persist: true
 
   figures:
     cmd: python -m ahmpc.stages.figures
@@ -409,8 +451,10 @@ stages:
     outs:
       - reports/figures:
           cache: false
+          persist: true
       - reports/timings/figures.json:
           cache: false
+          persist: true
 
   report:
     cmd: python -m ahmpc.stages.report
@@ -460,6 +504,7 @@ stages:
     outs:
       - reports/results.md:
           cache: false
+          persist: true
     metrics:
       - reports/metrics.json:
           cache: false

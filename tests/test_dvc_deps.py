@@ -112,3 +112,12 @@ def test_dvc_yaml_lists_the_import_closure_of_every_stage(stage):
     assert module_file(module) is not None, f"dvc.yaml: stage {stage!r} runs {module}, which is not under src/"
     missing = uncovered(import_closure(module), deps)
     assert not missing, f"dvc.yaml: stage {stage!r} misses deps {missing}"
+
+
+def test_every_output_persists():
+    """Without ``persist: true`` DVC deletes a stage's outputs before its command runs, i.e.
+    before the stage has checked its inputs; the stages replace their outputs atomically."""
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    plain = [f"{name}: {out}" for name, stage in stages.items() for out in stage.get("outs", [])
+             if not (isinstance(out, dict) and next(iter(out.values())).get("persist") is True)]
+    assert not plain, f"dvc.yaml: outputs without `persist: true`: {plain}"
