@@ -19,9 +19,8 @@ import argparse
 import dataclasses
 import math
 import sys
-import types
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from collections.abc import Iterable
 from typing import Any, Literal

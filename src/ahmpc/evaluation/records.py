@@ -225,8 +225,15 @@ class Records:
 
     root: Path
 
+    # fixed locations under the root: attribute -> relative path
+    FIXED = {"data": "data", "reports": "reports", "timings_dir": "reports/timings",
+             "bench": "reports/bench/mpc.json", "figures_dir": "reports/figures",
+             "metrics": "reports/metrics.json", "results_page": "reports/results.md"}
+
     def __init__(self, root: str | Path = "."):
         object.__setattr__(self, "root", Path(root))
+        for name, relative in self.FIXED.items():
+            object.__setattr__(self, name, self.root / relative)
 
     @classmethod
     def find(cls, start: str | Path = ".") -> "Records":
@@ -237,14 +244,6 @@ class Records:
             if (folder / "dvc.yaml").is_file():
                 return cls(folder)
         raise FileNotFoundError(f"no dvc.yaml in {start} or any parent folder: not inside an ahmpc project")
-
-    @property
-    def data(self) -> Path:
-        return self.root / "data"
-
-    @property
-    def reports(self) -> Path:
-        return self.root / "reports"
 
     # stored episode sets (stage make_episode_sets): validation | test | evaluation
     def episode_sets_dir(self, name: str) -> Path:
@@ -331,25 +330,7 @@ class Records:
     def timing(self, stage: str) -> Path:
         return self.reports / "timings" / f"{stage}.json"
 
-    @property
-    def timings_dir(self) -> Path:
-        return self.reports / "timings"
-
-    @property
-    def bench(self) -> Path:
-        return self.reports / "bench" / "mpc.json"
-
-    @property
-    def figures_dir(self) -> Path:
-        return self.reports / "figures"
-
     def performance_profile(self, system: str) -> Path:
         return self.figures_dir / f"performance_profile_{system}.png"
 
-    @property
-    def metrics(self) -> Path:
-        return self.reports / "metrics.json"
 
-    @property
-    def results_page(self) -> Path:
-        return self.reports / "results.md"

@@ -78,6 +78,15 @@ def load(args: argparse.Namespace) -> Config:
     return load_config(args.params)
 
 
+
+def start(description: str, systems: str | None, argv: list[str] | None) -> tuple[argparse.Namespace, Config, Any]:
+    """A stage's arguments, its checked config and its :class:`~ahmpc.evaluation.records.Records`."""
+    from ahmpc.evaluation.records import Records
+
+    args = parser(description, systems).parse_args(argv)
+    return args, load(args), Records(args.root)
+
+
 def cli(main: Callable[[], Any]) -> None:
     """Run a stage's ``main``: user errors (:class:`ahmpc.errors.UserError`: config, inputs, models, compiled libraries) end in one line naming the file and
     key on stderr with exit status 2, no traceback; an interrupt exits with 128 + signal."""
@@ -169,6 +178,14 @@ def in_scratch(fn: Callable[..., Any], *args: Any, inputs: dict[str, bytes] | No
             kwargs["inputs"] = Path(d) / "in"
         result = fn(out, *args, **kwargs)
         return result, read_files(out)
+
+
+def scratch_job(fn: Callable[..., Any], *args: Any) -> tuple[Any, dict[str, bytes]]:
+    """A pool job: one thread, then ``fn(out, *args[:-1], inputs=...)`` in scratch folders
+    (:func:`in_scratch`) with ``args[-1]`` the input files (name -> bytes). Stages pass
+    ``functools.partial(scratch_job, <module-level fn>)`` to the pool (picklable for both backends)."""
+    pin_threads()
+    return in_scratch(fn, *args[:-1], inputs=args[-1])
 
 
 def write_evaluation(records: Any, system: str, kind: str, results: list) -> Any:

@@ -19,13 +19,14 @@ job (:class:`ahmpc.stages.common.KeptJobs`).
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from ahmpc.config import EPISODE_SETS, Config
-from ahmpc.evaluation.records import ITERATIVE_DEEPENING, SUPERVISED, Records, baseline_labels
-from ahmpc.stages.common import (InputError, KeptJobs, Timer, cli, fingerprint, in_scratch, load, parser, pin_threads,
+from ahmpc.evaluation.records import ITERATIVE_DEEPENING, SUPERVISED, baseline_labels
+from ahmpc.stages.common import (InputError, KeptJobs, Timer, cli, fingerprint, scratch_job, start,
                                  write_json)
-from ahmpc.stages.inputs import check_value_function, read_episode_set
+from ahmpc.stages.inputs import check_value_function, read_episode_sets
 
 
 def _policy(cfg: Config, policy: str, inputs: Path):
@@ -42,18 +43,13 @@ def _evaluate(folder: Path, cfg: Config, system: str, policy: str, vf_N: int, re
               episodes: list, record: bool, inputs: Path):
     from ahmpc.evaluation.jobs import evaluate_job
 
-    steps, eps = evaluate_job(cfg, system, _policy(cfg, policy, inputs), str(inputs / "value_function.json"), True,
-                              episodes, baseline_labels(policy, vf_N, replicate, episode_set),
-                              str(folder) if record else None)
-    print(f"[evaluate {system}] {episode_set} {policy} (VF of N={vf_N}, replicate {replicate}): "
-          f"mean total {eps.total.mean():.3f}, mean N {eps.mean_N.mean():.1f}", flush=True)
-    return steps, eps
+    return evaluate_job(cfg, system, _policy(cfg, policy, inputs), str(inputs / "value_function.json"), True,
+                        episodes, baseline_labels(policy, vf_N, replicate, episode_set),
+                        str(folder) if record else None,
+                        progress=f"{system} {episode_set} {policy} (VF of N={vf_N}, replicate {replicate})")
 
 
-def _job(*args):
-    """``args``: those of ``_evaluate`` and last the input files (name -> bytes)."""
-    pin_threads()
-    return in_scratch(_evaluate, *args[:-1], inputs=args[-1])
+_job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch folders
 
 
 def choose_vf_horizon(validation) -> tuple[int, dict[int, float]]:
@@ -64,14 +60,12 @@ def choose_vf_horizon(validation) -> tuple[int, dict[int, float]]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = parser(__doc__, systems="many").parse_args(argv)
-    cfg = load(args)
-    records = Records(args.root)
+    args, cfg, records = start(__doc__, "many", argv)
     idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
     sets, files, inputs = {}, {}, []
     for system in args.systems:
-        sets[system] = {name: read_episode_set(cfg, args.root, system, name) for name in EPISODE_SETS}
-        inputs += [records.episode_set(system, name) for name in EPISODE_SETS]
+        sets[system], set_files = read_episode_sets(cfg, args.root, system)
+        inputs += set_files
         for N in {*idc.vf_horizons, sup.horizons[-1]}:
             for r in range(cfg.collect.replicates):
                 path = records.fixed_value_function(system, N, r)

@@ -14,39 +14,32 @@ rerun after an interruption (same config, inputs and code).
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from ahmpc.agents import FixedHorizon
-from ahmpc.config import EPISODE_SETS, Config
+from ahmpc.config import Config
 from ahmpc.evaluation.jobs import evaluate_job
-from ahmpc.evaluation.records import Records, fixed_labels
-from ahmpc.stages.common import (Timer, cli, fingerprint, in_scratch, load, parser, pin_threads, run_evaluation)
-from ahmpc.stages.inputs import check_value_function, read_episode_set
+from ahmpc.evaluation.records import fixed_labels
+from ahmpc.stages.common import Timer, cli, fingerprint, run_evaluation, scratch_job, start
+from ahmpc.stages.inputs import check_value_function, read_episode_sets
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, N: int, replicate: int, episode_set: str, episodes: list,
               record: bool, inputs: Path):
     vf_path = inputs / "value_function.json"
     use_vf = replicate >= 0
-    steps, eps = evaluate_job(cfg, system, FixedHorizon(N), str(vf_path) if use_vf else None, use_vf, episodes,
-                              fixed_labels(N, replicate, episode_set), str(folder) if record else None)
-    print(f"[evaluate {system}] {episode_set} N={N} vf={use_vf} replicate={replicate}: "
-          f"mean total {eps.total.mean():.3f}", flush=True)
-    return steps, eps
+    return evaluate_job(cfg, system, FixedHorizon(N), str(vf_path) if use_vf else None, use_vf, episodes,
+                        fixed_labels(N, replicate, episode_set), str(folder) if record else None,
+                        progress=f"{system} {episode_set} N={N} replicate={replicate}")
 
 
-def _job(*args):
-    """``args``: those of ``_evaluate`` and last the input files (name -> bytes)."""
-    pin_threads()
-    return in_scratch(_evaluate, *args[:-1], inputs=args[-1])
+_job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch folders
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = parser(__doc__, systems="one").parse_args(argv)
-    cfg = load(args)
-    records = Records(args.root)
-    sets = {name: read_episode_set(cfg, args.root, args.system, name) for name in EPISODE_SETS}
-    inputs = [records.episode_set(args.system, name) for name in EPISODE_SETS]
+    args, cfg, records = start(__doc__, "one", argv)
+    sets, inputs = read_episode_sets(cfg, args.root, args.system)
     vfs = {}
     for N in cfg.collect.horizons:
         for r in range(cfg.collect.replicates):

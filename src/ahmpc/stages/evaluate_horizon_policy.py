@@ -11,12 +11,13 @@ not rerun after an interruption (same config, inputs and code).
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
-from ahmpc.config import EPISODE_SETS, Config
-from ahmpc.evaluation.records import Records, rl_labels
-from ahmpc.stages.common import Timer, cli, fingerprint, in_scratch, load, parser, pin_threads, run_evaluation
-from ahmpc.stages.inputs import check_model, check_value_function, read_episode_set
+from ahmpc.config import Config
+from ahmpc.evaluation.records import rl_labels
+from ahmpc.stages.common import Timer, cli, fingerprint, run_evaluation, scratch_job, start
+from ahmpc.stages.inputs import check_model, check_value_function, read_episode_sets
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, episode_set: str, episodes: list,
@@ -26,27 +27,20 @@ def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, e
     from ahmpc.evaluation.jobs import evaluate_job
 
     policy = SACHorizon(load_sac(inputs / "model.zip", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
-    steps, eps = evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
-                              rl_labels(seed, episode_set), str(folder) if record else None)
-    print(f"[evaluate {system}] {episode_set} RL seed={seed} vf={use_vf}: mean total {eps.total.mean():.3f}, "
-          f"mean N {eps.mean_N.mean():.1f}", flush=True)
-    return steps, eps
+    return evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
+                        rl_labels(seed, episode_set), str(folder) if record else None,
+                        progress=f"{system} {episode_set} RL seed={seed}")
 
 
-def _job(*args):
-    """``args``: those of ``_evaluate`` and last the input files (name -> bytes)."""
-    pin_threads()
-    return in_scratch(_evaluate, *args[:-1], inputs=args[-1])
+_job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch folders
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = parser(__doc__, systems="many").parse_args(argv)
-    cfg = load(args)
-    records = Records(args.root)
+    args, cfg, records = start(__doc__, "many", argv)
     groups, inputs = {}, []
     for system in args.systems:
-        sets = {name: read_episode_set(cfg, args.root, system, name) for name in EPISODE_SETS}
-        inputs += [records.episode_set(system, name) for name in EPISODE_SETS]
+        sets, set_files = read_episode_sets(cfg, args.root, system)
+        inputs += set_files
         files = {}
         for s in cfg.sac.seeds:
             run_dir = records.rl_seed_dir(system, s)

@@ -81,3 +81,13 @@ def check_model(cfg: Config, system: str, path: Path) -> None:
     except ModelFileError as exc:
         raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
 
+
+
+def read_episode_sets(cfg: Config, root: Path, system: str) -> tuple[dict[str, list[dict]], list[Path]]:
+    """Every stored episode set of ``system`` (name -> checked episodes, :func:`read_episode_set`)
+    and their files (inputs of a stage's resume fingerprint)."""
+    from ahmpc.config import EPISODE_SETS
+    from ahmpc.evaluation.records import Records
+
+    sets = {name: read_episode_set(cfg, root, system, name) for name in EPISODE_SETS}
+    return sets, [Records(root).episode_set(system, name) for name in EPISODE_SETS]
