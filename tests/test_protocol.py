@@ -62,28 +62,29 @@ def test_choice_of_iterative_deepenings_value_function():
     assert choose_vf_horizon(val)[0] == 10
 
 
-CALLS: list[str] = []
-
-
-def _fake_job(name: str, value: float):
-    CALLS.append(name)
+def _fake_job(name: str, value: float, log: str):
+    """A job that notes its run in ``log`` (jobs run in worker processes, so a list in this
+    process would not see them)."""
+    with open(log, "a") as f:
+        f.write(name + "\n")
     steps = pd.DataFrame({"t": [0, 1], "cost_total": [value, value], "name": [name, name]})
     eps = pd.DataFrame({"policy": [name], "kind": ["fixed"], "episode": [0], "total": [2 * value]})
     return (steps, eps), {f"{name}.rrd": name.encode()}
 
 
 def test_kept_jobs_resume_without_rerunning_and_write_in_job_order(tmp_path):
-    rec = records.Records(tmp_path)
+    rec = records.Records(tmp_path / "root")
+    log = tmp_path / "calls.txt"
+    log.touch()
     stamp = "stamp-1"
-    groups = {"cart_pendulum": [("a/x", ("a_x", 1.0)), ("b", ("b", 2.0))]}
-    CALLS.clear()
+    groups = {"cart_pendulum": [("a/x", ("a_x", 1.0, str(log))), ("b", ("b", 2.0, str(log)))]}
     first = KeptJobs(rec, "fixed", groups, stamp)
     first.run({"cart_pendulum": groups["cart_pendulum"][:1]}, _fake_job, 1, "test", "process")
-    assert CALLS == ["a_x"] and first.partials["cart_pendulum"].done("a/x")  # a nested job name
+    assert log.read_text().split() == ["a_x"] and first.partials["cart_pendulum"].done("a/x")  # a nested job name
     # a new run of the stage (same stamp) keeps the finished job and runs only the other
     again = KeptJobs(rec, "fixed", groups, stamp)
     tables = again.run(groups, _fake_job, 1, "test", "process")
-    assert CALLS == ["a_x", "b"]
+    assert log.read_text().split() == ["a_x", "b"]
     assert tables["cart_pendulum"].policy.tolist() == ["a_x", "b"]
     out = again.write()["cart_pendulum"]
     assert out.total.tolist() == [2.0, 4.0]
@@ -91,9 +92,9 @@ def test_kept_jobs_resume_without_rerunning_and_write_in_job_order(tmp_path):
     assert sorted(p.name for p in rec.recordings("cart_pendulum", "fixed").iterdir()) == ["a_x.rrd", "b.rrd"]
     assert not again.partials["cart_pendulum"].path.exists()
     # another stamp (config, inputs or code changed) starts over
-    CALLS.clear()
+    log.write_text("")
     KeptJobs(rec, "fixed", groups, "stamp-2").run(groups, _fake_job, 1, "test", "process")
-    assert CALLS == ["a_x", "b"]
+    assert log.read_text().split() == ["a_x", "b"]
 
 
 # ------------------------------------------------------------------ the protocol's numbers
