@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from ahmpc.agents.sac import SACHorizon, make_sac, save_sac
@@ -72,7 +71,6 @@ class TestSetCurve(BaseCallback):
 def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dict], out_dir: Path,
                          total_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Train one SAC run; writes ``model.zip``, ``value_function.json``, ``curve.csv``."""
-    torch.set_num_threads(1)
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
     env = make_horizon_env(cfg, system)

@@ -152,9 +152,8 @@ def versions() -> dict[str, str | None]:
 def run(cfg: Config, systems: tuple[str, ...] = SYSTEMS, candidates: tuple[str, ...] = CANDIDATES,
         fill: int = DEFAULT_FILL, rounds: int = DEFAULT_ROUNDS, steps_per_round: int = DEFAULT_STEPS_PER_ROUND,
         progress: bool = True) -> dict[str, Any]:
-    import torch
+    import torch  # its threads: one, from ahmpc.pin_threads
 
-    torch.set_num_threads(1)
     load_before, up_before = os.getloadavg(), _uptime()
     models, errors, build_s = {}, {}, {}
     batch = cfg.sac.batch_size
