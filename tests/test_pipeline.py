@@ -19,7 +19,7 @@ from ahmpc.envs import make_horizon_env, make_plant
 from ahmpc.mpc import make_mpc
 from ahmpc.evaluation.rollout import evaluate_policy, run_episode
 from ahmpc.evaluation.test_set import draw_test_set, load_test_set, save_test_set
-from ahmpc.evaluation.test_set import test_set_path as set_path  # not collected as a test
+from ahmpc.evaluation.test_set import episode_set_path as set_path
 from ahmpc.logging.rerun import read_entity_counts
 from ahmpc.tools.quick import merge
 from ahmpc.seeding import episode_seeds, seed_sequence

@@ -71,6 +71,3 @@ def episode_set_path(root: Path, system: str, name: str = "test") -> Path:
     if name not in EPISODE_SETS:
         raise ValueError(f"unknown episode set {name!r}; expected one of {EPISODE_SETS}")
     return Records(root).episode_set(system, name)
-
-
-test_set_path = episode_set_path

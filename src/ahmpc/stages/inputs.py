@@ -1,6 +1,6 @@
 """Input checks of the stages, run before a stage deletes or writes anything.
 
-:func:`read_episode_set` (a stored episode set; :func:`read_test_set` the test set), :func:`check_value_function` (a stored value
+:func:`read_episode_set` (a stored episode set), :func:`check_value_function` (a stored value
 function of the right size), :func:`check_model` (a saved SAC model of the right system)
 raise :class:`ahmpc.stages.common.InputError` with one line naming the file and field.
 Kept apart from ``stages.common`` so the stages that read only tables (figures, report)
@@ -46,11 +46,6 @@ def read_episode_set(cfg: Config, root: Path, system: str, name: str) -> list[di
         if missing:
             raise InputError(f"{path}: 'episodes[{i}]' misses field '{missing[0]}'; {remedy}")
     return episodes
-
-
-def read_test_set(cfg: Config, root: Path, system: str) -> list[dict]:
-    """The stored test set (``read_episode_set(cfg, root, system, "test")``)."""
-    return read_episode_set(cfg, root, system, "test")
 
 
 def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> None:

@@ -20,7 +20,7 @@ from ahmpc.config import Config
 from ahmpc.evaluation.records import Records
 from ahmpc.stages.common import (Partial, Timer, atomic_file, cli, fingerprint, in_scratch, load, parser,
                                  pin_threads, run_pool, write_json, write_provenance)
-from ahmpc.stages.inputs import read_test_set
+from ahmpc.stages.inputs import read_episode_set
 
 
 def _train(folder: Path, cfg: Config, system: str, seed: int, episodes: list) -> dict:
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     records = Records(args.root)
     jobs, partials = [], {}
     for system in args.systems:
-        episodes = read_test_set(cfg, args.root, system)
+        episodes = read_episode_set(cfg, args.root, system, "test")  # the training curve
         partials[system] = Partial(records.rl_dir(system), fingerprint(cfg, [records.test_set(system)]))
         kept = [s for s in cfg.sac.seeds if partials[system].done(f"seed{s}")]
         if kept:
