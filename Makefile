@@ -22,11 +22,26 @@ install: .venv/bin/python
 compile: install
 	$(PY) -m ahmpc.tools.compile_mpc
 
-# Install and reproduce every result of the study (paper scale). The params are checked
-# first: dvc deletes a stage's outputs before its command could reject them.
-study: compile
+# Wall time of one step of `make study`, appended to reports/timings/make_study.jsonl (one line
+# per step and invocation, so a resumed study keeps the time of its earlier runs). $(1) step,
+# $(2) command; the compile line counts the libraries in the cache before it ran.
+JIT_CACHE = $(or $(AHMPC_JIT_CACHE),$(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ahmpc/jit)
+define timed
+	@mkdir -p reports/timings; libs=$$(ls "$(JIT_CACHE)" 2>/dev/null | grep -c '\.so$$'); \
+	start=$$(date -u +%FT%TZ); s=$$(date +%s.%N); $(2); rc=$$?; e=$$(date +%s.%N); \
+	printf '{"step": "%s", "started": "%s", "wall_s": %s, "exit": %d, "commit": "%s", "cpus": %s, "cached_libraries_before": %s}\n' \
+	  "$(1)" "$$start" "$$(awk "BEGIN {print $$e - $$s}")" $$rc "$$(git rev-parse HEAD 2>/dev/null)" \
+	  "$$(nproc)" "$$libs" >> reports/timings/make_study.jsonl; exit $$rc
+endef
+
+# Install and reproduce every result of the study (paper scale); `make study STAGES=ablations`
+# reproduces up to a stage. The params are checked before dvc runs anything.
+STAGES ?=
+study:
+	$(call timed,install,$(MAKE) --no-print-directory install)
+	$(call timed,compile,$(MAKE) --no-print-directory compile)
 	$(PY) -m ahmpc.config --check --params params.yaml
-	.venv/bin/dvc repro
+	$(call timed,$(strip dvc_repro $(STAGES)),.venv/bin/dvc repro $(STAGES))
 
 # Install and run the tests (the command CI runs).
 test: install

@@ -30,7 +30,8 @@ from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
 from ahmpc.stages import evaluate_horizon_policy as evaluate_rl_stage
 from ahmpc.stages import make_episode_sets as test_set_stage
-from ahmpc.stages.common import Partial, atomic_file, cli, fingerprint
+from ahmpc.evaluation.records import load_timings
+from ahmpc.stages.common import Partial, Timer, atomic_file, cli, fingerprint
 from ahmpc.systems import make_model
 from ahmpc.tools.quick import MARKER, check_target, merge, prepare
 from ahmpc.value_function import QuadraticValueFunction
@@ -294,6 +295,26 @@ def test_atomic_file_keeps_the_old_file_on_failure(tmp_path):
             raise RuntimeError("crash while writing")
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["table.csv"]  # no temporary left
+
+
+def test_timer_of_a_resumed_stage_counts_its_interrupted_runs(tmp_path):
+    timing = Records(tmp_path).timing("stage")
+    for _ in range(2):
+        with pytest.raises(KeyboardInterrupt):
+            with Timer(tmp_path, "stage"):
+                time.sleep(0.05)
+                raise KeyboardInterrupt
+    assert not timing.exists()  # an interrupted stage has no timing of its own
+    side = json.loads(timing.with_name("stage.interrupted.json").read_text())
+    assert [r["ended_by"] for r in side] == ["KeyboardInterrupt", "KeyboardInterrupt"]
+    with Timer(tmp_path, "stage"):
+        time.sleep(0.05)
+    data = json.loads(timing.read_text())
+    assert len(data["interrupted_runs"]) == 2
+    assert data["wall_s_total"] == pytest.approx(data["wall_s"] + sum(r["wall_s"] for r in side))
+    assert data["wall_s_total"] >= 0.15
+    assert not timing.with_name("stage.interrupted.json").exists()
+    assert load_timings(tmp_path) == [{"stage": "stage", "wall_s": data["wall_s_total"]}]
 
 
 def test_partial_keeps_finished_jobs_only_while_the_fingerprint_matches(tmp_path):

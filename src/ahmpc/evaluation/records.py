@@ -188,14 +188,19 @@ def load_ablations(root: str | Path, system: str = "collision_avoidance") -> pd.
 
 
 def load_timings(root: str | Path) -> list[dict[str, Any]]:
-    """``{"stage", "wall_s"}`` of every ``reports/timings/*.json`` (unreadable files skipped)."""
+    """``{"stage", "wall_s"}`` of every stage's ``reports/timings/<stage>.json`` (unreadable files
+    and the side files of interrupted runs skipped); ``wall_s`` includes the interrupted runs of a
+    resumed stage (``wall_s_total``)."""
     rows = []
     for path in sorted(Records(root).timings_dir.glob("*.json")):
+        if path.name.endswith(".interrupted.json"):
+            continue
         try:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        rows.append({"stage": data.get("stage", path.stem), "wall_s": float(data.get("wall_s", math.nan))})
+        wall = data.get("wall_s_total", data.get("wall_s", math.nan))
+        rows.append({"stage": data.get("stage", path.stem), "wall_s": float(wall)})
     return rows
 
 
