@@ -247,3 +247,22 @@ def test_performance_profile_figure_writes_png(tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="positive costs"):
         st.performance_profile_figure({"p": np.array([[0.0, 1.0]])}, tmp_path / "x.png", seed=0, reps=REPS)
+
+
+def test_ablation_comparisons_find_a_known_better_variant_and_no_difference_where_there_is_none():
+    rng = np.random.default_rng(3)
+    rows = []
+    for N in (5, 10):
+        for ep in range(20):
+            base = rng.uniform(10, 30)  # the episode's difficulty, shared by every variant (paired)
+            noise = rng.normal(0, 0.5, size=3)
+            for variant, total in (("joint", base + noise[0]), ("offline", base - 5 + noise[1]),
+                                   ("twin", base + noise[2])):
+                rows.append({"ablation": "fit_mode", "variant": variant, "N_fixed": N, "episode": ep, "total": total})
+    out = st.ablation_comparisons(pd.DataFrame(rows), {"fit_mode": "joint"}, seed=0, reps=2000)
+    by = out.set_index("variant")
+    assert set(by.index) == {"offline", "twin"} and (by.pairs == 40).all()
+    assert by.loc["offline", "verdict"] == "better"
+    assert by.loc["offline", "gain_lo"] < 5 < by.loc["offline", "gain_hi"]
+    assert by.loc["twin", "verdict"] == "not distinguishable"
+    assert by.loc["twin", "gain_lo"] < 0 < by.loc["twin", "gain_hi"]

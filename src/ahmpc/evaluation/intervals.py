@@ -468,3 +468,38 @@ def performance_profile_figure(scores: Mapping[str, np.ndarray], path: str | Pat
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+# ---------------------------------------------------------------------------- design choices
+def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], seed: int, reps: int,
+                         confidence: float = CONFIDENCE) -> pd.DataFrame:
+    """Every variant of the stage ``ablations`` against the default of its option, paired.
+
+    ``episodes`` is the stage's episode table (``ablation``, ``variant``, ``N_fixed``,
+    ``episode``, ``total``); ``defaults`` maps an ablation to the variant ``params.yaml`` uses.
+    A pair is one (horizon, episode) that both were scored on; the bootstrap resamples these
+    pairs (one run each: an ablation learns one value function per configuration). One row per
+    non-default variant: ``gain`` (default's mean total minus the variant's: positive = the
+    variant is cheaper), its CI, ``verdict`` and ``pairs``.
+    """
+    df = episodes.assign(variant=episodes.variant.astype(str))
+    rows = []
+    for ablation, group in df.groupby("ablation", sort=False):
+        default = str(defaults.get(ablation))
+        table = group.pivot_table(index=["N_fixed", "episode"], columns="variant", values="total", aggfunc="mean")
+        if default not in table.columns:
+            continue
+        for variant in table.columns:
+            if variant == default:
+                continue
+            both = table[[variant, default]].dropna()
+            if both.empty:
+                continue
+            cmp = paired_comparison(both[variant].to_numpy()[None, :], both[default].to_numpy()[None, :],
+                                    seed=seed, reps=reps, confidence=confidence)
+            rows.append({"ablation": ablation, "variant": variant, "default": default, "pairs": len(both),
+                         "default_mean": float(both[default].mean()), "variant_mean": float(both[variant].mean()),
+                         "gain": cmp.gain, "gain_lo": cmp.gain_ci[0], "gain_hi": cmp.gain_ci[1],
+                         "verdict": cmp.verdict})
+    return pd.DataFrame(rows, columns=["ablation", "variant", "default", "pairs", "default_mean", "variant_mean",
+                                       "gain", "gain_lo", "gain_hi", "verdict"])

@@ -97,16 +97,27 @@ def ablation_table(stats: pd.DataFrame, ablation: str) -> str:
     return "\n".join(lines)
 
 
-def design_choices(cfg: Config, abl: pd.DataFrame) -> list[str]:
-    """The report's "Design choices" section: one table per option of the stage ``ablations``."""
-    a = cfg.ablations
+def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
+    """The report's "Design choices" section: per option of the stage ``ablations`` its table and
+    every variant against the default, paired, with the decision the selection rule gives."""
+    from ahmpc.evaluation.intervals import ablation_comparisons
+
+    a, st_cfg = cfg.ablations, cfg.statistics
+    level = f"{st_cfg.confidence:.0%}"
     out = ["## Design choices of the unicycle MPC", "",
            f"Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the `{a.episode_set}` "
            "episodes with fixed horizons, one option changed at a time from the defaults of `params.yaml`; "
            f"every value function learned from {a.steps:,} closed-loop steps at its horizon "
            "(`collect_fixed_horizon`). Cells: mean ± std of the episode total, goals reached, mean solve time "
-           "per step. Defaults are chosen on these episodes only, never on the test or evaluation episodes.", ""]
+           "per step. Defaults are chosen on these episodes only, never on the test or evaluation episodes.", "",
+           f"Selection rule: a default is replaced only by a variant whose paired gain over it (default's "
+           f"minus the variant's total on the same horizon and episode, rliable bootstrap over the "
+           f"(horizon, episode) pairs of {len(a.horizons)} horizons x the {a.episode_set} episodes, {level}) has its interval above 0; among several, "
+           "the largest gain. Otherwise the default stays (the paper's or SPEC's choice). The solver is "
+           "scored without value function and chosen on cost and solve time together (README, \"Speed\").", ""]
     defaults = ablation_defaults(cfg)
+    abl = ablation_stats(episodes)
+    cmp = ablation_comparisons(episodes, defaults, seed=st_cfg.seed, reps=st_cfg.reps, confidence=st_cfg.confidence)
     for ablation in dict.fromkeys(abl.ablation):
         title, key = ABLATION_TITLES.get(ablation, (ablation, ablation))
         st = abl[abl.ablation == ablation]
@@ -116,6 +127,23 @@ def design_choices(cfg: Config, abl: pd.DataFrame) -> list[str]:
         best = str(means.idxmin()) if len(means) else "–"
         out += [f"**{title}** (`{key}`; this study uses `{defaults.get(ablation, '?')}`; lowest mean total over "
                 f"the horizons: `{best}`):", "", ablation_table(abl, ablation), ""]
+        rows = cmp[cmp.ablation == ablation]
+        for r in rows.itertuples():
+            out.append(f"- `{r.variant}` against `{r.default}`: gain {fmt(r.gain)} [{fmt(r.gain_lo)}, "
+                       f"{fmt(r.gain_hi)}] per episode over {r.pairs} pairs ({fmt(r.default_mean)} -> "
+                       f"{fmt(r.variant_mean)}): {r.verdict}.")
+        better = rows[rows.verdict == "better"]
+        if ablation == "solver":  # not by the rule: cost and solve time together
+            out.append("")
+            continue
+        if better.empty:
+            out.append(f"- Decision by the rule: keep `{defaults.get(ablation)}` (no variant cheaper at {level}).")
+        else:
+            pick = better.sort_values("gain", ascending=False).iloc[0]
+            out.append(f"- Decision by the rule: `{pick.variant}` (gain {fmt(pick.gain)} [{fmt(pick.gain_lo)}, "
+                       f"{fmt(pick.gain_hi)}]); **`params.yaml` uses `{pick.default}`**: the study does not "
+                       "follow its rule here.")
+        out.append("")
     return out
 
 
@@ -352,7 +380,7 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                 "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
                                                  else "not converged")
                 + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).", ""]
-    out += design_choices(cfg, ablation_stats(load_ablations(root)))
+    out += design_choices(cfg, load_ablations(root))
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
             timings_table(load_timings(root)), ""]
     bench = bench_table(Records(root).bench)
