@@ -276,16 +276,19 @@ def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> 
 
 
 def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
-    from ahmpc.evaluation import markdown, statistics
+    from ahmpc.evaluation import markdown
 
     rows = []
     for ablation, totals in (("structure", {"full": [10.0, 30.0], "diagonal": [5.0, 7.0]}),
                              ("violation", {"none": [1.0, 2.0], "penalty": [4.0, 9.0]})):
         for variant, (t5, t10) in totals.items():
             for N, total in ((5, t5), (10, t10)):
-                rows.append({"ablation": ablation, "variant": variant, "N_fixed": N, "total": total,
+                rows.append({"ablation": ablation, "variant": variant, "N_fixed": N, "episode": 0, "total": total,
                              "violation": False, "goal_reached": True, "mean_solve_time_ms": 1.0})
-    text = "\n".join(markdown.design_choices(cfg, statistics.ablation_stats(pd.DataFrame(rows))))
+    text = "\n".join(markdown.design_choices(cfg, pd.DataFrame(rows)))
+    # the paired rule: diagonal is cheaper on both (horizon, episode) pairs, penalty dearer on both
+    assert "Decision by the rule: `diagonal` (gain 14" in text and "**`params.yaml` uses `full`**" in text
+    assert "Decision by the rule: keep `none` (no variant cheaper at 95%)" in text
     assert "(`value_function.structure`; this study uses `full`; lowest mean total over the horizons: `diagonal`)" in text
     assert "(`value_function.violation`; this study uses `none`; lowest mean total over the horizons: `none`)" in text
     assert f"the `{cfg.ablations.episode_set}` episodes" in text

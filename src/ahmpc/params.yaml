@@ -53,8 +53,10 @@ collision_avoidance:
   #   reference      = [px - tx, py - ty, theta, gx - tx, gy - ty]
   #   reference_time = reference + [time-to-go of the reference |g - tau| / ref_step * dt (s)]
   #   heading        = [px - tx, py - ty, gx - tx, gy - ty, cos e, sin e], e = heading error to the goal
-  # Scored by the stage `ablations` on the validation episodes (reports/results.md, "Design choices").
-  vf_features: goal
+  # Scored by the stage `ablations` on the validation episodes (reports/results.md, "Design choices"):
+  # with `goal` as the default, `reference` had the largest paired gain over it, 213.6 [101.7, 348.8]
+  # per (horizon, episode) (docs/vf_design_notes.md, "Choosing the defaults"), so it is the default.
+  vf_features: reference
 
 mpc:
   gamma: 0.97             # discount [gamma]
