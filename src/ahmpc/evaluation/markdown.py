@@ -112,7 +112,7 @@ def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
            "per step. Defaults are chosen on these episodes only, never on the test or evaluation episodes.", "",
            f"Selection rule: a default is replaced only by a variant whose paired gain over it (default's "
            f"minus the variant's total on the same horizon and episode, rliable bootstrap over the "
-           f"(horizon, episode) pairs of {len(a.horizons)} horizons x the {a.episode_set} episodes, {level}) has its interval above 0; among several, "
+           f"(horizon, episode) pairs, N = {', '.join(map(str, a.horizons))} x the {a.episode_set} episodes, {level}) has its interval above 0; among several, "
            "the largest gain. Otherwise the default stays (the paper's or SPEC's choice). The solver is "
            "scored without value function and chosen on cost and solve time together (README, \"Speed\").", ""]
     defaults = ablation_defaults(cfg)
