@@ -100,7 +100,8 @@ value_function:
   structure: full       # full: P with every cross term; diagonal: P diagonal (the authors' variant)
   fit_mode: joint       # fixed-horizon collection: joint = refit every refit_every steps and used as the
                         # MPC's terminal cost from then on; offline = collected without value function, one fit at the end
-  polyak: 1.0           # a refit moves theta this fraction of the way to the new fit (1: replacement; RL and joint collection)
+  polyak: 0.5           # a refit moves theta this fraction of the way to the new fit (1: replacement; RL and joint collection);
+                        # 0.5 by the selection rule on validation (unicycle ablation, base `reference`: +23.1 [8.5, 39.8]; docs/vf_design_notes.md)
   violation: none       # target after a violation: none = no continuation; penalty = the horizon env's
                         # constraint cost lambda_C (t_max - t) as terminal value (horizon_policy.<system>.lambda_C)
 
