@@ -14,6 +14,7 @@ from typing import Any
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, Config
+from ahmpc.evaluation.intervals import ablation_comparisons
 from ahmpc.evaluation.records import (ITERATIVE_DEEPENING, ORACLE, RL, SUPERVISED, Records, horizon_of, load_ablations,
                                       load_timings, policy_order)
 from ahmpc.evaluation.statistics import (ABLATION_TITLES, CONVERGENCE_TOL, PARTS, abrupt_change, ablation_defaults,
@@ -100,8 +101,6 @@ def ablation_table(stats: pd.DataFrame, ablation: str) -> str:
 def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
     """The report's "Design choices" section: per option of the stage ``ablations`` its table and
     every variant against the default, paired, with the decision the selection rule gives."""
-    from ahmpc.evaluation.intervals import ablation_comparisons
-
     a, st_cfg = cfg.ablations, cfg.statistics
     level = f"{st_cfg.confidence:.0%}"
     out = ["## Design choices of the unicycle MPC", "",
