@@ -170,6 +170,20 @@ def test_convergence_step_on_made_up_curve():
     assert statistics.convergence_step(late) == 3
 
 
+def test_curve_jumps_find_the_late_spike_and_ignore_the_early_one():
+    totals = {0: [10.0, 10.0, 10.0, 30.0, 10.0], 1: [10.0, 100.0, 10.0, 10.0, 10.0]}
+    curve = pd.DataFrame([{"step": st, "seed": s, "total": t} for s, ts in totals.items() for st, t in enumerate(ts)])
+    j = statistics.curve_jumps(curve)  # late curve: steps >= 0.5 * 4
+    assert j["from_step"] == 2 and j["evaluations"] == 3
+    assert j["mean_curve"] == {"ratio": pytest.approx(2.0), "step": 3}  # mean 10, 20, 10
+    assert j["worst_seed"] == {"ratio": pytest.approx(3.0), "step": 3, "seed": 0}  # seed 1's 10x is early
+    flat_then_zero = pd.DataFrame({"step": [0, 1, 2, 3], "seed": 0, "total": [0.0, 0.0, 0.0, 1.0]})
+    assert statistics.curve_jumps(flat_then_zero)["worst_seed"]["ratio"] == math.inf
+    assert statistics.curve_jumps(flat_then_zero.iloc[:3])["mean_curve"]["ratio"] == 1.0
+    one = pd.DataFrame({"step": [0], "seed": 0, "total": [1.0]})
+    assert statistics.curve_jumps(one)["mean_curve"]["ratio"] is None
+
+
 def test_metrics_match_hand_computation(project: Path):
     rep.write_report(load_config(PARAMS), project)
     metrics = json.loads((project / "reports" / "metrics.json").read_text())
@@ -184,6 +198,9 @@ def test_metrics_match_hand_computation(project: Path):
         assert m["rl_cost_mean_novf"] == pytest.approx(9.0)
         assert m["vf_improvement_pct"] == pytest.approx({"5": 50.0, "10": 10.0, "20": 0.0, "RL": 100.0 / 9.0})
         assert m["convergence_steps"] == 300
+        # late curve from step 200: means 20, 10.4, 9.6 (both seeds scale them by 1.1 and 0.9)
+        assert m["curve_late_jumps"]["mean_curve"] == {"ratio": pytest.approx(20.0 / 10.4), "step": 300}
+        assert m["curve_late_jumps"]["worst_seed"]["ratio"] == pytest.approx(20.0 / 10.4)
         assert m["rl_mean_horizon"] == pytest.approx(12.0)
         assert m["rl_beats_all_fixed"] is True
         assert m["violations"] == {"N=5": 0, "N=10": 0, "N=20": 0, "RL": 0}
@@ -199,6 +216,7 @@ def test_metrics_match_hand_computation(project: Path):
     assert text.startswith("# Results") and "generated" in text
     assert "figures/test_costs.png" in text and "| paper finding | paper | ours (test set) |" in text
     assert "101.5" in text  # total wall time of the stages
+    assert "the largest change between consecutive evaluations is 1.92x for the mean over seeds (at step 300)" in text
 
 
 def test_metrics_json_is_plain(project: Path):

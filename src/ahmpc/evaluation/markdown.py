@@ -98,6 +98,18 @@ def ablation_table(stats: pd.DataFrame, ablation: str) -> str:
     return "\n".join(lines)
 
 
+def late_jumps(j: dict) -> str:
+    """The largest jump between consecutive test-set evaluations of the late training curve."""
+    mean, worst = j["mean_curve"], j["worst_seed"]
+    if j["evaluations"] < 2:
+        return f"fewer than two evaluations from step {j['from_step']:,} on"
+    if mean["ratio"] is None or worst["ratio"] is None:  # inf in metrics.json is null: a zero total
+        return f"from step {j['from_step']:,} on, a total of 0 next to a nonzero one (unbounded ratio)"
+    return (f"from step {j['from_step']:,} on, the largest change between consecutive evaluations is "
+            f"{fmt(mean['ratio'])}x for the mean over seeds (at step {mean['step']:,}), "
+            f"{fmt(worst['ratio'])}x for a single seed (seed {worst['seed']}, step {worst['step']:,})")
+
+
 def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
     """The report's "Design choices" section: per option of the stage ``ablations`` its table and
     every variant against the default, paired, with the decision the selection rule gives."""
@@ -230,6 +242,8 @@ def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[t
                 f"{100 * m['convergence_tolerance']:.0f} %)") if c is None else f"{c:,} steps"
 
     rows.append(("RL converges within about 15k steps", "about 15k steps, both systems", per_system(conv)))
+    rows.append(("(not in the paper) the late training curve is smooth", "–",
+                 per_system(lambda s, m, st: late_jumps(m["curve_late_jumps"]))))
     return rows
 
 
@@ -378,7 +392,8 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                 + ".",
                 "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
                                                  else "not converged")
-                + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).", ""]
+                + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).",
+                "- Late training curve: " + late_jumps(m["curve_late_jumps"]) + ".", ""]
     out += design_choices(cfg, load_ablations(root))
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
             timings_table(load_timings(root)), ""]

@@ -20,7 +20,7 @@ import pandas as pd
 from ahmpc.config import SYSTEMS, StatisticsConfig
 from ahmpc.evaluation.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, WRITER,
                                       Records, horizon_of, load_curve, load_episodes, policy_order)
-from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, improvement_pct, policy_stats,
+from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, policy_stats,
                                          ranked_fixed, short_long_split, vf_improvement)
 
 def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGENCE_TOL,
@@ -53,6 +53,7 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
         "vf_improvement_long_mean_pct": _mean([vf.get(f"N={n}", math.nan) for n in longs]),
         "convergence_steps": convergence_step(curve, tol),
         "convergence_tolerance": tol,
+        "curve_late_jumps": curve_jumps(curve),
         "rl_mean_horizon": float(rl["mean_N_mean"]) if rl is not None else math.nan,
         "rl_beats_all_fixed": bool(rl is not None and ranked and rl_mean < ranked[0][1]),
         "fixed_costs": {str(horizon_of(p)): c for p, c in ranked_fixed(stats, True)},

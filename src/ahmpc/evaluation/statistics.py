@@ -8,7 +8,8 @@ Conventions, used everywhere:
   its mean is over replicates and episodes (``runs``: seeds x replicates);
 * std over episodes and std over seeds are sample standard deviations (``ddof = 1``);
 * improvements are ``(reference - new) / reference * 100``: positive when ``new`` is cheaper;
-* ``convergence_steps``: see :func:`convergence_step`.
+* ``convergence_steps``: see :func:`convergence_step`; the stability of the late training
+  curve: :func:`curve_jumps`.
 
 Input frames are those of :mod:`ahmpc.evaluation.records` (flags already bool).
 """
@@ -26,6 +27,8 @@ from ahmpc.evaluation.records import RL, horizon_of, policy_order
 PARTS = ("performance", "computation", "constraint", "total")
 
 CONVERGENCE_TOL = 0.05
+# the late training curve (:func:`curve_jumps`): from half the training on (15k of 30k steps)
+CURVE_LATE_FRACTION = 0.5
 
 
 
@@ -117,6 +120,44 @@ def convergence_step(curve: pd.DataFrame, tol: float = CONVERGENCE_TOL, column: 
     outside = np.flatnonzero(~inside.to_numpy())
     first = 0 if outside.size == 0 else int(outside[-1]) + 1
     return int(c.index[first])
+
+
+def curve_jumps(curve: pd.DataFrame, from_fraction: float = CURVE_LATE_FRACTION,
+                column: str = "total") -> dict[str, Any]:
+    """How much the late training curve jumps from one evaluation to the next.
+
+    The late curve is every evaluation at a step ``>= from_fraction`` of the last evaluation
+    step. A jump between consecutive evaluations ``a``, ``b`` is ``max(a, b) / min(a, b)``
+    (``inf`` when one is 0 and the other not, 1 when both are). Returned: ``from_step``,
+    ``mean_curve`` (the largest jump of the mean-over-seeds curve, and the step where it lands),
+    ``worst_seed`` (the largest jump of any single seed's curve: ratio, step, seed),
+    ``evaluations`` (evaluation steps in the late curve). Ratios are ``None`` when the late
+    curve has fewer than two evaluations.
+    """
+    def largest(c: pd.Series) -> tuple[float | None, int | None]:
+        c = c.sort_index()
+        c = c[c.index >= start]
+        if len(c) < 2:
+            return None, None
+        a, b = c.to_numpy()[:-1], c.to_numpy()[1:]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(hi == lo, 1.0, hi / lo)
+        i = int(np.argmax(ratio))
+        return float(ratio[i]), int(c.index[i + 1])
+
+    steps = curve["step"]
+    start = from_fraction * float(steps.max()) if len(steps) else 0.0
+    mean_ratio, mean_step = largest(curve.groupby("step")[column].mean())
+    worst: dict[str, Any] = {"ratio": None, "step": None, "seed": None}
+    for seed, sub in curve.groupby("seed"):
+        ratio, step = largest(sub.set_index("step")[column])
+        if ratio is not None and (worst["ratio"] is None or ratio > worst["ratio"]):
+            worst = {"ratio": ratio, "step": step, "seed": int(seed)}
+    late = int((curve.groupby("step").size().index >= start).sum()) if len(steps) else 0
+    return {"from_step": int(math.ceil(start)), "evaluations": late,
+            "mean_curve": {"ratio": mean_ratio, "step": mean_step},
+            "worst_seed": worst}
 
 
 def abrupt_change(totals: pd.Series) -> tuple[int, int, float] | None:
