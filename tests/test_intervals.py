@@ -266,3 +266,26 @@ def test_ablation_comparisons_find_a_known_better_variant_and_no_difference_wher
     assert by.loc["offline", "gain_lo"] < 5 < by.loc["offline", "gain_hi"]
     assert by.loc["twin", "verdict"] == "not distinguishable"
     assert by.loc["twin", "gain_lo"] < 0 < by.loc["twin", "gain_hi"]
+
+
+def test_ablation_comparisons_with_replicates_see_the_collection_spread():
+    """A variant better by 5 in one collection replicate and worse by 5 in another is not better,
+    although each replicate alone is distinguishable; one consistently better by 5 is."""
+    rng = np.random.default_rng(4)
+    rows = []
+    for N in (5, 10):
+        for ep in range(20):
+            base = rng.uniform(10, 30)
+            for r, shift in enumerate((-5.0, 5.0, 0.0)):
+                for variant, total in (("joint", base), ("offline", base - 5), ("lucky", base + shift)):
+                    rows.append({"ablation": "fit_mode", "variant": variant, "N_fixed": N, "episode": ep,
+                                 "replicate": r, "total": total + rng.normal(0, 0.5)})
+    df = pd.DataFrame(rows)
+    by = st.ablation_comparisons(df, {"fit_mode": "joint"}, seed=0, reps=2000).set_index("variant")
+    assert (by.pairs == 40).all() and (by.variant_replicates == 3).all() and (by.default_replicates == 3).all()
+    assert by.loc["offline", "verdict"] == "better" and by.loc["offline", "gain_lo"] < 5 < by.loc["offline", "gain_hi"]
+    assert by.loc["lucky", "verdict"] == "not distinguishable"
+    # replicate 0 alone (one value function per configuration, as the stage learns them): "better"
+    alone = st.ablation_comparisons(df[df.replicate == 0].drop(columns="replicate"), {"fit_mode": "joint"},
+                                    seed=0, reps=2000).set_index("variant")
+    assert alone.loc["lucky", "verdict"] == "better" and (alone.variant_replicates == 1).all()

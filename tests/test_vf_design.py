@@ -292,3 +292,27 @@ def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
     assert "(`value_function.structure`; this study uses `full`; lowest mean total over the horizons: `diagonal`)" in text
     assert "(`value_function.violation`; this study uses `none`; lowest mean total over the horizons: `none`)" in text
     assert f"the `{cfg.ablations.episode_set}` episodes" in text
+
+
+def test_ablation_replicates_add_every_value_function_configuration_once_per_replicate(cfg) -> None:
+    from ahmpc.errors import UserError
+    from ahmpc.stages import ablations as stage
+    from ahmpc.tools import ablation_replicates as tool
+
+    jobs = tool.jobs_of(cfg, 3, episodes=[])
+    keys = {stage.variant_key(cfg, a, v) for a, v in stage.variants(cfg) if stage.uses_value_function(a)}
+    assert "default" in keys and not any(k.endswith("-novf") for k in keys)  # the solver is not repeated
+    assert len(jobs) == 2 * len(keys) * len(cfg.ablations.horizons)  # replicates 1 and 2, the stage's is 0
+    seeds = {name.split("/")[0]: args[0].collect.seed for name, args in jobs.items()}
+    assert set(seeds) == {"r1", "r2"} and len(set(seeds.values()) | {cfg.collect.seed}) == 3
+    # every job of a replicate is that replicate's collection seed with the variant's option set
+    for name, (rcfg, ablation, variant, key, N, _) in jobs.items():
+        assert rcfg.collect.seed == seeds[name.split("/")[0]] and name.endswith(f"/{key}/N{N}")
+        assert stage.variant_key(rcfg, ablation, variant) == key
+    rows = pd.DataFrame([{"ablation": a, "variant": str(v), "N_fixed": N}
+                         for a, v in stage.variants(cfg) for N in cfg.ablations.horizons])
+    tool.check_stage_rows(cfg, rows, "stage.csv")
+    with pytest.raises(UserError, match=r"stage.csv: its \(ablation, variant, horizon\) rows"):
+        tool.check_stage_rows(cfg, rows.iloc[1:], "stage.csv")
+    with pytest.raises(UserError, match="already has a `replicate` column"):
+        tool.check_stage_rows(cfg, rows.assign(replicate=0), "stage.csv")

@@ -476,30 +476,40 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
     """Every variant of the stage ``ablations`` against the default of its option, paired.
 
     ``episodes`` is the stage's episode table (``ablation``, ``variant``, ``N_fixed``,
-    ``episode``, ``total``); ``defaults`` maps an ablation to the variant ``params.yaml`` uses.
-    A pair is one (horizon, episode) that both were scored on; the bootstrap resamples these
-    pairs (one run each: an ablation learns one value function per configuration). One row per
-    non-default variant: ``gain`` (default's mean total minus the variant's: positive = the
-    variant is cheaper), its CI, ``verdict`` and ``pairs``.
+    ``episode``, ``total``; optionally ``replicate``, the collection replicate of the value
+    function, as written by ``python -m ahmpc.tools.ablation_replicates``); ``defaults`` maps an
+    ablation to the variant ``params.yaml`` uses. A pair is one (horizon, episode) that both were
+    scored on; each side is a ``(replicates, pairs)`` matrix, and the bootstrap resamples the
+    pairs and, within each, the replicates of each side (:func:`paired_comparison`); without a
+    ``replicate`` column each side has one run (one value function per configuration, as the
+    stage learns them). One row per non-default variant: ``gain`` (default's mean total minus the
+    variant's: positive = the variant is cheaper), its CI, ``verdict``, ``pairs`` and the
+    replicates of each side.
     """
     df = episodes.assign(variant=episodes.variant.astype(str))
+    if "replicate" not in df.columns:
+        df = df.assign(replicate=0)
     rows = []
     for ablation, group in df.groupby("ablation", sort=False):
         default = str(defaults.get(ablation))
-        table = group.pivot_table(index=["N_fixed", "episode"], columns="variant", values="total", aggfunc="mean")
-        if default not in table.columns:
+        table = group.pivot_table(index=["N_fixed", "episode"], columns=["variant", "replicate"], values="total",
+                                  aggfunc="mean")
+        names = table.columns.get_level_values("variant")
+        if default not in names:
             continue
-        for variant in table.columns:
+        for variant in dict.fromkeys(names):
             if variant == default:
                 continue
-            both = table[[variant, default]].dropna()
+            both = pd.concat([table[variant], table[default]], axis=1, keys=["v", "d"]).dropna()
             if both.empty:
                 continue
-            cmp = paired_comparison(both[variant].to_numpy()[None, :], both[default].to_numpy()[None, :],
-                                    seed=seed, reps=reps, confidence=confidence)
+            x, ref = both["v"].to_numpy().T, both["d"].to_numpy().T  # (replicates, pairs)
+            cmp = paired_comparison(x, ref, seed=seed, reps=reps, confidence=confidence)
             rows.append({"ablation": ablation, "variant": variant, "default": default, "pairs": len(both),
-                         "default_mean": float(both[default].mean()), "variant_mean": float(both[variant].mean()),
+                         "variant_replicates": x.shape[0], "default_replicates": ref.shape[0],
+                         "default_mean": float(ref.mean()), "variant_mean": float(x.mean()),
                          "gain": cmp.gain, "gain_lo": cmp.gain_ci[0], "gain_hi": cmp.gain_ci[1],
                          "verdict": cmp.verdict})
-    return pd.DataFrame(rows, columns=["ablation", "variant", "default", "pairs", "default_mean", "variant_mean",
-                                       "gain", "gain_lo", "gain_hi", "verdict"])
+    return pd.DataFrame(rows, columns=["ablation", "variant", "default", "pairs", "variant_replicates",
+                                       "default_replicates", "default_mean", "variant_mean", "gain", "gain_lo",
+                                       "gain_hi", "verdict"])

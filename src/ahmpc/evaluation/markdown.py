@@ -110,20 +110,30 @@ def late_jumps(j: dict) -> str:
             f"{fmt(worst['ratio'])}x for a single seed (seed {worst['seed']}, step {worst['step']:,})")
 
 
-def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
+def design_choices(cfg: Config, episodes: pd.DataFrame,
+                   source: str = "Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`)") -> list[str]:
     """The report's "Design choices" section: per option of the stage ``ablations`` its table and
-    every variant against the default, paired, with the decision the selection rule gives."""
+    every variant against the default, paired, with the decision the selection rule gives.
+
+    ``episodes`` may carry a ``replicate`` column (value functions of several collection seeds per
+    configuration, ``python -m ahmpc.tools.ablation_replicates``, named by ``source``): the
+    comparisons then resample the replicates too."""
     a, st_cfg = cfg.ablations, cfg.statistics
     level = f"{st_cfg.confidence:.0%}"
+    n_rep = int(episodes.replicate.nunique()) if "replicate" in episodes.columns else 1
+    runs = (f" and, within each pair, the {n_rep} collection replicates of each side" if n_rep > 1 else
+            " (one value function per configuration and horizon: the interval does not contain the spread "
+            "between collection seeds)")
     out = ["## Design choices of the unicycle MPC", "",
-           f"Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the `{a.episode_set}` "
+           f"{source}: the `{a.episode_set}` "
            "episodes with fixed horizons, one option changed at a time from the defaults of `params.yaml`; "
            f"every value function learned from {a.steps:,} closed-loop steps at its horizon "
-           "(`collect_fixed_horizon`). Cells: mean ± std of the episode total, goals reached, mean solve time "
+           f"(`collect_fixed_horizon`{f'; {n_rep} collection replicates each' if n_rep > 1 else ''}). Cells: mean ± std of the episode total, goals reached, mean solve time "
            "per step. Defaults are chosen on these episodes only, never on the test or evaluation episodes.", "",
            f"Selection rule: a default is replaced only by a variant whose paired gain over it (default's "
            f"minus the variant's total on the same horizon and episode, rliable bootstrap over the "
-           f"(horizon, episode) pairs, N = {', '.join(map(str, a.horizons))} x the {a.episode_set} episodes, {level}) has its interval above 0; among several, "
+           f"(horizon, episode) pairs, N = {', '.join(map(str, a.horizons))} x the {a.episode_set} episodes{runs}, "
+           f"{level}) has its interval above 0; among several, "
            "the largest gain. Otherwise the default stays (the paper's or SPEC's choice). The solver is "
            "scored without value function and chosen on cost and solve time together (README, \"Speed\").", ""]
     defaults = ablation_defaults(cfg)
