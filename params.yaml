@@ -164,6 +164,7 @@ recordings:
 ablations:
   horizons: [5, 10, 20, 30]
   steps: 5000
+  replicates: 3         # value functions per (variant, horizon), each from its own collection seed (as collect.replicates)
   episode_set: validation
   solvers: [fatrop, ipopt]                                    # mpc.collision_avoidance.solver
   vf_features: [goal, reference, reference_time, heading]     # collision_avoidance.vf_features

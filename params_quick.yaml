@@ -16,6 +16,7 @@ test:
 ablations:
   horizons: [5]
   steps: 200
+  replicates: 2
 mpc:  # CasADi's VM: the quick profile (CI) compiles nothing; tests/test_compiled.py checks both agree
   cart_pendulum:
     jit: false

@@ -294,25 +294,25 @@ def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
     assert f"the `{cfg.ablations.episode_set}` episodes" in text
 
 
-def test_ablation_replicates_add_every_value_function_configuration_once_per_replicate(cfg) -> None:
-    from ahmpc.errors import UserError
+def test_ablations_learn_every_value_function_configuration_once_per_replicate(cfg) -> None:
+    from ahmpc.collect import replicate_config
     from ahmpc.stages import ablations as stage
-    from ahmpc.tools import ablation_replicates as tool
 
-    jobs = tool.jobs_of(cfg, 3, episodes=[])
-    keys = {stage.variant_key(cfg, a, v) for a, v in stage.variants(cfg) if stage.uses_value_function(a)}
-    assert "default" in keys and not any(k.endswith("-novf") for k in keys)  # the solver is not repeated
-    assert len(jobs) == 2 * len(keys) * len(cfg.ablations.horizons)  # replicates 1 and 2, the stage's is 0
-    seeds = {name.split("/")[0]: args[0].collect.seed for name, args in jobs.items()}
-    assert set(seeds) == {"r1", "r2"} and len(set(seeds.values()) | {cfg.collect.seed}) == 3
-    # every job of a replicate is that replicate's collection seed with the variant's option set
-    for name, (rcfg, ablation, variant, key, N, _) in jobs.items():
-        assert rcfg.collect.seed == seeds[name.split("/")[0]] and name.endswith(f"/{key}/N{N}")
-        assert stage.variant_key(rcfg, ablation, variant) == key
-    rows = pd.DataFrame([{"ablation": a, "variant": str(v), "N_fixed": N}
-                         for a, v in stage.variants(cfg) for N in cfg.ablations.horizons])
-    tool.check_stage_rows(cfg, rows, "stage.csv")
-    with pytest.raises(UserError, match=r"stage.csv: its \(ablation, variant, horizon\) rows"):
-        tool.check_stage_rows(cfg, rows.iloc[1:], "stage.csv")
-    with pytest.raises(UserError, match="already has a `replicate` column"):
-        tool.check_stage_rows(cfg, rows.assign(replicate=0), "stage.csv")
+    cfg = dataclasses.replace(cfg, ablations=dataclasses.replace(cfg.ablations, replicates=3))
+    jobs, rows = stage.plan(cfg, episodes=[])
+    vf = {stage.variant_key(cfg, a, v) for a, v in stage.variants(cfg) if stage.uses_value_function(a)}
+    novf = {stage.variant_key(cfg, a, v) for a, v in stage.variants(cfg) if not stage.uses_value_function(a)}
+    H = len(cfg.ablations.horizons)
+    assert "default" in vf and all(k.endswith("-novf") for k in novf)
+    assert len(jobs) == 3 * len(vf) * H + len(novf) * H  # the solver: one deterministic run, replicate -1
+    assert {r for (_, _, r) in jobs} == {-1, 0, 1, 2} and all(r == -1 for (k, _, r) in jobs if k in novf)
+    # every option's row set: each variant at each horizon and replicate, pointing at its job
+    assert len(rows) == sum(len(stage.replicates_of(cfg, a)) * H for a, _ in stage.variants(cfg))
+    assert all(job in jobs for _, _, job in rows)
+    # replicate r of any variant is collected from replicate r's seed (replicate 0: collect.seed)
+    for (key, N, r), (jcfg, ablation, variant, *_rest) in jobs.items():
+        if r >= 0:
+            seed = replicate_config(stage.variant_config(jcfg, ablation, variant), r).collect.seed
+            assert seed == replicate_config(cfg, r).collect.seed
+    assert len({replicate_config(cfg, r).collect.seed for r in range(3)}) == 3
+    assert replicate_config(cfg, 0).collect.seed == cfg.collect.seed

@@ -12,6 +12,7 @@ data. ``value_function.fit_mode`` says what the MPC's terminal cost is meanwhile
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -25,7 +26,7 @@ from ahmpc.config import Config
 from ahmpc.envs import make_horizon_env
 from ahmpc.envs.horizon import horizon_cost
 from ahmpc.evaluation.runner import closed_loop
-from ahmpc.seeding import episode_seeds, seed_sequence
+from ahmpc.seeding import episode_seeds, replicate_seed, seed_sequence
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 
@@ -70,6 +71,14 @@ def fit_stored(cfg: Config, system: str, df: pd.DataFrame) -> QuadraticValueFunc
                                    cfg.mpc.gamma)
     learner.extend(frame_arrays(df, cfg, system))
     return learner.fit()
+
+
+def replicate_config(cfg: Config, replicate: int) -> Config:
+    """``cfg`` with the collection root seed of ``replicate`` (replicate 0: ``cfg`` itself):
+    independent collections of the same configuration (stages ``collect_fixed_horizon`` and
+    ``ablations``)."""
+    return dataclasses.replace(cfg, collect=dataclasses.replace(
+        cfg.collect, seed=replicate_seed(cfg.collect.seed, replicate)))
 
 
 def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = None,

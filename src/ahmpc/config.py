@@ -219,6 +219,7 @@ class CollectConfig:
         check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(len(self.horizons) > 0, f"{key}.horizons", "a non-empty list", list(self.horizons))
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
+        check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(self.workers >= 1, f"{key}.workers", ">= 1", self.workers)
         check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
         check(len(set(self.horizons)) == len(self.horizons), f"{key}.horizons", "without duplicates", list(self.horizons))
@@ -388,6 +389,7 @@ class AblationsConfig:
 
     horizons: tuple[int, ...]  # fixed horizons each variant is scored at
     steps: int  # closed-loop steps of value-function data per (variant, horizon)
+    replicates: int  # independent collections per (variant, horizon), seeded as collect.replicates
     episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
     solvers: tuple[Literal["fatrop", "ipopt"], ...]
     vf_features: tuple[VFFeatures, ...]
@@ -402,6 +404,7 @@ class AblationsConfig:
             check(len(values) > 0, f"{key}.{name}", "a non-empty list", values)
             check(len(set(values)) == len(values), f"{key}.{name}", "without duplicates", values)
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
+        check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(all(0 < r <= 1 for r in self.polyak), f"{key}.polyak", "rates in (0, 1]", list(self.polyak))
 
 

@@ -477,12 +477,11 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
 
     ``episodes`` is the stage's episode table (``ablation``, ``variant``, ``N_fixed``,
     ``episode``, ``total``; optionally ``replicate``, the collection replicate of the value
-    function, as written by ``python -m ahmpc.tools.ablation_replicates``); ``defaults`` maps an
+    function, ``ablations.replicates``; -1 for the solver's one run); ``defaults`` maps an
     ablation to the variant ``params.yaml`` uses. A pair is one (horizon, episode) that both were
     scored on; each side is a ``(replicates, pairs)`` matrix, and the bootstrap resamples the
     pairs and, within each, the replicates of each side (:func:`paired_comparison`); without a
-    ``replicate`` column each side has one run (one value function per configuration, as the
-    stage learns them). One row per non-default variant: ``gain`` (default's mean total minus the
+    ``replicate`` column each side has one run. One row per non-default variant: ``gain`` (default's mean total minus the
     variant's: positive = the variant is cheaper), its CI, ``verdict``, ``pairs`` and the
     replicates of each side.
     """

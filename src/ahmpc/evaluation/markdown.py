@@ -115,12 +115,13 @@ def design_choices(cfg: Config, episodes: pd.DataFrame,
     """The report's "Design choices" section: per option of the stage ``ablations`` its table and
     every variant against the default, paired, with the decision the selection rule gives.
 
-    ``episodes`` may carry a ``replicate`` column (value functions of several collection seeds per
-    configuration, ``python -m ahmpc.tools.ablation_replicates``, named by ``source``): the
-    comparisons then resample the replicates too."""
+    With a ``replicate`` column (``ablations.replicates`` value functions per configuration, each
+    from its own collection seed) the comparisons resample the replicates too; ``source`` names
+    where the rows come from."""
     a, st_cfg = cfg.ablations, cfg.statistics
     level = f"{st_cfg.confidence:.0%}"
-    n_rep = int(episodes.replicate.nunique()) if "replicate" in episodes.columns else 1
+    with_vf = episodes[episodes.replicate >= 0] if "replicate" in episodes.columns else episodes
+    n_rep = int(with_vf.replicate.nunique()) if "replicate" in with_vf.columns else 1
     runs = (f" and, within each pair, the {n_rep} collection replicates of each side" if n_rep > 1 else
             " (one value function per configuration and horizon: the interval does not contain the spread "
             "between collection seeds)")

@@ -10,16 +10,22 @@ design choices are made there, never on the test or evaluation episodes):
 * the value-function design, each variant's value function learned from ``ablations.steps``
   closed-loop steps exactly as in :func:`ahmpc.collect.collect_fixed_horizon`, then the MPC is
   scored with it: ``vf_features`` (``collision_avoidance.vf_features``), ``structure``,
-  ``fit_mode``, ``polyak`` and ``violation`` (``value_function.<option>``).
+  ``fit_mode``, ``polyak`` and ``violation`` (``value_function.<option>``). Each is learned
+  ``ablations.replicates`` times, replicate ``r`` from the collection seed of
+  :func:`ahmpc.collect.replicate_config` (as the stage ``collect_fixed_horizon`` seeds its
+  replicates), so the comparisons see how much a choice's effect depends on the collection's
+  random draws (at N = 5 one seed reaches 16 of 20 goals and the next 0: docs/vf_design_notes.md).
 
 A variant equal to the default is the same configuration for every option, so it is learned and
-scored once (:func:`variant_key`) and its rows appear under each option.
+scored once per replicate (:func:`variant_key`) and its rows appear under each option. The solver
+comparison has no value function: one deterministic run, ``replicate`` -1 (as in the records).
 
-Writes ``reports/ablations/collision_avoidance_episodes.csv`` (one row per option, variant and
-episode: columns ``ablation`` (the option), ``variant`` plus the usual episode record) and the
-value functions under ``data/ablations/collision_avoidance/<key>/N<N>/value_function.json``
-(``<key>`` is ``default`` or ``<option>=<variant>``; the folder is built aside and swapped in
-whole once every job has finished; the episode set is checked first).
+Writes ``reports/ablations/collision_avoidance_episodes.csv`` (one row per option, variant,
+replicate and episode: columns ``ablation`` (the option), ``variant``, ``replicate`` plus the
+usual episode record) and the value functions under
+``data/ablations/collision_avoidance/<key>/r<r>/N<N>/value_function.json`` (``<key>`` is
+``default`` or ``<option>=<variant>``; the folder is built aside and swapped in whole once every
+job has finished; the episode set is checked first).
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from pathlib import Path
 import pandas as pd
 
 from ahmpc.agents import FixedHorizon
-from ahmpc.collect import collect_fixed_horizon
+from ahmpc.collect import collect_fixed_horizon, replicate_config
 from ahmpc.config import ABLATION_OPTIONS, Config, to_dict, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records
@@ -71,20 +77,42 @@ def variants(cfg: Config) -> list[tuple[str, str | float]]:
     return [(LABELS.get(option, option), v) for option in ABLATION_OPTIONS for v in getattr(cfg.ablations, option)]
 
 
-def _ablate(folder: Path, cfg: Config, ablation: str, variant: str | float, key: str, N: int,
+def replicates_of(cfg: Config, ablation: str) -> list[int]:
+    """The replicates an option is learned in: ``0 .. ablations.replicates - 1``; ``[-1]``
+    (one deterministic run) for the solver, which is compared without a value function."""
+    return list(range(cfg.ablations.replicates)) if uses_value_function(ablation) else [-1]
+
+
+def _ablate(folder: Path, cfg: Config, ablation: str, variant: str | float, key: str, N: int, replicate: int,
             episodes: list) -> pd.DataFrame:
     vcfg = variant_config(cfg, ablation, variant)
     vf_path = None
     if uses_value_function(ablation):
-        result = collect_fixed_horizon(vcfg, SYSTEM, N, steps=cfg.ablations.steps, progress=False)
-        vf_path = folder / key / f"N{N}" / "value_function.json"
+        result = collect_fixed_horizon(replicate_config(vcfg, replicate), SYSTEM, N, steps=cfg.ablations.steps,
+                                       progress=False)
+        vf_path = folder / key / f"r{replicate}" / f"N{N}" / "value_function.json"
         result.value_function.save(vf_path)
-    labels = {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1}
+    labels = {"policy": f"N={N}", "kind": "fixed", "N_fixed": N, "seed": -1, "replicate": replicate}
     _, eps = evaluate_job(vcfg, SYSTEM, FixedHorizon(N), str(vf_path) if vf_path else None, vf_path is not None,
                           episodes, labels, None)
-    print(f"[ablations] {key} N={N}: mean total {eps.total.mean():.2f}, "
+    print(f"[ablations] {key} replicate {replicate} N={N}: mean total {eps.total.mean():.2f}, "
           f"mean solve {eps.mean_solve_time_ms.mean():.2f} ms", flush=True)
     return eps
+
+
+def plan(cfg: Config, episodes: list) -> tuple[dict[tuple[str, int, int], tuple], list[tuple]]:
+    """The stage's jobs, ``(key, N, replicate) -> arguments of _ablate``: one per distinct
+    configuration, horizon and replicate; and its rows, ``(ablation, variant, job)`` per option
+    and variant (a configuration shared by several options is one job with several rows)."""
+    jobs: dict[tuple[str, int, int], tuple] = {}
+    rows: list[tuple[str, str | float, tuple[str, int, int]]] = []
+    for ablation, variant in variants(cfg):
+        key = variant_key(cfg, ablation, variant)
+        for r in replicates_of(cfg, ablation):
+            for N in cfg.ablations.horizons:
+                jobs.setdefault((key, N, r), (cfg, ablation, variant, key, N, r, episodes))
+                rows.append((ablation, variant, (key, N, r)))
+    return jobs, rows
 
 
 def _job(*args) -> tuple[pd.DataFrame, dict[str, bytes]]:
@@ -97,19 +125,12 @@ def main(argv: list[str] | None = None) -> None:
     cfg = load(args)
     records = Records(args.root)
     episodes = read_episode_set(cfg, args.root, SYSTEM, cfg.ablations.episode_set)
-    # one job per distinct configuration and horizon; rows are labelled per (ablation, variant)
-    jobs: dict[tuple[str, int], tuple] = {}
-    rows: list[tuple[str, str | float, str, int]] = []
-    for ablation, variant in variants(cfg):
-        key = variant_key(cfg, ablation, variant)
-        for N in cfg.ablations.horizons:
-            jobs.setdefault((key, N), (cfg, ablation, variant, key, N, episodes))
-            rows.append((ablation, variant, key, N))
+    jobs, rows = plan(cfg, episodes)
     with Timer(args.root, "ablations"):
         results = dict(zip(jobs, run_pool(_job, list(jobs.values()), cfg.collect.workers, "ablations",
                                           cfg.workers.backend)))
-        eps = pd.concat([results[(key, N)][0].assign(ablation=ablation, variant=str(variant))
-                         for ablation, variant, key, N in rows], ignore_index=True)
+        eps = pd.concat([results[job][0].assign(ablation=ablation, variant=str(variant))
+                         for ablation, variant, job in rows], ignore_index=True)
         eps = eps[["ablation", "variant"] + [c for c in eps.columns if c not in ("ablation", "variant")]]
         with atomic_file(records.ablation_episodes(SYSTEM)) as tmp:
             eps.to_csv(tmp, index=False)

@@ -13,24 +13,16 @@ by a rerun with the same config and code.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
 import pandas as pd
 
-from ahmpc.collect import collect_fixed_horizon
+from ahmpc.collect import collect_fixed_horizon, replicate_config
 from ahmpc.config import Config
 from ahmpc.evaluation.records import Records
-from ahmpc.seeding import replicate_seed
 from ahmpc.stages.common import (Partial, Timer, atomic_file, cli, fingerprint, in_scratch, load, parser,
                                  pin_threads, run_pool, write_json, write_provenance)
-
-
-def replicate_config(cfg: Config, replicate: int) -> Config:
-    """``cfg`` with the collection root seed of ``replicate`` (replicate 0: ``cfg`` itself)."""
-    return dataclasses.replace(cfg, collect=dataclasses.replace(
-        cfg.collect, seed=replicate_seed(cfg.collect.seed, replicate)))
 
 
 def _collect(folder: Path, cfg: Config, system: str, N: int, replicate: int) -> dict:
