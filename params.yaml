@@ -97,7 +97,9 @@ value_function:
   ridge: 1.0e-6         # Tikhonov weight on normalised coefficients
   min_samples: 200      # no fit before this many transitions
   solver: CLARABEL      # cvxpy solver for the PSD-constrained least squares
-  structure: full       # full: P with every cross term; diagonal: P diagonal (the authors' variant)
+  structure: diagonal   # full: P with every cross term; diagonal: P diagonal (the authors' variant);
+                        # diagonal by the selection rule on validation with 3 collection replicates
+                        # (unicycle, base reference + Polyak 0.5: +191.4 [69.2, 356.3]; docs/vf_design_notes.md)
   fit_mode: joint       # fixed-horizon collection: joint = refit every refit_every steps and used as the
                         # MPC's terminal cost from then on; offline = collected without value function, one fit at the end
   polyak: 0.5           # a refit moves theta this fraction of the way to the new fit (1: replacement; RL and joint collection);

@@ -278,6 +278,9 @@ def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> 
 def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
     from ahmpc.evaluation import markdown
 
+    cfg = dataclasses.replace(cfg, value_function=dataclasses.replace(cfg.value_function, structure="full",
+                                                                      violation="none"))
+
     rows = []
     for ablation, totals in (("structure", {"full": [10.0, 30.0], "diagonal": [5.0, 7.0]}),
                              ("violation", {"none": [1.0, 2.0], "penalty": [4.0, 9.0]})):
