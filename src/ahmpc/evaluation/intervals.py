@@ -481,9 +481,10 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
     ablation to the variant ``params.yaml`` uses. A pair is one (horizon, episode) that both were
     scored on; each side is a ``(replicates, pairs)`` matrix, and the bootstrap resamples the
     pairs and, within each, the replicates of each side (:func:`paired_comparison`); without a
-    ``replicate`` column each side has one run. One row per non-default variant: ``gain`` (default's mean total minus the
-    variant's: positive = the variant is cheaper), its CI, ``verdict``, ``pairs`` and the
-    replicates of each side.
+    ``replicate`` column (tables written before ``ablations.replicates``, e.g. in
+    ``docs/evidence/``) each side has one run. One row per non-default variant: ``gain``
+    (default's mean total minus the variant's: positive = the variant is cheaper), its CI,
+    ``verdict``, ``pairs`` and the replicates of each side.
     """
     df = episodes.assign(variant=episodes.variant.astype(str))
     if "replicate" not in df.columns:

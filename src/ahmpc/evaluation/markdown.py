@@ -110,14 +110,12 @@ def late_jumps(j: dict) -> str:
             f"{fmt(worst['ratio'])}x for a single seed (seed {worst['seed']}, step {worst['step']:,})")
 
 
-def design_choices(cfg: Config, episodes: pd.DataFrame,
-                   source: str = "Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`)") -> list[str]:
+def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
     """The report's "Design choices" section: per option of the stage ``ablations`` its table and
     every variant against the default, paired, with the decision the selection rule gives.
 
     With a ``replicate`` column (``ablations.replicates`` value functions per configuration, each
-    from its own collection seed) the comparisons resample the replicates too; ``source`` names
-    where the rows come from."""
+    from its own collection seed) the comparisons resample the replicates too."""
     a, st_cfg = cfg.ablations, cfg.statistics
     level = f"{st_cfg.confidence:.0%}"
     with_vf = episodes[episodes.replicate >= 0] if "replicate" in episodes.columns else episodes
@@ -126,11 +124,12 @@ def design_choices(cfg: Config, episodes: pd.DataFrame,
             " (one value function per configuration and horizon: the interval does not contain the spread "
             "between collection seeds)")
     out = ["## Design choices of the unicycle MPC", "",
-           f"{source}: the `{a.episode_set}` "
+           f"Stage `ablations` (`reports/ablations/collision_avoidance_episodes.csv`): the `{a.episode_set}` "
            "episodes with fixed horizons, one option changed at a time from the defaults of `params.yaml`; "
            f"every value function learned from {a.steps:,} closed-loop steps at its horizon "
-           f"(`collect_fixed_horizon`{f'; {n_rep} collection replicates each' if n_rep > 1 else ''}). Cells: mean ± std of the episode total, goals reached, mean solve time "
-           "per step. Defaults are chosen on these episodes only, never on the test or evaluation episodes.", "",
+           f"(`collect_fixed_horizon`{f'; {n_rep} collection replicates each' if n_rep > 1 else ''}). "
+           "Cells: mean ± std of the episode total, goals reached, mean solve time per step. "
+           "Defaults are chosen on these episodes only, never on the test or evaluation episodes.", "",
            f"Selection rule: a default is replaced only by a variant whose paired gain over it (default's "
            f"minus the variant's total on the same horizon and episode, rliable bootstrap over the "
            f"(horizon, episode) pairs, N = {', '.join(map(str, a.horizons))} x the {a.episode_set} episodes{runs}, "
