@@ -319,3 +319,38 @@ def test_ablations_learn_every_value_function_configuration_once_per_replicate(c
             assert seed == replicate_config(cfg, r).collect.seed
     assert len({replicate_config(cfg, r).collect.seed for r in range(3)}) == 3
     assert replicate_config(cfg, 0).collect.seed == cfg.collect.seed
+
+
+def test_an_ablation_job_collects_from_its_replicates_seed_and_scores_that_value_function(cfg, tmp_path,
+                                                                                          monkeypatch) -> None:
+    """The job itself, with the collection and the scoring replaced by recorders: replicate r's
+    value function is learned from replicate r's seed with the variant's option, saved under
+    ``<key>/r<r>/N<N>``, and the episodes are scored with exactly that file, labelled r."""
+    from ahmpc.collect import CollectionResult, replicate_config
+    from ahmpc.stages import ablations as stage
+
+    seen = {}
+
+    def collect(vcfg, system, N, steps=None, progress=True):
+        seen["collect"] = (vcfg.collect.seed, vcfg.value_function.structure, system, N, steps)
+        vf = QuadraticValueFunction(np.eye(2), np.zeros(2), float(vcfg.collect.seed))
+        return CollectionResult(system, N, pd.DataFrame(), vf, {})
+
+    def evaluate(vcfg, system, policy, vf_path, use_vf, episodes, labels, record_dir, progress=None):
+        seen["evaluate"] = (vf_path, use_vf, dict(labels), vcfg.value_function.structure)
+        return None, pd.DataFrame([{**labels, "total": 1.0, "mean_solve_time_ms": 1.0}])
+
+    monkeypatch.setattr(stage, "collect_fixed_horizon", collect)
+    monkeypatch.setattr(stage, "evaluate_job", evaluate)
+    other = "full" if cfg.value_function.structure == "diagonal" else "diagonal"
+    key = stage.variant_key(cfg, "structure", other)
+    eps = stage._ablate(tmp_path, cfg, "structure", other, key, 5, 2, episodes=[])
+    assert seen["collect"] == (replicate_config(cfg, 2).collect.seed, other, stage.SYSTEM, 5, cfg.ablations.steps)
+    vf_path = tmp_path / key / "r2" / "N5" / "value_function.json"
+    assert seen["evaluate"][:2] == (str(vf_path), True) and seen["evaluate"][3] == other
+    assert QuadraticValueFunction.load(vf_path).c == float(replicate_config(cfg, 2).collect.seed)
+    assert seen["evaluate"][2]["replicate"] == 2 and list(eps.replicate) == [2]
+    # the solver is scored without a value function: nothing collected, no file
+    seen.clear()
+    stage._ablate(tmp_path, cfg, "solver", "ipopt", "solver=ipopt-novf", 5, -1, episodes=[])
+    assert "collect" not in seen and seen["evaluate"][:2] == (None, False)
