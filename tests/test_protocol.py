@@ -170,12 +170,16 @@ def test_protocol_numbers_have_known_answers(project):
 
 
 def test_results_page_states_the_set_and_the_verdict(project):
-    from ahmpc.evaluation.markdown import interval_table, protocol_section
+    from ahmpc.evaluation.markdown import fmt, interval_table, protocol_section
 
     pr = metrics.protocol(project, "cart_pendulum", STATS)
     text = "\n".join(protocol_section({"cart_pendulum": pr}, STATS.confidence))
     assert "**evaluation** set" in text and "**validation** set" in text
     assert "| RL beats the best fixed horizon (with value function) | yes (about 4 % / 8 %) | Cart-pendulum | confirmed |" in text
+    # the headroom in units and as a share of the best fixed horizon's cost; RL's difference signed in words
+    best = float(pr.scores["N=10/vf"].mean())
+    assert f"less than the best fixed horizon N=10 (0 % of its {fmt(best)})" in text
+    assert pr.rl.gain > 0 and f"RL costing {fmt(pr.rl.gain)} less than N=10." in text
     table = interval_table(pr)
     assert "| oracle | yes |" in table and "| oracle | no |" in table
     assert "**N=10** (best on validation)" in table

@@ -51,7 +51,7 @@ def fmt(v: Any, digits: int = 3) -> str:
 
 def pct(v: Any) -> str:
     """A signed percentage, e.g. ``+4.2 %``."""
-    return "–" if v is None or not math.isfinite(v) else f"{v:+.1f} %"
+    return "–" if v is None or not math.isfinite(v) else f"{v:+,.1f} %"
 
 
 def _cost_cell(row: pd.Series, part: str) -> str:
@@ -321,9 +321,13 @@ def protocol_section(protocols: dict[str, Any], confidence: float, missing: dict
         g = pr.gap
         gap = ("no headroom: the best fixed horizon is the oracle in every episode" if not math.isfinite(g.share)
                else f"RL closes **{pct(100 * g.share)}** {interval(100 * g.ci[0], 100 * g.ci[1])} (in %) of it")
+        best_cost = float(pr.scores[f"N={pr.best_N}/vf"].mean())
+        rl_more = -float(pr.rl.gain)
         out += [f"### {SYSTEM_TITLES[system]} (evaluation set, {pr.rl.episode_gain.size} episodes)", "",
                 f"Headroom: the per-episode oracle (in each episode the fixed horizon cheapest in hindsight, with "
-                f"value function) costs {fmt(g.headroom)} less than the best fixed horizon N={pr.best_N}; {gap}.", "",
+                f"value function) costs {fmt(g.headroom)} less than the best fixed horizon N={pr.best_N} "
+                f"({fmt(100 * g.headroom / best_cost)} % of its {fmt(best_cost)}); {gap}, "
+                f"RL costing {fmt(abs(rl_more))} {'more' if rl_more > 0 else 'less'} than N={pr.best_N}.", "",
                 interval_table(pr), "",
                 f"![Performance profiles, {SYSTEM_TITLES[system]}, evaluation set](figures/performance_profile_{system}.png)",
                 ""]
