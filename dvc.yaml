@@ -499,6 +499,7 @@ stages:
       - horizon_policy.cart_pendulum.lambda_N
       - horizon_policy.collision_avoidance.lambda_N
       - collision_avoidance.vf_features
+      - collision_avoidance.vf_anchor
       - mpc.collision_avoidance.solver
       - ablations.steps
     outs:

@@ -223,6 +223,53 @@ def test_fit_handles_constant_column() -> None:
     np.testing.assert_allclose(vf(z), y, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("structure", ["diagonal", "full"])
+def test_anchored_fit_recovers_a_quadratic_without_those_linear_terms(structure) -> None:
+    rng = np.random.default_rng(11)
+    z = rng.normal(size=(600, 3)) * [1.0, 2.0, 0.5] + [0.3, -1.0, 2.0]  # not centred: the anchor must hold in raw z
+    P = np.diag([2.0, 0.5, 1.0]) if structure == "diagonal" else np.array([[2.0, 0.3, 0.0], [0.3, 0.5, 0.1], [0.0, 0.1, 1.0]])
+    true = QuadraticValueFunction(P=P, q=np.array([0.0, 0.0, 1.5]), c=3.0)
+    vf = fit_quadratic(z, true(z), ridge=0.0, structure=structure, anchor=(0, 1))
+    np.testing.assert_allclose(vf.P, P, atol=1e-5)
+    np.testing.assert_allclose(vf.q, true.q, atol=1e-5)
+    assert vf.q[0] == 0.0 and vf.q[1] == 0.0  # exactly
+    assert vf.c == pytest.approx(3.0, abs=1e-5)
+
+
+def test_anchored_fit_is_the_least_squares_fit_without_those_columns() -> None:
+    """Known answer: with the PSD constraint inactive, fixing q[0] = 0 is ordinary least squares
+    on the raw features with the column z_0 left out."""
+    rng = np.random.default_rng(12)
+    z = rng.normal(size=(800, 2)) + [1.5, -0.5]
+    y = 2.0 * z[:, 0] ** 2 + 1.0 * z[:, 1] ** 2 + 3.0 * z[:, 0] - 2.0 * z[:, 1] + 1.0 + 0.1 * rng.normal(size=800)
+    vf = fit_quadratic(z, y, ridge=0.0, structure="diagonal", anchor=(0,))
+    X = np.column_stack([z[:, 0] ** 2, z[:, 1] ** 2, z[:, 1], np.ones(len(y))])
+    w = np.linalg.lstsq(X, y, rcond=None)[0]
+    np.testing.assert_allclose(np.diag(vf.P), w[:2], rtol=1e-4)
+    np.testing.assert_allclose(vf.q, [0.0, w[2]], atol=1e-4)
+    assert vf.c == pytest.approx(w[3], rel=1e-4)
+    free = fit_quadratic(z, y, ridge=0.0, structure="diagonal")
+    assert _sse(vf.P, vf.q, vf.c, z, y) > _sse(free.P, free.q, free.c, z, y)  # the constraint costs fit
+
+
+def test_anchor_outside_the_features_is_rejected() -> None:
+    z = np.random.default_rng(0).normal(size=(50, 2))
+    with pytest.raises(ValueError, match=r"anchor indices must lie in 0..1, got \[2\]"):
+        fit_quadratic(z, z[:, 0] ** 2, anchor=(2,))
+
+
+def test_learner_passes_its_anchor_to_every_fit() -> None:
+    cfg = ValueFunctionConfig(n_step=1, refit_every=1000, iterations=2, ridge=1e-6, min_samples=10, solver="CLARABEL",
+                              structure="diagonal", fit_mode="joint", polyak=0.5, violation="none")
+    rng = np.random.default_rng(3)
+    learner = ValueFunctionLearner(2, cfg, 0.9, anchor=(1,))
+    for _ in range(200):
+        z = rng.normal(size=2) + [1.0, 2.0]
+        learner.add(z, float(z @ z + z[1]), 0.9 * z, False, False)
+    for _ in range(3):  # the first fit, then Polyak averages of anchored fits
+        assert learner.fit().q[1] == 0.0
+
+
 def test_fit_falls_back_to_another_solver() -> None:
     rng = np.random.default_rng(6)
     z = rng.normal(size=(200, 2))

@@ -258,6 +258,41 @@ def test_offline_collection_is_one_fit_on_its_stored_transitions(cfg) -> None:
 
 
 # ------------------------------------------------------------------------------------------
+# Anchoring the unicycle's value function at the reference point (collision_avoidance.vf_anchor)
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("features", "anchor", "expected"), [
+    ("reference", "reference", (0, 1)), ("reference_time", "reference", (0, 1)), ("heading", "reference", (0, 1)),
+    ("goal", "reference", ()), ("reference", "none", ()),
+])
+def test_the_anchor_is_the_position_relative_to_the_reference(cfg, features, anchor, expected) -> None:
+    ca_cfg = dataclasses.replace(cfg.collision_avoidance, vf_features=features, vf_anchor=anchor)
+    model = collision_avoidance.model(ca_cfg)
+    assert model.vf_anchor == expected
+    # z[0:2] is pos - tau for every feature set with a reference point: zero at the reference point
+    if expected:
+        x, p = np.array([2.0, -1.0, 0.3]), np.zeros(model.np_stage)
+        p[0:4] = [2.0, -1.0, 5.0, 4.0]  # tau = the vehicle's position, goal elsewhere
+        np.testing.assert_allclose(np.asarray(model.z(x, p)).ravel()[0:2], 0.0, atol=1e-12)
+
+
+def test_the_collection_and_the_stored_fit_use_the_anchor(cfg) -> None:
+    from ahmpc.stages.ablations import variant_config
+
+    acfg = with_solver_options(variant_config(cfg, "vf_anchor", "reference"), ["collision_avoidance"], jit=False)
+    assert acfg.collision_avoidance.vf_anchor == "reference"
+    vf_cfg = dataclasses.replace(acfg.value_function, refit_every=40, min_samples=40)
+    acfg = dataclasses.replace(acfg, value_function=vf_cfg)
+    result = collect_fixed_horizon(acfg, "collision_avoidance", 5, steps=120, progress=False)
+    assert result.summary["fits"] >= 2
+    assert result.value_function.q[0] == 0.0 and result.value_function.q[1] == 0.0
+    assert np.any(result.value_function.q[2:] != 0.0)  # the other features keep their linear terms
+    again = fit_stored(acfg, "collision_avoidance", result.transitions)
+    assert again.q[0] == 0.0 and again.q[1] == 0.0
+
+
+# ------------------------------------------------------------------------------------------
 # Parameters: validation names the key
 # ------------------------------------------------------------------------------------------
 
@@ -265,7 +300,8 @@ def test_offline_collection_is_one_fit_on_its_stored_transitions(cfg) -> None:
 @pytest.mark.parametrize(("section", "key", "value"), [
     ("value_function", "polyak", 0.0), ("value_function", "polyak", 1.5), ("value_function", "structure", "banded"),
     ("value_function", "fit_mode", "online"), ("value_function", "violation", "clip"),
-    ("collision_avoidance", "vf_features", "angle"), ("ablations", "polyak", [1.0, 1.0]),
+    ("collision_avoidance", "vf_features", "angle"), ("collision_avoidance", "vf_anchor", "goal"),
+    ("ablations", "vf_anchor", ["none", "none"]), ("ablations", "polyak", [1.0, 1.0]),
     ("ablations", "episode_set", "train"),
 ])
 def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> None:

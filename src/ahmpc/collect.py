@@ -67,8 +67,10 @@ def frame_arrays(df: pd.DataFrame, cfg: Config | None = None, system: str | None
 
 def fit_stored(cfg: Config, system: str, df: pd.DataFrame) -> QuadraticValueFunction:
     """One fit (``value_function.iterations`` sweeps from zero) on stored transitions ``df``."""
+    from ahmpc.systems import make_model
+
     learner = ValueFunctionLearner(len([c for c in df.columns if c.startswith("z_next")]), cfg.value_function,
-                                   cfg.mpc.gamma)
+                                   cfg.mpc.gamma, make_model(cfg, system).vf_anchor)
     learner.extend(frame_arrays(df, cfg, system))
     return learner.fit()
 
@@ -89,7 +91,7 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     t0 = time.perf_counter()
     ss = seed_sequence(cfg.collect.seed, "collect", system, N)
     env = make_horizon_env(cfg, system)
-    learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma)
+    learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma, env.plant.model.vf_anchor)
     joint = cfg.value_function.fit_mode == "joint"
     seeds = episode_seeds(ss, steps + 1)  # at most one episode per step
     extra: dict[str, list] = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}

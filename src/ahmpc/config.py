@@ -123,6 +123,7 @@ class CollisionAvoidanceConfig:
     bias_distance_scale: float  # m
     bias_mode: Literal["episode", "step"]
     vf_features: VFFeatures
+    vf_anchor: Literal["none", "reference"]  # value-function fit: no linear term in the position relative to the reference
     soft_radius_factor: float
     slack_weight: float
 
@@ -383,7 +384,7 @@ class AblationsConfig:
     """Design choices of the unicycle MPC whose effect the stage ``ablations`` measures.
 
     Each list holds the variants of one option (``solvers`` -> ``mpc.collision_avoidance.solver``,
-    ``vf_features`` -> ``collision_avoidance.vf_features``, the others ->
+    ``vf_features`` / ``vf_anchor`` -> ``collision_avoidance.<option>``, the others ->
     ``value_function.<option>``); one option is varied at a time from the defaults.
     """
 
@@ -393,6 +394,7 @@ class AblationsConfig:
     episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
     solvers: tuple[Literal["fatrop", "ipopt"], ...]
     vf_features: tuple[VFFeatures, ...]
+    vf_anchor: tuple[Literal["none", "reference"], ...]
     structure: tuple[Literal["full", "diagonal"], ...]
     fit_mode: tuple[Literal["joint", "offline"], ...]
     polyak: tuple[float, ...]
@@ -409,7 +411,7 @@ class AblationsConfig:
 
 
 # the options of AblationsConfig, in the order of the report's table
-ABLATION_OPTIONS = ("solvers", "vf_features", "structure", "fit_mode", "polyak", "violation")
+ABLATION_OPTIONS = ("solvers", "vf_features", "vf_anchor", "structure", "fit_mode", "polyak", "violation")
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,7 @@ collision_avoidance:
   # with `goal` as the default, `reference` had the largest paired gain over it, 213.6 [101.7, 348.8]
   # per (horizon, episode) (docs/vf_design_notes.md, "Choosing the defaults"), so it is the default.
   vf_features: reference
+  vf_anchor: none             # reference: the value function's fit has no linear term in the position relative to the reference point
 
 mpc:
   gamma: 0.97             # discount [gamma]
@@ -170,6 +171,7 @@ ablations:
   episode_set: validation
   solvers: [fatrop, ipopt]                                    # mpc.collision_avoidance.solver
   vf_features: [goal, reference, reference_time, heading]     # collision_avoidance.vf_features
+  vf_anchor: [none, reference]                                # collision_avoidance.vf_anchor
   structure: [full, diagonal]                                 # value_function.structure
   fit_mode: [joint, offline]                                  # value_function.fit_mode
   polyak: [1.0, 0.5]                                          # value_function.polyak

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -306,9 +306,10 @@ class _FitProblem:
     P: cp.Expression  # normalised P (PSD; diagonal with a nonnegative diagonal for "diagonal")
     q: cp.Variable
     c: cp.Variable
+    m: cp.Parameter | None = None  # mu / s of the normalisation, for the anchor constraints
 
 
-_PROBLEMS: dict[tuple[int, str], _FitProblem] = {}
+_PROBLEMS: dict[tuple[int, str, tuple[int, ...]], _FitProblem] = {}
 
 
 def _check_structure(structure: str) -> None:
@@ -324,10 +325,13 @@ def _triu(nz: int, structure: str = "full") -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(nz)
 
 
-def _fit_problem(nz: int, structure: str) -> _FitProblem:
-    """The cvxpy problem ``min ||F w - g||^2`` with ``w = [free entries of P, q, c]``, ``P >= 0``."""
-    if (nz, structure) in _PROBLEMS:
-        return _PROBLEMS[(nz, structure)]
+def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = ()) -> _FitProblem:
+    """The cvxpy problem ``min ||F w - g||^2`` with ``w = [free entries of P, q, c]``, ``P >= 0``
+    and, for every ``i`` in ``anchor``, ``q_n[i] = 2 (P_n m)[i]`` (raw ``q[i] = 0``, see
+    :func:`fit_quadratic`) with ``m = mu / s`` a parameter."""
+    key = (nz, structure, tuple(anchor))
+    if key in _PROBLEMS:
+        return _PROBLEMS[key]
     rows, cols = _triu(nz, structure)
     n_feat = rows.size + nz + 1
     q = cp.Variable(nz)
@@ -344,9 +348,12 @@ def _fit_problem(nz: int, structure: str) -> _FitProblem:
         w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
     F = cp.Parameter((n_feat, n_feat))
     g = cp.Parameter(n_feat)
-    problem = cp.Problem(cp.Minimize(cp.norm(F @ w - g, 2)))
-    fp = _FitProblem(problem=problem, F=F, g=g, P=P, q=q, c=c)
-    _PROBLEMS[(nz, structure)] = fp
+    m = cp.Parameter(nz) if anchor else None
+    idx = list(anchor)
+    constraints = [q[idx] == 2.0 * (P @ m)[idx]] if anchor else []
+    problem = cp.Problem(cp.Minimize(cp.norm(F @ w - g, 2)), constraints)
+    fp = _FitProblem(problem=problem, F=F, g=g, P=P, q=q, c=c, m=m)
+    _PROBLEMS[key] = fp
     return fp
 
 
@@ -383,8 +390,16 @@ def fit_quadratic(
     ridge: float = 1e-6,
     solver: str = "CLARABEL",
     structure: str = "full",
+    anchor: Sequence[int] = (),
 ) -> QuadraticValueFunction:
     """Least-squares fit of ``V(z) = z'Pz + q'z + c`` to targets ``y`` with ``P`` PSD.
+
+    ``anchor``: indices ``i`` whose linear coefficient ``q[i]`` is fixed at 0 (raw coordinates),
+    so that with a diagonal ``P`` the fit is smallest at ``z[i] = 0`` (for the unicycle's
+    relative-position features: at the reference point). In normalised coordinates this is the
+    linear equality ``q_n[i] = 2 (P_n (mu / s))[i]`` (from step 4 below); the exact shortcut of
+    step 3 is skipped, and ``q[i]`` is set to exactly 0 after mapping back (the solver meets
+    the equality to its tolerance).
 
     With ``structure="diagonal"`` the cross terms of ``P`` are fixed at zero (then ``P >= 0``
     means a nonnegative diagonal); normalisation is a diagonal congruence, so a diagonal
@@ -419,6 +434,7 @@ def fit_quadratic(
         solver: cvxpy solver name; if it fails, the other installed of CLARABEL / SCS are tried
             (with a RuntimeWarning).
         structure: ``full`` or ``diagonal`` (see above).
+        anchor: feature indices with ``q[i] = 0`` (see above); empty: no constraint.
 
     Raises:
         ValueError: on bad shapes or non-finite data.
@@ -436,6 +452,9 @@ def fit_quadratic(
         raise ValueError(f"ridge must be >= 0, got {ridge}")
     _check_structure(structure)
     N, nz = z.shape
+    anchor = tuple(sorted({int(i) for i in anchor}))
+    if any(not 0 <= i < nz for i in anchor):
+        raise ValueError(f"anchor indices must lie in 0..{nz - 1}, got {list(anchor)}")
 
     # 1. Normalisation.
     mu = z.mean(axis=0)
@@ -478,12 +497,14 @@ def fit_quadratic(
     P_free = np.zeros((nz, nz))
     P_free[rows, cols] = w_free[: rows.size]
     P_free[cols, rows] = w_free[: rows.size]
-    if np.linalg.eigvalsh(P_free)[0] >= 0.0:
+    if not anchor and np.linalg.eigvalsh(P_free)[0] >= 0.0:
         P_n, q_n, c_n = P_free, w_free[rows.size : rows.size + nz], float(w_free[-1])
     else:
-        fp = _fit_problem(nz, structure)
+        fp = _fit_problem(nz, structure, anchor)
         fp.F.value = F
         fp.g.value = g
+        if fp.m is not None:
+            fp.m.value = np.where(constant, 0.0, mu / s)
         P_n, q_n, c_n = _solve(fp, solver)
 
     # The solver meets the cone only to its tolerance: project P_n onto the PSD cone exactly.
@@ -502,6 +523,7 @@ def fit_quadratic(
     P = 0.5 * (P + P.T)
     q = y_scale * d * q_n - 2.0 * P @ mu
     c = float(mu @ P @ mu - y_scale * (q_n * d) @ mu + y_scale * c_n + y_mean)
+    q[list(anchor)] = 0.0
     return QuadraticValueFunction(P=P, q=q, c=c)
 
 
@@ -533,7 +555,7 @@ class ValueFunctionLearner:
         n_fits: number of completed :meth:`fit` calls.
     """
 
-    def __init__(self, nz: int, cfg: ValueFunctionConfig, gamma: float) -> None:
+    def __init__(self, nz: int, cfg: ValueFunctionConfig, gamma: float, anchor: Sequence[int] = ()) -> None:
         n_params(nz)  # validates nz
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {gamma}")
@@ -541,6 +563,7 @@ class ValueFunctionLearner:
         self.nz = nz
         self.cfg = cfg
         self.gamma = float(gamma)
+        self.anchor = tuple(anchor)  # feature indices fitted with q[i] = 0 (fit_quadratic)
         self.vf: QuadraticValueFunction = QuadraticValueFunction.zero(nz)
         self.n_fits = 0
         self._z: list[np.ndarray] = []
@@ -627,7 +650,7 @@ class ValueFunctionLearner:
         for _ in range(cfg.iterations):
             y = n_step_targets(data["l"], data["z_next"], data["terminated"], data["episode_end"], self.gamma,
                                cfg.n_step, vf, terminal_value)
-            vf = fit_quadratic(data["z"], y, cfg.ridge, cfg.solver, cfg.structure)
+            vf = fit_quadratic(data["z"], y, cfg.ridge, cfg.solver, cfg.structure, self.anchor)
         self.vf = vf if self.n_fits == 0 else polyak_average(self.vf, vf, cfg.polyak)
         self.n_fits += 1
         return self.vf

@@ -180,6 +180,7 @@ def short_long_split(horizons: list[int]) -> tuple[list[int], list[int]]:
 ABLATION_TITLES = {
     "solver": ("NLP solver, without value function", "mpc.collision_avoidance.solver"),
     "vf_features": ("Value-function features z", "collision_avoidance.vf_features"),
+    "vf_anchor": ("Linear term of the position relative to the reference", "collision_avoidance.vf_anchor"),
     "structure": ("Structure of P", "value_function.structure"),
     "fit_mode": ("Fit during collection", "value_function.fit_mode"),
     "polyak": ("Polyak rate of the refits", "value_function.polyak"),
@@ -191,6 +192,7 @@ def ablation_defaults(cfg: Any) -> dict[str, str]:
     """Per ablation label, the variant ``params.yaml`` uses (as the ``variant`` column spells it)."""
     vf = cfg.value_function
     return {"solver": cfg.mpc.collision_avoidance.solver, "vf_features": cfg.collision_avoidance.vf_features,
+            "vf_anchor": cfg.collision_avoidance.vf_anchor,
             "structure": vf.structure, "fit_mode": vf.fit_mode, "polyak": str(vf.polyak), "violation": vf.violation}
 
 

@@ -53,8 +53,8 @@ def variant_config(cfg: Config, ablation: str, variant: str | float) -> Config:
     """``cfg`` with one design choice of the unicycle MPC (an ablation label) set to ``variant``."""
     if ablation == "solver":
         return with_solver_options(cfg, [SYSTEM], solver=variant)
-    if ablation == "vf_features":
-        return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, vf_features=variant))
+    if ablation in ("vf_features", "vf_anchor"):
+        return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, **{ablation: variant}))
     if ablation in ("structure", "fit_mode", "polyak", "violation"):
         return replace(cfg, value_function=replace(cfg.value_function, **{ablation: variant}))
     raise ValueError(f"unknown ablation {ablation!r}")

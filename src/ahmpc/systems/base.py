@@ -58,6 +58,9 @@ class SystemModel:
         stall_inputs: the input components whose being ~0 in the first input means "no progress"
             (the stall test of ``starts_mode: stall``, :meth:`ahmpc.mpc.MPC.stalled`); empty: all.
             The unicycle's is its speed: standing still while turning in place is a stall.
+        vf_anchor: indices of ``z`` whose linear coefficient the value-function fit fixes at 0
+            (:func:`ahmpc.value_function.fit_quadratic`, ``anchor``), so that ``V`` is smallest
+            where those features are 0; empty: an unconstrained fit.
     """
 
     name: str
@@ -77,6 +80,7 @@ class SystemModel:
     input_names: tuple[str, ...] = ()
     initial_guesses: Callable[[np.ndarray, np.ndarray, int], list[tuple[str, np.ndarray, np.ndarray]]] | None = None
     stall_inputs: tuple[int, ...] = ()
+    vf_anchor: tuple[int, ...] = ()
     # dimensions, read off the functions: state, input, value-function input, hard and soft rows
     nx: int = field(init=False)
     nu: int = field(init=False)

@@ -81,6 +81,21 @@ def features(cfg: CollisionAvoidanceConfig, x: ca.SX, p: ca.SX) -> ca.SX:
     raise ValueError(f"collision_avoidance.vf_features: unknown feature set {kind!r}")
 
 
+def anchored_features(cfg: CollisionAvoidanceConfig) -> tuple[int, ...]:
+    """The features the value-function fit anchors (``collision_avoidance.vf_anchor``).
+
+    ``reference``: the position relative to the reference point, ``z[0:2] = pos - tau`` of the
+    ``reference``, ``reference_time`` and ``heading`` features, get no linear term, so a
+    diagonal ``V`` is smallest in position at the reference point (a fit with a free linear
+    term may put that minimum metres away and park the vehicle short of the goal:
+    ``docs/vf_design_notes.md``, "Why N = 5 is a lottery"). The ``goal`` features have no
+    reference point, so there it anchors nothing. ``none``: nothing anchored.
+    """
+    if cfg.vf_anchor == "reference" and cfg.vf_features != "goal":
+        return (0, 1)
+    return ()
+
+
 DETOUR_CLEARANCE = 1.3  # detour waypoints lie this many soft radii from the obstacle's centre
 
 
@@ -182,5 +197,6 @@ def model(cfg: CollisionAvoidanceConfig) -> SystemModel:
         state_names=STATE_NAMES,
         input_names=INPUT_NAMES,
         stall_inputs=(0,),  # speed 0: the vehicle stands still (turning in place or not)
+        vf_anchor=anchored_features(cfg),
         initial_guesses=partial(detour_guesses, F=rk4(f, cfg.dt, 1, "F_collision_avoidance_guess"), cfg=cfg),
     )
