@@ -220,7 +220,6 @@ class CollectConfig:
         check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(len(self.horizons) > 0, f"{key}.horizons", "a non-empty list", list(self.horizons))
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
-        check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(self.workers >= 1, f"{key}.workers", ">= 1", self.workers)
         check(self.seed >= 0, f"{key}.seed", ">= 0", self.seed)
         check(len(set(self.horizons)) == len(self.horizons), f"{key}.horizons", "without duplicates", list(self.horizons))
