@@ -317,6 +317,27 @@ def test_timer_of_a_resumed_stage_counts_its_interrupted_runs(tmp_path):
     assert load_timings(tmp_path) == [{"stage": "stage", "wall_s": data["wall_s_total"]}]
 
 
+def test_a_stage_fingerprint_hashes_the_source_its_dvc_stage_depends_on():
+    """Resume: changing the report code must not discard finished SAC runs (a stage's source is
+    its ``src/ahmpc`` dependencies in dvc.yaml), while a change to code the stage runs must."""
+    import yaml
+
+    import ahmpc
+    from ahmpc.stages.common import stage_sources
+
+    package = Path(ahmpc.__file__).parent
+    every = sorted(package.rglob("*.py"))
+    assert stage_sources(None) == every and stage_sources("no_such_stage") == every
+    stages = yaml.safe_load((package.parent.parent / "dvc.yaml").read_text())["stages"]
+    for stage in ("collect_fixed_horizon", "evaluate_fixed_horizons", "train_horizon_policy",
+                  "evaluate_horizon_policy", "evaluate_baselines"):
+        files = stage_sources(stage)
+        assert package / "stages" / f"{stage}.py" in files and package / "value_function.py" in files
+        assert package / "evaluation" / "markdown.py" not in files  # report code only
+        listed = {package.parent.parent / d for d in stages[stage]["deps"]}
+        assert all(any(f == d or d in f.parents for d in listed) for f in files)  # nothing beyond dvc.yaml
+
+
 def test_partial_keeps_finished_jobs_only_while_the_fingerprint_matches(tmp_path):
     cfg = tiny_cfg()
     out = tmp_path / "fixed" / "cart_pendulum"

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser(__doc__, systems="one").parse_args(argv)
     cfg = load(args)
     records = Records(args.root)
-    partial = Partial(records.fixed_dir(args.system), fingerprint(cfg))
+    partial = Partial(records.fixed_dir(args.system), fingerprint(cfg, stage="collect_fixed_horizon"))
     # longest horizons first so the two workers finish together
     jobs = [(N, r) for N in sorted(cfg.collect.horizons, reverse=True) for r in range(cfg.collect.replicates)]
     todo = [(N, r) for N, r in jobs if not partial.done(Records.fixed_job(N, r))]

@@ -286,12 +286,38 @@ def run_evaluation(records: Any, kind: str, groups: dict[str, list[tuple[str, tu
 # --------------------------------------------------------------------------------------------
 
 
-def fingerprint(cfg: Config, inputs: Iterable[Path] = ()) -> str:
+def stage_sources(stage: str | None) -> list[Path]:
+    """The package's source files a stage depends on: its ``src/ahmpc`` dependencies in the
+    project's ``dvc.yaml`` (a folder: every ``.py`` below it), so that a change elsewhere in
+    the package (the report code, a tool) keeps the stage's finished jobs. Without a stage
+    name, a ``dvc.yaml`` beside the package's ``src/`` or the stage in it: every source file."""
+    package = Path(ahmpc.__file__).parent
+    every = sorted(package.rglob("*.py"))
+    dvc_yaml = package.parent.parent / "dvc.yaml"
+    if stage is None or package.parent.name != "src" or not dvc_yaml.is_file():
+        return every
+    import yaml
+
+    deps = (yaml.safe_load(dvc_yaml.read_text()).get("stages", {}).get(stage) or {}).get("deps")
+    if not deps:
+        return every
+    files: set[Path] = set()
+    for dep in deps:
+        path = package.parent.parent / str(dep)
+        if path.is_relative_to(package) and path.is_dir():
+            files.update(path.rglob("*.py"))
+        elif path.is_relative_to(package) and path.is_file():
+            files.add(path)
+    return sorted(files) or every
+
+
+def fingerprint(cfg: Config, inputs: Iterable[Path] = (), stage: str | None = None) -> str:
     """Hash of the resolved config, the bytes of the input files (folders: every file) and the
-    package's source: a finished job kept in ``.partial`` is reused only if all are unchanged."""
+    source the stage depends on (:func:`stage_sources`): a finished job kept in ``.partial``
+    is reused only if all are unchanged."""
     h = hashlib.sha256(json.dumps(to_dict(cfg), sort_keys=True, default=str).encode())
     package = Path(ahmpc.__file__).parent
-    files = [*(("src", p) for p in sorted(package.rglob("*.py")))]
+    files = [*(("src", p) for p in stage_sources(stage))]
     for path in inputs:
         path = Path(path)
         files += [("input", p) for p in (sorted(path.rglob("*")) if path.is_dir() else [path]) if p.is_file()]

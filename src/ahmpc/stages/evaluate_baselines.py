@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
 
     rest = tuple(n for n in EPISODE_SETS if n != "validation")
     with Timer(args.root, "evaluate_baselines"):
-        kept = KeptJobs(records, "baselines", args.systems, fingerprint(cfg, inputs))
+        kept = KeptJobs(records, "baselines", args.systems, fingerprint(cfg, inputs, "evaluate_baselines"))
         # the validation set first: every candidate value function of iterative deepening
         first = {s: [job for N in idc.vf_horizons for job in jobs(s, ITERATIVE_DEEPENING, N, ("validation",))]
                  + jobs(s, SUPERVISED, sup.horizons[-1], ("validation",)) for s in args.systems}

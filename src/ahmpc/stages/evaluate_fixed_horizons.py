@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
                 jobs.append((f"{name}/N{N}/{f'r{r}' if r >= 0 else 'novf'}", job))
     with Timer(args.root, f"evaluate_fixed_horizons_{args.system}"):
         eps = run_evaluation(records, "fixed", {args.system: jobs}, _job, cfg.collect.workers,
-                             f"evaluate {args.system}", cfg.workers.backend, fingerprint(cfg, inputs))[args.system]
+                             f"evaluate {args.system}", cfg.workers.backend, fingerprint(cfg, inputs, "evaluate_fixed_horizons"))[args.system]
         summary = eps.groupby(["set", "policy", "vf"], sort=False)[["performance", "computation", "constraint",
                                                                     "total"]].mean()
         print(summary.to_string())

@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
                           for name, episodes in sets.items() for s in cfg.sac.seeds for use_vf in (True, False)]
     with Timer(args.root, "evaluate_horizon_policy"):
         tables = run_evaluation(records, "rl", groups, _job, cfg.sac.workers, "evaluate RL", cfg.workers.backend,
-                                fingerprint(cfg, inputs))
+                                fingerprint(cfg, inputs, "evaluate_horizon_policy"))
         for system, eps in tables.items():
             print(system)
             print(eps.groupby(["set", "seed", "vf"])[["performance", "computation", "constraint", "total",

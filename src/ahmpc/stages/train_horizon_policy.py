@@ -44,7 +44,8 @@ def main(argv: list[str] | None = None) -> None:
     jobs, partials = [], {}
     for system in args.systems:
         episodes = read_episode_set(cfg, args.root, system, "test")  # the training curve
-        partials[system] = Partial(records.rl_dir(system), fingerprint(cfg, [records.test_set(system)]))
+        stamp = fingerprint(cfg, [records.test_set(system)], "train_horizon_policy")
+        partials[system] = Partial(records.rl_dir(system), stamp)
         kept = [s for s in cfg.sac.seeds if partials[system].done(f"seed{s}")]
         if kept:
             print(f"[train {system}] resuming: seeds {kept} kept in {partials[system].path}")
