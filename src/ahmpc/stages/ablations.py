@@ -9,7 +9,7 @@ design choices are made there, never on the test or evaluation episodes):
   solver differs: episode cost and solve time;
 * the value-function design, each variant's value function learned from ``ablations.steps``
   closed-loop steps exactly as in :func:`ahmpc.collect.collect_fixed_horizon`, then the MPC is
-  scored with it: ``vf_features`` (``collision_avoidance.vf_features``), ``structure``,
+  scored with it: ``vf_features`` and ``vf_anchor`` (``collision_avoidance.<option>``), ``structure``,
   ``fit_mode``, ``polyak`` and ``violation`` (``value_function.<option>``). Each is learned
   ``ablations.replicates`` times, replicate ``r`` from the collection seed of
   :func:`ahmpc.collect.replicate_config` (as the stage ``collect_fixed_horizon`` seeds its
