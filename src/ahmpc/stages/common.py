@@ -289,8 +289,9 @@ def run_evaluation(records: Any, kind: str, groups: dict[str, list[tuple[str, tu
 def stage_sources(stage: str | None) -> list[Path]:
     """The package's source files a stage depends on: its ``src/ahmpc`` dependencies in the
     project's ``dvc.yaml`` (a folder: every ``.py`` below it), so that a change elsewhere in
-    the package (the report code, a tool) keeps the stage's finished jobs. Without a stage
-    name, a ``dvc.yaml`` beside the package's ``src/`` or the stage in it: every source file."""
+    the package (the report code, a tool) keeps the stage's finished jobs; that list covers the
+    import closure of the stage's module (``tests/test_dvc_deps.py``). Without a stage name, a
+    ``dvc.yaml`` beside the package's ``src/`` or the stage in it: every source file."""
     package = Path(ahmpc.__file__).parent
     every = sorted(package.rglob("*.py"))
     dvc_yaml = package.parent.parent / "dvc.yaml"

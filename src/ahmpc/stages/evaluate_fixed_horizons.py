@@ -55,8 +55,9 @@ def main(argv: list[str] | None = None) -> None:
                 job = (cfg, args.system, N, r, name, episodes, record, vfs[N, r] if r >= 0 else {})
                 jobs.append((f"{name}/N{N}/{f'r{r}' if r >= 0 else 'novf'}", job))
     with Timer(args.root, f"evaluate_fixed_horizons_{args.system}"):
+        stamp = fingerprint(cfg, inputs, "evaluate_fixed_horizons")
         eps = run_evaluation(records, "fixed", {args.system: jobs}, _job, cfg.collect.workers,
-                             f"evaluate {args.system}", cfg.workers.backend, fingerprint(cfg, inputs, "evaluate_fixed_horizons"))[args.system]
+                             f"evaluate {args.system}", cfg.workers.backend, stamp)[args.system]
         summary = eps.groupby(["set", "policy", "vf"], sort=False)[["performance", "computation", "constraint",
                                                                     "total"]].mean()
         print(summary.to_string())
