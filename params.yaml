@@ -161,7 +161,7 @@ recordings:
   rerun: true           # rerun recordings of the test-set episodes (not of validation/evaluation: disk)
 
 # Design choices of the unicycle MPC, scored on the `episode_set` episodes (stage `ablations`),
-# one option varied at a time from the defaults above: the NLP solver (no value function) and
+# one option varied at a time from the defaults above: the NLP solver and its starts (no value function) and
 # the value-function design (each value function learned from `steps` closed-loop steps at
 # that horizon, as in collect_fixed_horizon).
 ablations:
@@ -170,6 +170,7 @@ ablations:
   replicates: 3         # value functions per (variant, horizon), each from its own collection seed (as collect.replicates)
   episode_set: validation
   solvers: [fatrop, ipopt]                                    # mpc.collision_avoidance.solver
+  starts: [3, 1]                                              # mpc.collision_avoidance.starts
   vf_features: [goal, reference, reference_time, heading]     # collision_avoidance.vf_features
   vf_anchor: [none, reference]                                # collision_avoidance.vf_anchor
   structure: [full, diagonal]                                 # value_function.structure

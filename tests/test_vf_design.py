@@ -301,7 +301,7 @@ def test_the_collection_and_the_stored_fit_use_the_anchor(cfg) -> None:
     ("value_function", "polyak", 0.0), ("value_function", "polyak", 1.5), ("value_function", "structure", "banded"),
     ("value_function", "fit_mode", "online"), ("value_function", "violation", "clip"),
     ("collision_avoidance", "vf_features", "angle"), ("collision_avoidance", "vf_anchor", "goal"),
-    ("ablations", "vf_anchor", ["none", "none"]), ("ablations", "polyak", [1.0, 1.0]),
+    ("ablations", "vf_anchor", ["none", "none"]), ("ablations", "polyak", [1.0, 1.0]), ("ablations", "starts", [0, 3]),
     ("ablations", "episode_set", "train"),
 ])
 def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> None:
@@ -343,7 +343,11 @@ def test_ablations_learn_every_value_function_configuration_once_per_replicate(c
     novf = {stage.variant_key(cfg, a, v) for a, v in stage.variants(cfg) if not stage.uses_value_function(a)}
     H = len(cfg.ablations.horizons)
     assert "default" in vf and all(k.endswith("-novf") for k in novf)
-    assert len(jobs) == 3 * len(vf) * H + len(novf) * H  # the solver: one deterministic run, replicate -1
+    assert len(jobs) == 3 * len(vf) * H + len(novf) * H  # solver, starts: one deterministic run, replicate -1
+    # the MPC options' defaults are one configuration without value function, scored once
+    assert stage.variant_key(cfg, "solver", cfg.mpc.collision_avoidance.solver) == "default-novf"
+    assert stage.variant_key(cfg, "starts", cfg.mpc.collision_avoidance.starts) == "default-novf"
+    assert {a for a, _ in stage.variants(cfg) if not stage.uses_value_function(a)} == {"solver", "starts"}
     assert {r for (_, _, r) in jobs} == {-1, 0, 1, 2} and all(r == -1 for (k, _, r) in jobs if k in novf)
     # every option's row set: each variant at each horizon and replicate, pointing at its job
     assert len(rows) == sum(len(stage.replicates_of(cfg, a)) * H for a, _ in stage.variants(cfg))
@@ -390,3 +394,11 @@ def test_an_ablation_job_collects_from_its_replicates_seed_and_scores_that_value
     seen.clear()
     stage._ablate(tmp_path, cfg, "solver", "ipopt", "solver=ipopt-novf", 5, -1, episodes=[])
     assert "collect" not in seen and seen["evaluate"][:2] == (None, False)
+    # so is the number of starts, which reaches the MPC's options and nothing else
+    seen.clear()
+    stage._ablate(tmp_path, cfg, "starts", "1", "starts=1-novf", 5, -1, episodes=[])
+    assert "collect" not in seen and seen["evaluate"][:2] == (None, False)
+    one = stage.variant_config(cfg, "starts", "1")
+    assert one.mpc.collision_avoidance.starts == 1
+    assert to_dict(with_solver_options(one, ["collision_avoidance"], starts=cfg.mpc.collision_avoidance.starts)) \
+        == to_dict(cfg)

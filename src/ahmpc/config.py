@@ -383,6 +383,7 @@ class AblationsConfig:
     """Design choices of the unicycle MPC whose effect the stage ``ablations`` measures.
 
     Each list holds the variants of one option (``solvers`` -> ``mpc.collision_avoidance.solver``,
+    ``starts`` -> ``mpc.collision_avoidance.starts``, both compared without a value function,
     ``vf_features`` / ``vf_anchor`` -> ``collision_avoidance.<option>``, the others ->
     ``value_function.<option>``); one option is varied at a time from the defaults.
     """
@@ -392,6 +393,7 @@ class AblationsConfig:
     replicates: int  # independent collections per (variant, horizon), seeded as collect.replicates
     episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
     solvers: tuple[Literal["fatrop", "ipopt"], ...]
+    starts: tuple[int, ...]  # mpc.collision_avoidance.starts (initial guesses per solve)
     vf_features: tuple[VFFeatures, ...]
     vf_anchor: tuple[Literal["none", "reference"], ...]
     structure: tuple[Literal["full", "diagonal"], ...]
@@ -407,10 +409,14 @@ class AblationsConfig:
         check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
         check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
         check(all(0 < r <= 1 for r in self.polyak), f"{key}.polyak", "rates in (0, 1]", list(self.polyak))
+        check(all(n >= 1 for n in self.starts), f"{key}.starts", "counts >= 1", list(self.starts))
 
 
 # the options of AblationsConfig, in the order of the report's table
-ABLATION_OPTIONS = ("solvers", "vf_features", "vf_anchor", "structure", "fit_mode", "polyak", "violation")
+ABLATION_OPTIONS = ("solvers", "starts", "vf_features", "vf_anchor", "structure", "fit_mode", "polyak", "violation")
+# the ablations (as the records label them) of MPC options, compared without a value function so
+# that only the NLP's solution differs; the others are value-function designs, compared with one
+ABLATIONS_WITHOUT_VALUE_FUNCTION = ("solver", "starts")
 
 
 @dataclass(frozen=True)

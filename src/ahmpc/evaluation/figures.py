@@ -30,7 +30,7 @@ import seaborn as sns  # noqa: E402
 from matplotlib.patches import Circle, Patch  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from ahmpc.config import SYSTEMS, Config  # noqa: E402
+from ahmpc.config import ABLATIONS_WITHOUT_VALUE_FUNCTION, SYSTEMS, Config  # noqa: E402
 from ahmpc.evaluation import records as rec  # noqa: E402
 from ahmpc.evaluation import statistics  # noqa: E402
 from ahmpc.evaluation.markdown import FIGURES, SYSTEM_TITLES  # noqa: E402
@@ -423,13 +423,16 @@ def fig_rl_horizons(data: dict[str, dict], n_episodes: int = 3) -> plt.Figure:
 
 # ------------------------------------------------------------------------- driver
 def fig_ablations(abl: pd.DataFrame, defaults: dict[str, str]) -> plt.Figure:
-    """Unicycle design choices: cost and solve time per solver, cost per variant of every
-    value-function option (``defaults``: :func:`statistics.ablation_defaults`)."""
+    """Unicycle design choices: cost and solve time per variant of every MPC option (solver,
+    starts), cost per variant of every value-function option (``defaults``:
+    :func:`statistics.ablation_defaults`)."""
     stats = statistics.ablation_stats(abl)
-    panels = [("solver", "total", "mean episode cost (no value function)"),
-              ("solver", "solve_ms", "mean solve time per step (ms)")]
-    panels += [(a, "total", "mean episode cost (with value function)") for a in dict.fromkeys(stats.ablation)
-               if a != "solver"]
+    present = list(dict.fromkeys(stats.ablation))
+    panels = [(a, col, label) for a in ABLATIONS_WITHOUT_VALUE_FUNCTION if a in present
+              for col, label in (("total", "mean episode cost (no value function)"),
+                                 ("solve_ms", "mean solve time per step (ms)"))]
+    panels += [(a, "total", "mean episode cost (with value function)") for a in present
+               if a not in ABLATIONS_WITHOUT_VALUE_FUNCTION]
     cols = 4
     rows = math.ceil(len(panels) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.8 * rows), squeeze=False)

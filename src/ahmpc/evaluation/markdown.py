@@ -13,7 +13,7 @@ from typing import Any
 
 import pandas as pd
 
-from ahmpc.config import SYSTEMS, Config
+from ahmpc.config import ABLATIONS_WITHOUT_VALUE_FUNCTION, SYSTEMS, Config
 from ahmpc.evaluation.intervals import ablation_comparisons
 from ahmpc.evaluation.records import (ITERATIVE_DEEPENING, ORACLE, RL, SUPERVISED, Records, horizon_of, load_ablations,
                                       load_timings, policy_order)
@@ -154,7 +154,7 @@ def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
                        f"{fmt(r.gain_hi)}] per episode over {r.pairs} pairs ({fmt(r.default_mean)} -> "
                        f"{fmt(r.variant_mean)}): {r.verdict}.")
         better = rows[rows.verdict == "better"]
-        if ablation == "solver":  # not by the rule: cost and solve time together
+        if ablation in ABLATIONS_WITHOUT_VALUE_FUNCTION:  # not by the rule: cost and solve time together
             out.append("")
             continue
         if better.empty:

@@ -179,6 +179,7 @@ def short_long_split(horizons: list[int]) -> tuple[list[int], list[int]]:
 # ablation label (stage ``ablations``) -> what it varies and the params.yaml key of its default
 ABLATION_TITLES = {
     "solver": ("NLP solver, without value function", "mpc.collision_avoidance.solver"),
+    "starts": ("Initial guesses per solve, without value function", "mpc.collision_avoidance.starts"),
     "vf_features": ("Value-function features z", "collision_avoidance.vf_features"),
     "vf_anchor": ("Linear term of the position relative to the reference", "collision_avoidance.vf_anchor"),
     "structure": ("Structure of P", "value_function.structure"),
@@ -191,7 +192,8 @@ ABLATION_TITLES = {
 def ablation_defaults(cfg: Any) -> dict[str, str]:
     """Per ablation label, the variant ``params.yaml`` uses (as the ``variant`` column spells it)."""
     vf = cfg.value_function
-    return {"solver": cfg.mpc.collision_avoidance.solver, "vf_features": cfg.collision_avoidance.vf_features,
+    return {"solver": cfg.mpc.collision_avoidance.solver, "starts": str(cfg.mpc.collision_avoidance.starts),
+            "vf_features": cfg.collision_avoidance.vf_features,
             "vf_anchor": cfg.collision_avoidance.vf_anchor,
             "structure": vf.structure, "fit_mode": vf.fit_mode, "polyak": str(vf.polyak), "violation": vf.violation}
 

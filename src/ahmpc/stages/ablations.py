@@ -5,8 +5,10 @@ varied alone from the defaults of ``params.yaml``, at every fixed horizon of
 ``ablations.horizons``, on the episode set ``ablations.episode_set`` (the validation episodes:
 design choices are made there, never on the test or evaluation episodes):
 
-* ``solver``: the NLP solver (``ablations.solvers``) without a value function, so only the
-  solver differs: episode cost and solve time;
+* ``solver`` and ``starts``: the NLP solver (``ablations.solvers``) and the number of initial
+  guesses per solve (``ablations.starts``, ``mpc.collision_avoidance.starts``: the warm start,
+  then the detours, after a stall) without a value function, so only the NLP's solution
+  differs: episode cost and solve time (every start counted);
 * the value-function design, each variant's value function learned from ``ablations.steps``
   closed-loop steps exactly as in :func:`ahmpc.collect.collect_fixed_horizon`, then the MPC is
   scored with it: ``vf_features`` and ``vf_anchor`` (``collision_avoidance.<option>``), ``structure``,
@@ -18,7 +20,8 @@ design choices are made there, never on the test or evaluation episodes):
 
 A variant equal to the default is the same configuration for every option, so it is learned and
 scored once per replicate (:func:`variant_key`) and its rows appear under each option. The solver
-comparison has no value function: one deterministic run, ``replicate`` -1 (as in the records).
+and starts comparisons have no value function: one deterministic run, ``replicate`` -1 (as in
+the records); their defaults are one configuration (``default-novf``), scored once.
 
 Writes ``reports/ablations/collision_avoidance_episodes.csv`` (one row per option, variant,
 replicate and episode: columns ``ablation`` (the option), ``variant``, ``replicate`` plus the
@@ -37,7 +40,7 @@ import pandas as pd
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon, replicate_config
-from ahmpc.config import ABLATION_OPTIONS, Config, to_dict, with_solver_options
+from ahmpc.config import ABLATION_OPTIONS, ABLATIONS_WITHOUT_VALUE_FUNCTION, Config, to_dict, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records
 from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads,
@@ -53,6 +56,8 @@ def variant_config(cfg: Config, ablation: str, variant: str | float) -> Config:
     """``cfg`` with one design choice of the unicycle MPC (an ablation label) set to ``variant``."""
     if ablation == "solver":
         return with_solver_options(cfg, [SYSTEM], solver=variant)
+    if ablation == "starts":
+        return with_solver_options(cfg, [SYSTEM], starts=int(variant))
     if ablation in ("vf_features", "vf_anchor"):
         return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, **{ablation: variant}))
     if ablation in ("structure", "fit_mode", "polyak", "violation"):
@@ -61,8 +66,8 @@ def variant_config(cfg: Config, ablation: str, variant: str | float) -> Config:
 
 
 def uses_value_function(ablation: str) -> bool:
-    """The solver is compared without a value function, every other option with one."""
-    return ablation != "solver"
+    """The MPC options (solver, starts) are compared without a value function, every other option with one."""
+    return ablation not in ABLATIONS_WITHOUT_VALUE_FUNCTION
 
 
 def variant_key(cfg: Config, ablation: str, variant: str | float) -> str:
@@ -79,7 +84,7 @@ def variants(cfg: Config) -> list[tuple[str, str | float]]:
 
 def replicates_of(cfg: Config, ablation: str) -> list[int]:
     """The replicates an option is learned in: ``0 .. ablations.replicates - 1``; ``[-1]``
-    (one deterministic run) for the solver, which is compared without a value function."""
+    (one deterministic run) for the MPC options, compared without a value function."""
     return list(range(cfg.ablations.replicates)) if uses_value_function(ablation) else [-1]
 
 
