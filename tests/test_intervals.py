@@ -144,6 +144,37 @@ def test_constant_paired_difference_has_a_point_interval():
     assert pc.verdict == "worse"
 
 
+def test_whole_run_interval_keeps_a_run_effect_that_per_episode_draws_average_away():
+    """Five runs, each shifted by its own constant in every episode (run effects -4 .. +7) and no
+    other difference: per-episode run draws average the 5 shifts over 40 episodes, whole-run
+    draws see only 5 of them, so the whole-run interval is several times wider, lies within the
+    range of the shifts and, unlike the per-episode one, contains 0 (the shifts average 2 with an
+    sd of 4.1: standard errors about 0.3 and 1.8). Same seed, same intervals."""
+    ref = np.random.default_rng(12).gamma(2.0, 10.0, size=(1, 40))
+    shifts = np.array([-4.0, 0.0, 2.0, 5.0, 7.0])  # gain of run r in every episode
+    x = ref - shifts[:, None]
+    pc = st.paired_comparison(x, ref, seed=3, reps=REPS)
+    assert pc.gain == pytest.approx(shifts.mean())
+    per_episode, whole = np.diff(pc.gain_ci)[0], np.diff(pc.gain_ci_whole_runs)[0]
+    assert whole > 3 * per_episode
+    assert shifts.min() <= pc.gain_ci_whole_runs[0] < shifts.mean() < pc.gain_ci_whole_runs[1] <= shifts.max()
+    assert pc.verdict == "better" and pc.verdict_whole_runs == "not distinguishable"
+    d = pc.as_dict()
+    assert d["ci95_whole_runs"] == list(pc.gain_ci_whole_runs) and d["verdict_whole_runs"] == pc.verdict_whole_runs
+    assert st.paired_comparison(x, ref, seed=3, reps=REPS).gain_ci_whole_runs == pc.gain_ci_whole_runs
+
+
+def test_whole_run_interval_equals_the_episode_bootstrap_for_one_run_each():
+    """With one run on each side there is nothing to draw but episodes: both intervals are the
+    percentile interval of the mean per-episode difference, whose episodes are drawn first."""
+    rng = np.random.default_rng(13)
+    ref = rng.gamma(2.0, 10.0, size=(1, 30))
+    x = ref + rng.normal(1.0, 2.0, size=(1, 30))
+    pc = st.paired_comparison(x, ref, seed=5, reps=REPS)
+    assert pc.gain_ci_whole_runs[0] < pc.gain < pc.gain_ci_whole_runs[1]
+    assert np.diff(pc.gain_ci_whole_runs)[0] == pytest.approx(np.diff(pc.gain_ci)[0], rel=0.25)
+
+
 def test_paired_gain_coverage_near_nominal_over_repeated_draws():
     """100 data sets of paired episodes, policy = reference + N(1, 2) per episode: the true mean gain
     is -1, and about 95 % of the intervals (percentile bootstrap over 40 episodes, 100 resamples)
@@ -285,6 +316,10 @@ def test_ablation_comparisons_with_replicates_see_the_collection_spread():
     assert (by.pairs == 40).all() and (by.variant_replicates == 3).all() and (by.default_replicates == 3).all()
     assert by.loc["offline", "verdict"] == "better" and by.loc["offline", "gain_lo"] < 5 < by.loc["offline", "gain_hi"]
     assert by.loc["lucky", "verdict"] == "not distinguishable"
+    # the consistent variant stays better with whole replicates drawn (no replicate effect: about as wide)
+    assert by.loc["offline", "verdict_whole_runs"] == "better"
+    assert by.loc["offline", "gain_whole_lo"] <= by.loc["offline", "gain_lo"] + 0.05
+    assert by.loc["lucky", "verdict_whole_runs"] == "not distinguishable"
     # replicate 0 alone (one value function per configuration, as the stage learns them): "better"
     alone = st.ablation_comparisons(df[df.replicate == 0].drop(columns="replicate"), {"fit_mode": "joint"},
                                     seed=0, reps=2000).set_index("variant")

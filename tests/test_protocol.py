@@ -156,6 +156,9 @@ def test_protocol_numbers_have_known_answers(project):
     lo, hi = gain["ci95"]
     assert lo < gain["mean_gain"] < hi and lo > 0  # a difference of 1 with noise 0.01: clearly better
     assert gain["verdict"] == "better" and gain["probability_of_improvement"] > 0.99
+    # every seed is 1 cheaper: drawing whole seeds changes nothing of the verdict
+    wlo, whi = gain["ci95_whole_runs"]
+    assert 0 < wlo < gain["mean_gain"] < whi and gain["verdict_whole_runs"] == "better"
     # the oracle: per episode the cheaper horizon (always N=10 here), so it is N=10 itself
     oracle = m["baselines"]["oracle_per_episode"]
     assert oracle["mean"] == pytest.approx(mean(best))
@@ -176,6 +179,9 @@ def test_results_page_states_the_set_and_the_verdict(project):
     text = "\n".join(protocol_section({"cart_pendulum": pr}, STATS.confidence))
     assert "**evaluation** set" in text and "**validation** set" in text
     assert "| RL beats the best fixed horizon (with value function) | yes (about 4 % / 8 %) | Cart-pendulum | confirmed |" in text
+    lo, hi = pr.rl.gain_ci_whole_runs
+    assert f"whole runs resampled [{fmt(lo)}, {fmt(hi)}], confirmed" in text
+    assert "; whole runs resampled: the same |" in text  # the value function's verdicts per policy
     # the headroom in units and as a share of the best fixed horizon's cost; RL's difference signed in words
     best = float(pr.scores["N=10/vf"].mean())
     assert f"less than the best fixed horizon N=10 (0 % of its {fmt(best)})" in text

@@ -34,7 +34,10 @@ Conventions:
   has a width) and, within each resampled episode, runs are resampled. Paired statistics
   resample the *same* episodes for every policy and each policy's runs independently
   (:class:`PairedStratifiedBootstrap`), since replicates of different policies are
-  independent while episodes are shared.
+  independent while episodes are shared. Drawing runs per episode averages away an effect a
+  run shares with all its episodes (one bad seed); every paired gain therefore also carries a
+  second interval with whole runs resampled (:class:`PairedWholeRunBootstrap`), reported
+  beside the first as a sensitivity check (``ci95_whole_runs`` in ``metrics.json``).
 
 A per-step headroom bound (the best horizon *sequence* per episode) is not computed: it is
 a dynamic programme over ``N_max ** steps`` horizon sequences through a nonlinear closed
@@ -204,18 +207,40 @@ class PairedStratifiedBootstrap(rly.StratifiedIndependentBootstrap):
     def update_indices(self):
         n_episodes = self._args_shapes[0][1]
         episodes = self.generator.integers(n_episodes, size=(1, n_episodes))
-        pos = [(self.generator.integers(n_runs, size=shape), episodes)
+        pos = [(self.generator.integers(n_runs, size=self._run_draw_shape(shape)), episodes)
                for n_runs, shape in zip(self._num_arg_items, self._args_shapes)]
         return pos, {}
 
+    @staticmethod
+    def _run_draw_shape(shape: tuple[int, int]) -> tuple[int, int]:
+        """A run index per (run, episode) cell: each episode draws its own runs."""
+        return shape
+
+
+class PairedWholeRunBootstrap(PairedStratifiedBootstrap):
+    """:class:`PairedStratifiedBootstrap` with whole runs resampled: one draw of run indices per
+    replication, shared by every episode (a broadcast ``(runs, 1)`` index).
+
+    A run (a SAC seed, a value-function replicate) is one training or collection whose effect is
+    shared by all episodes; drawing runs per episode averages that effect away, drawing whole
+    runs keeps it in the interval (a cluster bootstrap over runs, crossed with the episodes).
+    With few runs (3 or 5 here) it is a coarse but honest sensitivity check of a verdict.
+    """
+
+    @staticmethod
+    def _run_draw_shape(shape: tuple[int, int]) -> tuple[int, int]:
+        return (shape[0], 1)
+
 
 def _paired_interval(matrices: Sequence[np.ndarray], func: Callable[..., np.ndarray], seed: int, reps: int,
-                     confidence: float) -> np.ndarray:
-    """``(2, k)`` percentile CI of ``func(*matrices)`` under :class:`PairedStratifiedBootstrap`."""
+                     confidence: float, whole_runs: bool = False) -> np.ndarray:
+    """``(2, k)`` percentile CI of ``func(*matrices)`` under :class:`PairedStratifiedBootstrap`
+    (``whole_runs``: :class:`PairedWholeRunBootstrap`)."""
     n_episodes = {m.shape[1] for m in matrices}
     if len(n_episodes) != 1:
         raise ValueError(f"paired statistics need the same episodes for every policy, got {sorted(n_episodes)} episodes")
-    bs = PairedStratifiedBootstrap(*matrices, seed=int(seed))
+    bootstrap = PairedWholeRunBootstrap if whole_runs else PairedStratifiedBootstrap
+    bs = bootstrap(*matrices, seed=int(seed))
     return bs.conf_int(func, reps=reps, size=confidence, method="percentile")
 
 
@@ -233,6 +258,8 @@ class PairedComparison:
         probability_of_improvement_ci: its CI.
         episode_gain: per-episode gain (reference minus policy, each averaged over its runs).
         confidence: the interval level.
+        gain_ci_whole_runs: the gain's CI with whole runs resampled (:class:`PairedWholeRunBootstrap`,
+            same seed): wider when one run is cheaper or dearer in every episode.
     """
 
     gain: float
@@ -243,12 +270,17 @@ class PairedComparison:
     probability_of_improvement_ci: tuple[float, float]
     episode_gain: np.ndarray
     confidence: float
+    gain_ci_whole_runs: tuple[float, float]
 
     @property
     def verdict(self) -> str:
         """``better`` / ``worse`` if the gain's CI excludes 0, else ``not distinguishable``."""
-        lo, hi = self.gain_ci
-        return "better" if lo > 0 else "worse" if hi < 0 else "not distinguishable"
+        return _verdict(self.gain_ci)
+
+    @property
+    def verdict_whole_runs(self) -> str:
+        """:attr:`verdict` under :attr:`gain_ci_whole_runs`."""
+        return _verdict(self.gain_ci_whole_runs)
 
     def as_dict(self) -> dict:
         """JSON-ready: ``mean_gain``, ``ci95`` (the level is ``confidence``), ... as in ``metrics.json``."""
@@ -256,7 +288,13 @@ class PairedComparison:
                 "relative_gain_ci95": list(self.relative_gain_ci),
                 "probability_of_improvement": self.probability_of_improvement,
                 "probability_of_improvement_ci95": list(self.probability_of_improvement_ci),
-                "confidence": self.confidence, "verdict": self.verdict}
+                "confidence": self.confidence, "verdict": self.verdict,
+                "ci95_whole_runs": list(self.gain_ci_whole_runs), "verdict_whole_runs": self.verdict_whole_runs}
+
+
+def _verdict(ci: tuple[float, float]) -> str:
+    lo, hi = ci
+    return "better" if lo > 0 else "worse" if hi < 0 else "not distinguishable"
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
@@ -273,8 +311,12 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean(lower + 0.5 * tie))
 
 
+def _paired_gain(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return np.array([rlm.aggregate_mean(ref) - rlm.aggregate_mean(x)])
+
+
 def _paired_statistics(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    gain = rlm.aggregate_mean(ref) - rlm.aggregate_mean(x)
+    gain = _paired_gain(x, ref)[0]
     return np.array([gain, gain / rlm.aggregate_mean(ref), probability_of_improvement(x, ref)])
 
 
@@ -296,12 +338,14 @@ def paired_comparison(scores: np.ndarray, reference: np.ndarray, seed: int, reps
     # the point estimate by rliable itself (higher is better there, so costs enter negated)
     point[2] = rlm.probability_of_improvement(-x, -ref)
     ci = _paired_interval([x, ref], _paired_statistics, seed, reps, confidence)
+    whole = _paired_interval([x, ref], _paired_gain, seed, reps, confidence, whole_runs=True)
     return PairedComparison(
         gain=float(point[0]), gain_ci=(float(ci[0, 0]), float(ci[1, 0])),
         relative_gain=float(point[1]), relative_gain_ci=(float(ci[0, 1]), float(ci[1, 1])),
         probability_of_improvement=float(point[2]),
         probability_of_improvement_ci=(float(ci[0, 2]), float(ci[1, 2])),
         episode_gain=ref.mean(axis=0) - x.mean(axis=0), confidence=confidence,
+        gain_ci_whole_runs=(float(whole[0, 0]), float(whole[1, 0])),
     )
 
 
@@ -484,7 +528,8 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
     ``replicate`` column (tables written before ``ablations.replicates``, e.g. in
     ``docs/evidence/``) each side has one run. One row per non-default variant: ``gain``
     (default's mean total minus the variant's: positive = the variant is cheaper), its CI,
-    ``verdict``, ``pairs`` and the replicates of each side.
+    ``verdict``, ``pairs`` and the replicates of each side; ``gain_whole_lo`` / ``gain_whole_hi`` /
+    ``verdict_whole_runs``: the same with whole replicates resampled (:class:`PairedWholeRunBootstrap`).
     """
     df = episodes.assign(variant=episodes.variant.astype(str))
     if "replicate" not in df.columns:
@@ -509,7 +554,8 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
                          "variant_replicates": x.shape[0], "default_replicates": ref.shape[0],
                          "default_mean": float(ref.mean()), "variant_mean": float(x.mean()),
                          "gain": cmp.gain, "gain_lo": cmp.gain_ci[0], "gain_hi": cmp.gain_ci[1],
-                         "verdict": cmp.verdict})
+                         "verdict": cmp.verdict, "gain_whole_lo": cmp.gain_ci_whole_runs[0],
+                         "gain_whole_hi": cmp.gain_ci_whole_runs[1], "verdict_whole_runs": cmp.verdict_whole_runs})
     return pd.DataFrame(rows, columns=["ablation", "variant", "default", "pairs", "variant_replicates",
                                        "default_replicates", "default_mean", "variant_mean", "gain", "gain_lo",
-                                       "gain_hi", "verdict"])
+                                       "gain_hi", "verdict", "gain_whole_lo", "gain_whole_hi", "verdict_whole_runs"])

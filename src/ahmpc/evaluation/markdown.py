@@ -152,7 +152,9 @@ def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
         for r in rows.itertuples():
             out.append(f"- `{r.variant}` against `{r.default}`: gain {fmt(r.gain)} [{fmt(r.gain_lo)}, "
                        f"{fmt(r.gain_hi)}] per episode over {r.pairs} pairs ({fmt(r.default_mean)} -> "
-                       f"{fmt(r.variant_mean)}): {r.verdict}.")
+                       f"{fmt(r.variant_mean)}): {r.verdict}"
+                       + (f"; whole replicates resampled [{fmt(r.gain_whole_lo)}, {fmt(r.gain_whole_hi)}], "
+                          f"{r.verdict_whole_runs}." if max(r.variant_replicates, r.default_replicates) > 1 else "."))
         better = rows[rows.verdict == "better"]
         if ablation in ABLATIONS_WITHOUT_VALUE_FUNCTION:  # not by the rule: cost and solve time together
             out.append("")
@@ -279,6 +281,11 @@ def interval_table(pr: Any) -> str:
     return "\n".join(lines)
 
 
+def whole_runs(c: Any) -> str:
+    """A paired comparison's gain interval with whole runs resampled, and its verdict."""
+    return f"whole runs resampled {interval(*c.gain_ci_whole_runs)}, {VERDICT[c.verdict_whole_runs]}"
+
+
 def verdict_rows(protocols: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
     """(paper finding, paper, system, verdict, ours with interval) at the protocol's confidence."""
     rows = []
@@ -287,16 +294,25 @@ def verdict_rows(protocols: dict[str, Any]) -> list[tuple[str, str, str, str, st
         rows.append(("RL beats the best fixed horizon (with value function)", "yes (about 4 % / 8 %)",
                      SYSTEM_TITLES[system], VERDICT[c.verdict],
                      f"gain {fmt(c.gain)} {interval(*c.gain_ci)} ({pct(100 * c.relative_gain)}) over N={pr.best_N}; "
+                     f"{whole_runs(c)}; "
                      f"P(RL cheaper) {fmt(c.probability_of_improvement)} {interval(*c.probability_of_improvement_ci)}"))
         for name in (ITERATIVE_DEEPENING, SUPERVISED):
             c = pr.baselines_vs_best[name]
             rows.append((f"(not in the paper) {name} beats the best fixed horizon", "–", SYSTEM_TITLES[system],
-                         VERDICT[c.verdict], f"gain {fmt(c.gain)} {interval(*c.gain_ci)}"))
+                         VERDICT[c.verdict], f"gain {fmt(c.gain)} {interval(*c.gain_ci)}; {whole_runs(c)}"))
+        def counts(verdicts: dict[str, str]) -> str:
+            return ", ".join(f"{v}: {', '.join(p for p, w in verdicts.items() if w == v)}"
+                             for v in VERDICT.values() if v in verdicts.values())
+
         helps = {p: VERDICT[c.verdict] for p, c in pr.vf_effect.items()}
-        counts = ", ".join(f"{v}: {', '.join(p for p, w in helps.items() if w == v)}"
-                           for v in VERDICT.values() if v in helps.values())
+        whole = {p: VERDICT[c.verdict_whole_runs] for p, c in pr.vf_effect.items()}
+        changed = [p for p in helps if helps[p] != whole[p]]
+        text = counts(helps) or "–"
+        if helps:
+            text += ("; whole runs resampled: the same" if not changed else
+                     f"; whole runs resampled: {counts(whole)} (changed: {', '.join(changed)})")
         rows.append(("The value function lowers the cost (per policy)", "yes, most at short horizons",
-                     SYSTEM_TITLES[system], "per policy", counts or "–"))
+                     SYSTEM_TITLES[system], "per policy", text))
     return rows
 
 
@@ -313,7 +329,10 @@ def protocol_section(protocols: dict[str, Any], confidence: float, missing: dict
            "percentile intervals over (replicate or seed) x episode (rliable; `statistics` in params.yaml); "
            "a comparison against the best fixed horizon is paired by episode. Verdict at "
            f"{level}: *confirmed* when the gain's interval lies above 0, *contradicted* below 0, "
-           "*not distinguishable* when it contains 0.", "",
+           "*not distinguishable* when it contains 0. The verdict column uses rliable's draws of runs "
+           "per episode; *whole runs resampled* is the same gain's interval when each resample draws "
+           "whole seeds or replicates, shared by every episode, so that one seed that is dearer in "
+           "every episode widens it (a sensitivity check with 3 to 5 runs, not the verdict).", "",
            "| paper finding | paper | system | verdict | ours (evaluation set) |", "|---|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} | {e} |" for a, b, c, d, e in verdict_rows(protocols)]
     out += ["", *notes, ""] if notes else [""]
