@@ -85,8 +85,9 @@ mpc:
     jit: true
     jit_scheme: horizon
     # warm start, then the detours left and right of the blocking obstacle after a stall (speed 0):
-    # on 10 validation episodes (seed 999) N = 10/20/30 totals 6102/2989/342 -> 135/118/163, goals
-    # 100 % at 1.01-1.02 solves per step; the cold start (starts: 4) never won (docs/multistart_notes.md)
+    # on the validation set (stage ablations, no value function) a single start costs 295.3
+    # [50.7, 583.4] more per episode and misses 4 of 80 goals; the cold start (starts: 4) never
+    # won on its own 10 episodes (docs/multistart_notes.md)
     starts: 3
     starts_mode: stall
     stall_tol: 1.0e-3
