@@ -447,6 +447,11 @@ stages:
       - collision_avoidance
       - mpc.horizon_max
       - mpc.collision_avoidance.solver
+      - mpc.collision_avoidance.starts
+      - value_function.structure
+      - value_function.fit_mode
+      - value_function.polyak
+      - value_function.violation
       - statistics
     outs:
       - reports/figures:
@@ -501,6 +506,11 @@ stages:
       - collision_avoidance.vf_features
       - collision_avoidance.vf_anchor
       - mpc.collision_avoidance.solver
+      - mpc.collision_avoidance.starts
+      - value_function.structure
+      - value_function.fit_mode
+      - value_function.polyak
+      - value_function.violation
       - ablations.steps
     outs:
       - reports/results.md:

@@ -121,3 +121,15 @@ def test_every_output_persists():
     plain = [f"{name}: {out}" for name, stage in stages.items() for out in stage.get("outs", [])
              if not (isinstance(out, dict) and next(iter(out.values())).get("persist") is True)]
     assert not plain, f"dvc.yaml: outputs without `persist: true`: {plain}"
+
+
+@pytest.mark.parametrize("stage", ["figures", "report"])
+def test_the_design_choice_defaults_the_stage_shows_are_its_parameters(stage):
+    """Both stages mark the variant ``params.yaml`` uses in every ablation (``statistics.
+    ablation_defaults``, keys in ``ABLATION_TITLES``): a changed default must rerun them."""
+    from ahmpc.evaluation.statistics import ABLATION_TITLES
+
+    params = [str(p) for p in yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"][stage]["params"]]
+    missing = [key for _, key in ABLATION_TITLES.values()
+               if not any(key == p or key.startswith(p + ".") for p in params)]
+    assert not missing, f"dvc.yaml stage {stage} lacks the params {missing}"
