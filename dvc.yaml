@@ -452,6 +452,7 @@ stages:
       - value_function.fit_mode
       - value_function.polyak
       - value_function.violation
+      - value_function.lower_bound
       - statistics
     outs:
       - reports/figures:
@@ -511,6 +512,7 @@ stages:
       - value_function.fit_mode
       - value_function.polyak
       - value_function.violation
+      - value_function.lower_bound
       - ablations.steps
     outs:
       - reports/results.md:

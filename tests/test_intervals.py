@@ -324,3 +324,31 @@ def test_ablation_comparisons_with_replicates_see_the_collection_spread():
     alone = st.ablation_comparisons(df[df.replicate == 0].drop(columns="replicate"), {"fit_mode": "joint"},
                                     seed=0, reps=2000).set_index("variant")
     assert alone.loc["lucky", "verdict"] == "better" and (alone.variant_replicates == 1).all()
+
+
+def test_paired_replicates_cancel_a_seed_effect_both_sides_share():
+    """Replicate r of a variant and of the default share a collection seed whose effect (-30, 0,
+    +40 in every episode) both sides carry; the variant is cheaper by 1 everywhere. Drawing each
+    side's replicates independently mixes the seed effects into the gain (interval wide, contains
+    0); drawing replicate r of both together cancels them (interval around 1, excludes 0).
+    Replicates that differ between the sides are not paired."""
+    rng = np.random.default_rng(21)
+    seed_effect = np.array([-30.0, 0.0, 40.0])
+    ref = rng.uniform(50, 80, size=(1, 30)) + seed_effect[:, None] + rng.normal(0, 0.3, size=(3, 30))
+    x = ref - 1.0 + rng.normal(0, 0.3, size=(3, 30))
+    unpaired = st.paired_comparison(x, ref, seed=2, reps=REPS)
+    paired = st.paired_comparison(x, ref, seed=2, reps=REPS, paired_runs=True)
+    assert paired.gain == unpaired.gain == pytest.approx(float((ref - x).mean()))
+    assert unpaired.gain_ci_whole_runs[0] < 0 < unpaired.gain_ci_whole_runs[1]
+    assert 0.5 < paired.gain_ci_whole_runs[0] < 1.0 < paired.gain_ci_whole_runs[1] < 1.5
+    assert paired.verdict_whole_runs == "better" and paired.paired_runs and not unpaired.paired_runs
+    with pytest.raises(ValueError, match="same number of runs"):
+        st.paired_comparison(x[:2], ref, seed=2, reps=REPS, paired_runs=True)
+    rows = [{"ablation": "polyak", "variant": v, "N_fixed": 5, "episode": e, "replicate": r, "total": m[r, e]}
+            for v, m in (("0.5", ref), ("1.0", x)) for r in range(3) for e in range(30)]
+    rows += [{"ablation": "structure", "variant": v, "N_fixed": 5, "episode": e, "replicate": r, "total": m[r, e]}
+             for v, m, runs in (("diagonal", ref, 3), ("full", x, 2)) for r in range(runs) for e in range(30)]
+    by = st.ablation_comparisons(pd.DataFrame(rows), {"polyak": "0.5", "structure": "diagonal"}, seed=2,
+                                 reps=REPS).set_index("ablation")
+    assert bool(by.loc["polyak", "paired_replicates"]) and by.loc["polyak", "verdict_whole_runs"] == "better"
+    assert not bool(by.loc["structure", "paired_replicates"])

@@ -260,7 +260,8 @@ def test_anchor_outside_the_features_is_rejected() -> None:
 
 def test_learner_passes_its_anchor_to_every_fit() -> None:
     cfg = ValueFunctionConfig(n_step=1, refit_every=1000, iterations=2, ridge=1e-6, min_samples=10, solver="CLARABEL",
-                              structure="diagonal", fit_mode="joint", polyak=0.5, violation="none")
+                              structure="diagonal", fit_mode="joint", polyak=0.5, violation="none",
+                              lower_bound="none")
     rng = np.random.default_rng(3)
     learner = ValueFunctionLearner(2, cfg, 0.9, anchor=(1,))
     for _ in range(200):
@@ -343,7 +344,7 @@ def test_save_load_round_trip(tmp_path) -> None:
 
 def _cfg(**kw) -> ValueFunctionConfig:
     base = dict(n_step=3, refit_every=20, iterations=3, ridge=1e-8, min_samples=30, solver="CLARABEL",
-                structure="full", fit_mode="joint", polyak=1.0, violation="none")
+                structure="full", fit_mode="joint", polyak=1.0, violation="none", lower_bound="none")
     base.update(kw)
     return ValueFunctionConfig(**base)
 

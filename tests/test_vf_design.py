@@ -25,7 +25,7 @@ from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner, f
 
 def _vcfg(**kw) -> ValueFunctionConfig:
     base = dict(n_step=32, refit_every=10**6, iterations=3, ridge=1e-8, min_samples=1, solver="CLARABEL",
-                structure="full", fit_mode="joint", polyak=1.0, violation="none")
+                structure="full", fit_mode="joint", polyak=1.0, violation="none", lower_bound="none")
     base.update(kw)
     return ValueFunctionConfig(**base)
 
@@ -92,6 +92,72 @@ def test_diagonal_structure_recovers_a_diagonal_quadratic_and_drops_cross_terms(
     assert abs(fit_quadratic(z, y2, ridge=0.0).P[0, 1]) > 1.0
     with pytest.raises(ValueError, match="structure"):
         fit_quadratic(z, y, structure="banded")
+
+
+# ------------------------------------------------------------------------------------------
+# Lower bound: V >= 0 everywhere, a known quadratic recovered
+# ------------------------------------------------------------------------------------------
+
+
+def _smallest_value(vf: QuadraticValueFunction) -> float:
+    """``min_z V(z)`` by linear algebra: ``-inf`` if some direction of ``P``'s null space has a
+    linear term, else ``c - q' P^+ q / 4``."""
+    w, U = np.linalg.eigh(vf.P)
+    flat = w <= 1e-9 * max(1.0, float(np.abs(w).max()))
+    qu = U.T @ vf.q
+    if np.any(np.abs(qu[flat]) > 1e-6 * max(1.0, float(np.abs(vf.q).max()))):
+        return -np.inf
+    return float(vf.c - np.sum(qu[~flat] ** 2 / (4.0 * w[~flat])))
+
+
+@pytest.mark.parametrize("structure", ["full", "diagonal"])
+def test_zero_lower_bound_turns_a_fit_unbounded_below_into_a_nonnegative_one(structure: str) -> None:
+    # Nonnegative targets that grow linearly along z0 on the data (y = 5 + 2 z0 with z0 in [0, 1]),
+    # the shape of a cost-to-go seen only on one side of its minimum: the free fit is the line,
+    # which falls without bound off the data (or, with a curvature of 1e-8, to -1e7); with the
+    # bound V >= 0 holds for every z.
+    rng = np.random.default_rng(5)
+    z = np.column_stack([rng.uniform(0.0, 1.0, 300), rng.normal(size=300)])
+    y = 5.0 + 2.0 * z[:, 0] + 0.5 * z[:, 1] ** 2
+    free = fit_quadratic(z, y, ridge=0.0, structure=structure)
+    assert _smallest_value(free) < -1e3 * y.max() and free.P[0, 0] == pytest.approx(0.0, abs=1e-6)
+    bounded = fit_quadratic(z, y, ridge=0.0, structure=structure, lower_bound="zero")
+    low = _smallest_value(bounded)
+    assert np.isfinite(low) and low >= -1e-9
+    # exactly PSD homogenised matrix (what the MPC's terminal cost relies on), and P stays diagonal
+    from ahmpc.value_function import homogenised
+    assert np.linalg.eigvalsh(homogenised(bounded.P, bounded.q, bounded.c))[0] >= -1e-9 * max(1.0, abs(bounded.c))
+    if structure == "diagonal":
+        assert np.count_nonzero(bounded.P - np.diag(np.diag(bounded.P))) == 0
+    # the bound costs fit on the data, but only a little here: the residual stays small
+    assert np.sqrt(np.mean((bounded(z) - y) ** 2)) < 0.5 * y.std()
+
+
+@pytest.mark.parametrize("structure", ["full", "diagonal"])
+def test_zero_lower_bound_recovers_a_nonnegative_quadratic_exactly(structure: str) -> None:
+    # a target that already is >= 0 everywhere (minimum 0.7 at z*) is unchanged by the bound
+    rng = np.random.default_rng(6)
+    z = rng.normal(size=(400, 3)) * [1.0, 2.0, 0.5]
+    P = np.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.0], [0.0, 0.0, 0.5]]) if structure == "full" else np.diag([2.0, 1.0, 0.5])
+    z_star = np.array([0.4, -1.0, 2.0])
+    y = np.einsum("ni,ij,nj->n", z - z_star, P, z - z_star) + 0.7
+    vf = fit_quadratic(z, y, ridge=0.0, structure=structure, lower_bound="zero")
+    np.testing.assert_allclose(vf.P, P, atol=1e-5)
+    np.testing.assert_allclose(vf.q, -2.0 * P @ z_star, atol=1e-4)
+    assert _smallest_value(vf) == pytest.approx(0.7, abs=1e-4)
+    with pytest.raises(ValueError, match="lower_bound"):
+        fit_quadratic(z, y, lower_bound="positive")
+
+
+def test_the_learner_fits_with_its_configured_lower_bound() -> None:
+    rng = np.random.default_rng(7)
+    free, bounded = (ValueFunctionLearner(1, _vcfg(n_step=1, lower_bound=b), 0.5) for b in ("none", "zero"))
+    for _ in range(200):  # costs rising along z on z > 0 only, with a next state that moves right
+        z = rng.uniform(0.0, 1.0, size=1)
+        for learner in (free, bounded):
+            learner.add(z, 1.0 + 3.0 * z[0], z + 0.1, False, False)
+    assert _smallest_value(free.fit()) < -1e3
+    assert _smallest_value(bounded.fit()) >= -1e-9
 
 
 # ------------------------------------------------------------------------------------------
@@ -300,6 +366,7 @@ def test_the_collection_and_the_stored_fit_use_the_anchor(cfg) -> None:
 @pytest.mark.parametrize(("section", "key", "value"), [
     ("value_function", "polyak", 0.0), ("value_function", "polyak", 1.5), ("value_function", "structure", "banded"),
     ("value_function", "fit_mode", "online"), ("value_function", "violation", "clip"),
+    ("value_function", "lower_bound", "positive"), ("ablations", "lower_bound", ["zero", "zero"]),
     ("collision_avoidance", "vf_features", "angle"), ("collision_avoidance", "vf_anchor", "goal"),
     ("ablations", "vf_anchor", ["none", "none"]), ("ablations", "polyak", [1.0, 1.0]), ("ablations", "starts", [0, 3]),
     ("ablations", "episode_set", "train"),

@@ -69,8 +69,7 @@ def fit_stored(cfg: Config, system: str, df: pd.DataFrame) -> QuadraticValueFunc
     """One fit (``value_function.iterations`` sweeps from zero) on stored transitions ``df``."""
     from ahmpc.systems import make_model
 
-    learner = ValueFunctionLearner(len([c for c in df.columns if c.startswith("z_next")]), cfg.value_function,
-                                   cfg.mpc.gamma, make_model(cfg, system).vf_anchor)
+    learner = ValueFunctionLearner.for_model(make_model(cfg, system), cfg)
     learner.extend(frame_arrays(df, cfg, system))
     return learner.fit()
 
@@ -91,7 +90,7 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     t0 = time.perf_counter()
     ss = seed_sequence(cfg.collect.seed, "collect", system, N)
     env = make_horizon_env(cfg, system)
-    learner = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma, env.plant.model.vf_anchor)
+    learner = ValueFunctionLearner.for_model(env.plant.model, cfg)
     joint = cfg.value_function.fit_mode == "joint"
     seeds = episode_seeds(ss, steps + 1)  # at most one episode per step
     extra: dict[str, list] = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}

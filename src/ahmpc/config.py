@@ -196,6 +196,7 @@ class ValueFunctionConfig:
     fit_mode: Literal["joint", "offline"]  # collection: refit in the loop, or no VF in the loop and one fit at the end
     polyak: float  # refit moves theta this fraction of the way to the new fit (1: replacement)
     violation: Literal["none", "penalty"]  # target after a violation: nothing, or the horizon env's constraint cost
+    lower_bound: Literal["none", "zero"]  # fit unconstrained off the data, or V >= 0 for every z (a cost-to-go)
 
     def validate(self, key: str) -> None:
         for name in ("n_step", "refit_every", "iterations", "min_samples"):
@@ -400,6 +401,7 @@ class AblationsConfig:
     fit_mode: tuple[Literal["joint", "offline"], ...]
     polyak: tuple[float, ...]
     violation: tuple[Literal["none", "penalty"], ...]
+    lower_bound: tuple[Literal["none", "zero"], ...]
 
     def validate(self, key: str) -> None:
         for name in ("horizons", *ABLATION_OPTIONS):
@@ -413,7 +415,8 @@ class AblationsConfig:
 
 
 # the options of AblationsConfig, in the order of the report's table
-ABLATION_OPTIONS = ("solvers", "starts", "vf_features", "vf_anchor", "structure", "fit_mode", "polyak", "violation")
+ABLATION_OPTIONS = ("solvers", "starts", "vf_features", "vf_anchor", "structure", "fit_mode", "polyak", "violation",
+                    "lower_bound")
 # the ablations (as the records label them) of MPC options, compared without a value function so
 # that only the NLP's solution differs; the others are value-function designs, compared with one
 ABLATIONS_WITHOUT_VALUE_FUNCTION = ("solver", "starts")

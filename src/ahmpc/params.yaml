@@ -108,6 +108,10 @@ value_function:
                         # 0.5 by the selection rule on validation (unicycle ablation, base `reference`: +23.1 [8.5, 39.8]; docs/vf_design_notes.md)
   violation: none       # target after a violation: none = no continuation; penalty = the horizon env's
                         # constraint cost lambda_C (t_max - t) as terminal value (horizon_policy.<system>.lambda_C)
+  lower_bound: zero     # none: the fit is free off the data; zero: V(z) >= 0 for every z, as a cost-to-go of
+                        # nonnegative stage costs is ([[P, q/2], [q'/2, c]] PSD; ahmpc.value_function.fit_quadratic);
+                        # zero by the selection rule on validation (unicycle ablation against none: +10.33 [1.66, 22.48],
+                        # whole replicates [-22.6, 43.6]; docs/vf_design_notes.md "Lower bound")
 
 collect:
   horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
@@ -178,6 +182,7 @@ ablations:
   fit_mode: [joint, offline]                                  # value_function.fit_mode
   polyak: [1.0, 0.5]                                          # value_function.polyak
   violation: [none, penalty]                                  # value_function.violation
+  lower_bound: [none, zero]                                   # value_function.lower_bound
 
 # Where the jobs of a stage run; never changes a result (docs/cluster.md).
 workers:

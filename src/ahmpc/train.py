@@ -74,8 +74,7 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dic
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
     env = make_horizon_env(cfg, system)
-    learner = env.terminal_cost = ValueFunctionLearner(env.plant.model.nz, cfg.value_function, cfg.mpc.gamma,
-                                                       env.plant.model.vf_anchor)
+    learner = env.terminal_cost = ValueFunctionLearner.for_model(env.plant.model, cfg)
     model = make_sac(cfg, env, seed, system)
     curve = TestSetCurve(cfg, system, env, episodes, cfg.sac.eval_every, total_steps, learner, seed, progress)
     model.learn(total_timesteps=total_steps, callback=curve, progress_bar=False)

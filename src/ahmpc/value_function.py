@@ -20,6 +20,10 @@ Design choices, each a parameter of ``params.yaml`` (``value_function``) and sco
   (``none``) or with a terminal value (``penalty``): the constraint cost the horizon env charges
   for it, ``lambda_C (t_max - t)`` (:func:`ahmpc.envs.horizon.horizon_cost`), which the env
   hands to :meth:`ValueFunctionLearner.add` as ``terminal_value``;
+* ``lower_bound``: ``none`` (``V`` may take any value off the data) or ``zero``: ``V >= 0`` for
+  every ``z``, the property of a cost-to-go whose stage costs are nonnegative, written as the
+  homogenised matrix ``[[P, q/2], [q'/2, c]] >= 0`` (without it a fit may have ``P = 0`` along a
+  direction with ``q != 0``, unbounded below, and the MPC drives along it: docs/vf_design_notes.md);
 * ``fit_mode`` (``joint`` / ``offline``) is the data collection's (:mod:`ahmpc.collect`).
 
 Public interface (other modules rely on it):
@@ -44,7 +48,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from ahmpc.config import ValueFunctionConfig
+from ahmpc.config import Config, ValueFunctionConfig
 
 __all__ = [
     "QuadraticValueFunction",
@@ -56,6 +60,7 @@ __all__ = [
 ]
 
 STRUCTURES = ("full", "diagonal")  # value_function.structure
+LOWER_BOUNDS = ("none", "zero")  # value_function.lower_bound
 
 # A z column whose std is below this (relative to max(1, |mean|)) is treated as constant.
 _STD_FLOOR = 1e-8
@@ -304,17 +309,52 @@ class _FitProblem:
     F: cp.Parameter  # square root of the regularised normal matrix
     g: cp.Parameter  # matching right-hand side
     P: cp.Expression  # normalised P (PSD; diagonal with a nonnegative diagonal for "diagonal")
-    q: cp.Variable
-    c: cp.Variable
+    q: cp.Expression
+    c: cp.Expression
     m: cp.Parameter | None = None  # mu / s of the normalisation, for the anchor constraints
+    shifted: bool = False  # lower_bound "zero": the offset variable is c_n + y_mean / y_scale
 
 
-_PROBLEMS: dict[tuple[int, str, tuple[int, ...]], _FitProblem] = {}
+_PROBLEMS: dict[tuple[int, str, tuple[int, ...], str], _FitProblem] = {}
 
 
 def _check_structure(structure: str) -> None:
     if structure not in STRUCTURES:
         raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+
+
+def _check_lower_bound(lower_bound: str) -> None:
+    if lower_bound not in LOWER_BOUNDS:
+        raise ValueError(f"lower_bound must be one of {LOWER_BOUNDS}, got {lower_bound!r}")
+
+
+def homogenised(P: np.ndarray, q: np.ndarray, c: float) -> np.ndarray:
+    """``H = [[P, q/2], [q'/2, c]]``: ``V(z) = [z; 1]' H [z; 1]``, so ``V >= 0`` for every ``z``
+    if and only if ``H`` is positive semidefinite."""
+    nz = P.shape[0]
+    H = np.empty((nz + 1, nz + 1))
+    H[:nz, :nz] = P
+    H[:nz, nz] = H[nz, :nz] = 0.5 * np.asarray(q)
+    H[nz, nz] = c
+    return H
+
+
+def _nonnegative(P_n: np.ndarray, q_n: np.ndarray, c_n: float, t: float, structure: str
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The nearest ``(P_n, q_n, c_n)`` with ``V_n + t >= 0`` everywhere, exactly: the solver meets
+    the cone only to its tolerance. ``full``: the homogenised matrix projected onto the PSD cone;
+    ``diagonal``: ``P_n`` clipped at 0, no linear term where it is 0, and the offset raised to
+    ``sum q_i^2 / (4 p_i)`` if below (which keeps ``P_n`` diagonal)."""
+    if structure == "diagonal":
+        p = np.maximum(np.diag(P_n), 0.0)
+        flat = p <= 1e-12 * max(1.0, float(p.max(initial=0.0)))
+        q_n = np.where(flat, 0.0, q_n)
+        need = float(np.sum(np.where(flat, 0.0, q_n**2 / (4.0 * np.where(flat, 1.0, p)))))
+        return np.diag(np.where(flat, 0.0, p)), q_n, max(c_n + t, need) - t
+    nz = P_n.shape[0]
+    w_eig, V_eig = np.linalg.eigh(homogenised(0.5 * (P_n + P_n.T), q_n, c_n + t))
+    H = (V_eig * np.maximum(w_eig, 0.0)) @ V_eig.T
+    return 0.5 * (H[:nz, :nz] + H[:nz, :nz].T), 2.0 * H[:nz, nz], float(H[nz, nz]) - t
 
 
 def _triu(nz: int, structure: str = "full") -> tuple[np.ndarray, np.ndarray]:
@@ -325,22 +365,42 @@ def _triu(nz: int, structure: str = "full") -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(nz)
 
 
-def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = ()) -> _FitProblem:
+def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = (), lower_bound: str = "none") -> _FitProblem:
     """The cvxpy problem ``min ||F w - g||^2`` with ``w = [free entries of P, q, c]``, ``P >= 0``
     and, for every ``i`` in ``anchor``, ``q_n[i] = 2 (P_n m)[i]`` (raw ``q[i] = 0``, see
-    :func:`fit_quadratic`) with ``m = mu / s`` a parameter."""
-    key = (nz, structure, tuple(anchor))
+    :func:`fit_quadratic`) with ``m = mu / s`` a parameter. ``lower_bound="zero"``: instead of
+    ``P >= 0`` the homogenised matrix ``[[P_n, q_n/2], [q_n'/2, h]] >= 0`` with the offset
+    variable ``h = c_n + y_mean / y_scale`` (``V >= 0`` in raw units; it implies ``P_n >= 0``);
+    the caller shifts ``g`` to match, which keeps the problem DPP (no parameter times parameter)."""
+    key = (nz, structure, tuple(anchor), lower_bound)
     if key in _PROBLEMS:
         return _PROBLEMS[key]
     rows, cols = _triu(nz, structure)
     n_feat = rows.size + nz + 1
-    q = cp.Variable(nz)
-    c = cp.Variable(1)
-    if structure == "diagonal":  # diagonal P is PSD iff its diagonal is nonnegative
+    constraints: list = []
+    if lower_bound == "zero":
+        H = cp.Variable((nz + 1, nz + 1), PSD=True)
+        q: cp.Expression = 2.0 * H[:nz, nz]
+        c: cp.Expression = cp.reshape(H[nz, nz], (1,), order="C")
+        if structure == "diagonal":
+            constraints += [H[i, j] == 0.0 for i in range(nz) for j in range(i + 1, nz)]
+            d_h = cp.hstack([H[i, i] for i in range(nz)])
+            P: cp.Expression = cp.diag(d_h)
+            w = cp.hstack([d_h, q, c])
+        else:
+            P = H[:nz, :nz]
+            S = np.zeros((rows.size, nz * nz))
+            S[np.arange(rows.size), rows * nz + cols] = 1.0
+            w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
+    elif structure == "diagonal":  # diagonal P is PSD iff its diagonal is nonnegative
+        q = cp.Variable(nz)
+        c = cp.Variable(1)
         d = cp.Variable(nz, nonneg=True)
-        P: cp.Expression = cp.diag(d)
+        P = cp.diag(d)
         w = cp.hstack([d, q, c])
     else:
+        q = cp.Variable(nz)
+        c = cp.Variable(1)
         P = cp.Variable((nz, nz), PSD=True)
         # Constant selection matrix: triu(P) = S @ vec_C(P), so w is affine in the variables.
         S = np.zeros((rows.size, nz * nz))
@@ -350,9 +410,10 @@ def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = ()) -> _FitP
     g = cp.Parameter(n_feat)
     m = cp.Parameter(nz) if anchor else None
     idx = list(anchor)
-    constraints = [q[idx] == 2.0 * (P @ m)[idx]] if anchor else []
+    if anchor:
+        constraints.append(q[idx] == 2.0 * (P @ m)[idx])
     problem = cp.Problem(cp.Minimize(cp.norm(F @ w - g, 2)), constraints)
-    fp = _FitProblem(problem=problem, F=F, g=g, P=P, q=q, c=c, m=m)
+    fp = _FitProblem(problem=problem, F=F, g=g, P=P, q=q, c=c, m=m, shifted=lower_bound == "zero")
     _PROBLEMS[key] = fp
     return fp
 
@@ -391,6 +452,7 @@ def fit_quadratic(
     solver: str = "CLARABEL",
     structure: str = "full",
     anchor: Sequence[int] = (),
+    lower_bound: str = "none",
 ) -> QuadraticValueFunction:
     """Least-squares fit of ``V(z) = z'Pz + q'z + c`` to targets ``y`` with ``P`` PSD.
 
@@ -404,6 +466,12 @@ def fit_quadratic(
     With ``structure="diagonal"`` the cross terms of ``P`` are fixed at zero (then ``P >= 0``
     means a nonnegative diagonal); normalisation is a diagonal congruence, so a diagonal
     normalised ``P`` stays diagonal in raw coordinates.
+
+    ``lower_bound="zero"``: the fit is constrained to ``V(z) >= 0`` for every ``z`` (a cost-to-go
+    of nonnegative stage costs), i.e. the homogenised matrix ``[[P, q/2], [q'/2, c]]`` is PSD; in
+    normalised coordinates ``V = y_scale V_n + y_mean``, so the constraint is
+    ``[[P_n, q_n/2], [q_n'/2, c_n + y_mean / y_scale]] >= 0``. It implies ``P >= 0`` and that
+    ``q`` lies in the range of ``P`` (no direction along which ``V`` falls without bound).
 
     Minimises ``mean((V(z_i) - y_i)^2)`` (in normalised coordinates, see below) plus
     ``ridge * (||P_n||_F^2 + ||q_n||^2)`` over all cross terms of ``P`` subject to ``P >= 0``.
@@ -435,6 +503,7 @@ def fit_quadratic(
             (with a RuntimeWarning).
         structure: ``full`` or ``diagonal`` (see above).
         anchor: feature indices with ``q[i] = 0`` (see above); empty: no constraint.
+        lower_bound: ``none`` or ``zero`` (see above).
 
     Raises:
         ValueError: on bad shapes or non-finite data.
@@ -451,6 +520,7 @@ def fit_quadratic(
     if ridge < 0:
         raise ValueError(f"ridge must be >= 0, got {ridge}")
     _check_structure(structure)
+    _check_lower_bound(lower_bound)
     N, nz = z.shape
     anchor = tuple(sorted({int(i) for i in anchor}))
     if any(not 0 <= i < nz for i in anchor):
@@ -497,18 +567,29 @@ def fit_quadratic(
     P_free = np.zeros((nz, nz))
     P_free[rows, cols] = w_free[: rows.size]
     P_free[cols, rows] = w_free[: rows.size]
-    if not anchor and np.linalg.eigvalsh(P_free)[0] >= 0.0:
-        P_n, q_n, c_n = P_free, w_free[rows.size : rows.size + nz], float(w_free[-1])
+    t = y_mean / y_scale  # V >= 0 in raw units is V_n >= -t
+    q_free, c_free = w_free[rows.size : rows.size + nz], float(w_free[-1])
+    free_ok = (np.linalg.eigvalsh(homogenised(P_free, q_free, c_free + t))[0] >= 0.0 if lower_bound == "zero"
+               else np.linalg.eigvalsh(P_free)[0] >= 0.0)
+    if not anchor and free_ok:
+        P_n, q_n, c_n = P_free, q_free, c_free
     else:
-        fp = _fit_problem(nz, structure, anchor)
+        fp = _fit_problem(nz, structure, anchor, lower_bound)
         fp.F.value = F
-        fp.g.value = g
+        # ||F w - g|| with w's offset h = c_n + t: F w - g = F w_h - (g + t F[:, -1])
+        fp.g.value = g + t * F[:, -1] if fp.shifted else g
         if fp.m is not None:
             fp.m.value = np.where(constant, 0.0, mu / s)
         P_n, q_n, c_n = _solve(fp, solver)
+        if fp.shifted:
+            c_n -= t
 
-    # The solver meets the cone only to its tolerance: project P_n onto the PSD cone exactly.
-    if structure == "diagonal":
+    # The solver meets the cone only to its tolerance: project onto it exactly (P_n's cone, or
+    # the homogenised matrix's for lower_bound "zero"). Then the coefficients of a constant
+    # column are zero (deleting a row and column of a PSD matrix keeps it PSD).
+    if lower_bound == "zero":
+        P_n, q_n, c_n = _nonnegative(P_n, q_n, c_n, t, structure)
+    elif structure == "diagonal":
         P_n = np.diag(np.maximum(np.diag(P_n), 0.0))
     else:
         w_eig, V_eig = np.linalg.eigh(0.5 * (P_n + P_n.T))
@@ -542,7 +623,7 @@ class ValueFunctionLearner:
     "n-step targets with the current fit, then refit". :meth:`fit` may also be called directly
     (e.g. for the final fit after data collection), whatever the buffer size.
 
-    ``cfg.structure`` constrains the fit, ``cfg.polyak`` smooths the refits
+    ``cfg.structure`` and ``cfg.lower_bound`` constrain the fit, ``cfg.polyak`` smooths the refits
     (:func:`polyak_average`; the first fit, from the zero function, is always taken whole) and
     ``cfg.violation == "penalty"`` puts each violating transition's ``terminal_value`` into the
     targets (:func:`n_step_targets`).
@@ -572,6 +653,12 @@ class ValueFunctionLearner:
         self._terminated: list[bool] = []
         self._episode_end: list[bool] = []
         self._terminal_value: list[float] = []
+
+    @classmethod
+    def for_model(cls, model: Any, cfg: Config) -> ValueFunctionLearner:
+        """The learner of a system model's value function (:class:`ahmpc.systems.base.SystemModel`:
+        its ``nz`` and ``vf_anchor``) with ``cfg.value_function`` and the MPC's ``cfg.mpc.gamma``."""
+        return cls(model.nz, cfg.value_function, cfg.mpc.gamma, model.vf_anchor)
 
     def __len__(self) -> int:
         return len(self._l)
@@ -650,7 +737,7 @@ class ValueFunctionLearner:
         for _ in range(cfg.iterations):
             y = n_step_targets(data["l"], data["z_next"], data["terminated"], data["episode_end"], self.gamma,
                                cfg.n_step, vf, terminal_value)
-            vf = fit_quadratic(data["z"], y, cfg.ridge, cfg.solver, cfg.structure, self.anchor)
+            vf = fit_quadratic(data["z"], y, cfg.ridge, cfg.solver, cfg.structure, self.anchor, cfg.lower_bound)
         self.vf = vf if self.n_fits == 0 else polyak_average(self.vf, vf, cfg.polyak)
         self.n_fits += 1
         return self.vf

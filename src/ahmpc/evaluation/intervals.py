@@ -232,14 +232,34 @@ class PairedWholeRunBootstrap(PairedStratifiedBootstrap):
         return (shape[0], 1)
 
 
+class PairedRunsBootstrap(PairedStratifiedBootstrap):
+    """:class:`PairedWholeRunBootstrap` for sides whose run ``r`` belongs together (run ``r`` of
+    every side shares a seed, e.g. the collection seed of value-function replicate ``r`` in the
+    ablations): one draw of run indices per replication, shared by every episode and every side.
+    A seed's effect common to both sides then cancels in the gain, as it does in the data."""
+
+    def update_indices(self):
+        n_runs = set(self._num_arg_items)
+        if len(n_runs) != 1:
+            raise ValueError(f"paired runs need the same number of runs on every side, got {sorted(n_runs)}")
+        n_episodes = self._args_shapes[0][1]
+        episodes = self.generator.integers(n_episodes, size=(1, n_episodes))
+        runs = self.generator.integers(n_runs.pop(), size=(self._args_shapes[0][0], 1))
+        return [(runs, episodes) for _ in self._args_shapes], {}
+
+
 def _paired_interval(matrices: Sequence[np.ndarray], func: Callable[..., np.ndarray], seed: int, reps: int,
-                     confidence: float, whole_runs: bool = False) -> np.ndarray:
+                     confidence: float, whole_runs: bool = False, paired_runs: bool = False) -> np.ndarray:
     """``(2, k)`` percentile CI of ``func(*matrices)`` under :class:`PairedStratifiedBootstrap`
-    (``whole_runs``: :class:`PairedWholeRunBootstrap`)."""
+    (``whole_runs``: :class:`PairedWholeRunBootstrap`; with ``paired_runs`` too:
+    :class:`PairedRunsBootstrap`)."""
     n_episodes = {m.shape[1] for m in matrices}
     if len(n_episodes) != 1:
         raise ValueError(f"paired statistics need the same episodes for every policy, got {sorted(n_episodes)} episodes")
-    bootstrap = PairedWholeRunBootstrap if whole_runs else PairedStratifiedBootstrap
+    if paired_runs and not whole_runs:
+        raise ValueError("paired runs are drawn whole: paired_runs needs whole_runs")
+    bootstrap = (PairedRunsBootstrap if paired_runs else PairedWholeRunBootstrap) if whole_runs \
+        else PairedStratifiedBootstrap
     bs = bootstrap(*matrices, seed=int(seed))
     return bs.conf_int(func, reps=reps, size=confidence, method="percentile")
 
@@ -259,7 +279,9 @@ class PairedComparison:
         episode_gain: per-episode gain (reference minus policy, each averaged over its runs).
         confidence: the interval level.
         gain_ci_whole_runs: the gain's CI with whole runs resampled (:class:`PairedWholeRunBootstrap`,
-            same seed): wider when one run is cheaper or dearer in every episode.
+            same seed): wider when one run is cheaper or dearer in every episode; with
+            ``paired_runs``, run ``r`` of both sides drawn together (:class:`PairedRunsBootstrap`).
+        paired_runs: whether :attr:`gain_ci_whole_runs` paired the runs of the two sides.
     """
 
     gain: float
@@ -271,6 +293,7 @@ class PairedComparison:
     episode_gain: np.ndarray
     confidence: float
     gain_ci_whole_runs: tuple[float, float]
+    paired_runs: bool = False
 
     @property
     def verdict(self) -> str:
@@ -321,12 +344,13 @@ def _paired_statistics(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def paired_comparison(scores: np.ndarray, reference: np.ndarray, seed: int, reps: int,
-                      confidence: float = CONFIDENCE) -> PairedComparison:
+                      confidence: float = CONFIDENCE, paired_runs: bool = False) -> PairedComparison:
     """Paired per-episode comparison of ``scores`` (the policy) against ``reference``.
 
     Both are ``(runs, episodes)`` cost matrices on the same episodes in the same order;
     their run counts may differ (e.g. 5 SAC seeds against 3 value-function replicates, or
-    a deterministic reference with one run).
+    a deterministic reference with one run). ``paired_runs``: row ``r`` of both comes from the
+    same seed (equal run counts), so the whole-run interval draws the runs of both sides together.
     """
     _check_bootstrap(seed, reps, confidence)
     x, ref = _check_matrix("policy", scores), _check_matrix("reference", reference)
@@ -338,14 +362,16 @@ def paired_comparison(scores: np.ndarray, reference: np.ndarray, seed: int, reps
     # the point estimate by rliable itself (higher is better there, so costs enter negated)
     point[2] = rlm.probability_of_improvement(-x, -ref)
     ci = _paired_interval([x, ref], _paired_statistics, seed, reps, confidence)
-    whole = _paired_interval([x, ref], _paired_gain, seed, reps, confidence, whole_runs=True)
+    if paired_runs and x.shape[0] != ref.shape[0]:
+        raise ValueError(f"paired runs need the same number of runs, got {x.shape[0]} and {ref.shape[0]}")
+    whole = _paired_interval([x, ref], _paired_gain, seed, reps, confidence, whole_runs=True, paired_runs=paired_runs)
     return PairedComparison(
         gain=float(point[0]), gain_ci=(float(ci[0, 0]), float(ci[1, 0])),
         relative_gain=float(point[1]), relative_gain_ci=(float(ci[0, 1]), float(ci[1, 1])),
         probability_of_improvement=float(point[2]),
         probability_of_improvement_ci=(float(ci[0, 2]), float(ci[1, 2])),
         episode_gain=ref.mean(axis=0) - x.mean(axis=0), confidence=confidence,
-        gain_ci_whole_runs=(float(whole[0, 0]), float(whole[1, 0])),
+        gain_ci_whole_runs=(float(whole[0, 0]), float(whole[1, 0])), paired_runs=paired_runs,
     )
 
 
@@ -529,7 +555,10 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
     ``docs/evidence/``) each side has one run. One row per non-default variant: ``gain``
     (default's mean total minus the variant's: positive = the variant is cheaper), its CI,
     ``verdict``, ``pairs`` and the replicates of each side; ``gain_whole_lo`` / ``gain_whole_hi`` /
-    ``verdict_whole_runs``: the same with whole replicates resampled (:class:`PairedWholeRunBootstrap`).
+    ``verdict_whole_runs``: the same with whole replicates resampled; where both sides have the
+    same replicates (replicate ``r`` of a variant and of the default learned from the same
+    collection seed), replicate ``r`` of both is drawn together (:class:`PairedRunsBootstrap`,
+    column ``paired_replicates``), else each side's independently (:class:`PairedWholeRunBootstrap`).
     """
     df = episodes.assign(variant=episodes.variant.astype(str))
     if "replicate" not in df.columns:
@@ -549,13 +578,16 @@ def ablation_comparisons(episodes: pd.DataFrame, defaults: Mapping[str, str], se
             if both.empty:
                 continue
             x, ref = both["v"].to_numpy().T, both["d"].to_numpy().T  # (replicates, pairs)
-            cmp = paired_comparison(x, ref, seed=seed, reps=reps, confidence=confidence)
+            paired = list(both["v"].columns) == list(both["d"].columns) and x.shape[0] > 1
+            cmp = paired_comparison(x, ref, seed=seed, reps=reps, confidence=confidence, paired_runs=paired)
             rows.append({"ablation": ablation, "variant": variant, "default": default, "pairs": len(both),
                          "variant_replicates": x.shape[0], "default_replicates": ref.shape[0],
                          "default_mean": float(ref.mean()), "variant_mean": float(x.mean()),
                          "gain": cmp.gain, "gain_lo": cmp.gain_ci[0], "gain_hi": cmp.gain_ci[1],
                          "verdict": cmp.verdict, "gain_whole_lo": cmp.gain_ci_whole_runs[0],
-                         "gain_whole_hi": cmp.gain_ci_whole_runs[1], "verdict_whole_runs": cmp.verdict_whole_runs})
+                         "gain_whole_hi": cmp.gain_ci_whole_runs[1], "verdict_whole_runs": cmp.verdict_whole_runs,
+                         "paired_replicates": paired})
     return pd.DataFrame(rows, columns=["ablation", "variant", "default", "pairs", "variant_replicates",
                                        "default_replicates", "default_mean", "variant_mean", "gain", "gain_lo",
-                                       "gain_hi", "verdict", "gain_whole_lo", "gain_whole_hi", "verdict_whole_runs"])
+                                       "gain_hi", "verdict", "gain_whole_lo", "gain_whole_hi", "verdict_whole_runs",
+                                       "paired_replicates"])

@@ -153,7 +153,8 @@ def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
             out.append(f"- `{r.variant}` against `{r.default}`: gain {fmt(r.gain)} [{fmt(r.gain_lo)}, "
                        f"{fmt(r.gain_hi)}] per episode over {r.pairs} pairs ({fmt(r.default_mean)} -> "
                        f"{fmt(r.variant_mean)}): {r.verdict}"
-                       + (f"; whole replicates resampled [{fmt(r.gain_whole_lo)}, {fmt(r.gain_whole_hi)}], "
+                       + (f"; whole replicates resampled{' (replicate r of both sides together)' if r.paired_replicates else ''}"
+                          f" [{fmt(r.gain_whole_lo)}, {fmt(r.gain_whole_hi)}], "
                           f"{r.verdict_whole_runs}." if max(r.variant_replicates, r.default_replicates) > 1 else "."))
         better = rows[rows.verdict == "better"]
         if ablation in ABLATIONS_WITHOUT_VALUE_FUNCTION:  # not by the rule: cost and solve time together

@@ -186,6 +186,7 @@ ABLATION_TITLES = {
     "fit_mode": ("Fit during collection", "value_function.fit_mode"),
     "polyak": ("Polyak rate of the refits", "value_function.polyak"),
     "violation": ("Targets after a violation", "value_function.violation"),
+    "lower_bound": ("Lower bound of V", "value_function.lower_bound"),
 }
 
 
@@ -195,7 +196,8 @@ def ablation_defaults(cfg: Any) -> dict[str, str]:
     return {"solver": cfg.mpc.collision_avoidance.solver, "starts": str(cfg.mpc.collision_avoidance.starts),
             "vf_features": cfg.collision_avoidance.vf_features,
             "vf_anchor": cfg.collision_avoidance.vf_anchor,
-            "structure": vf.structure, "fit_mode": vf.fit_mode, "polyak": str(vf.polyak), "violation": vf.violation}
+            "structure": vf.structure, "fit_mode": vf.fit_mode, "polyak": str(vf.polyak), "violation": vf.violation,
+            "lower_bound": vf.lower_bound}
 
 
 def ablation_stats(df: pd.DataFrame) -> pd.DataFrame:

@@ -12,7 +12,7 @@ design choices are made there, never on the test or evaluation episodes):
 * the value-function design, each variant's value function learned from ``ablations.steps``
   closed-loop steps exactly as in :func:`ahmpc.collect.collect_fixed_horizon`, then the MPC is
   scored with it: ``vf_features`` and ``vf_anchor`` (``collision_avoidance.<option>``), ``structure``,
-  ``fit_mode``, ``polyak`` and ``violation`` (``value_function.<option>``). Each is learned
+  ``fit_mode``, ``polyak``, ``violation`` and ``lower_bound`` (``value_function.<option>``). Each is learned
   ``ablations.replicates`` times, replicate ``r`` from the collection seed of
   :func:`ahmpc.collect.replicate_config` (as the stage ``collect_fixed_horizon`` seeds its
   replicates), so the comparisons see how much a choice's effect depends on the collection's
@@ -60,7 +60,7 @@ def variant_config(cfg: Config, ablation: str, variant: str | float) -> Config:
         return with_solver_options(cfg, [SYSTEM], starts=int(variant))
     if ablation in ("vf_features", "vf_anchor"):
         return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, **{ablation: variant}))
-    if ablation in ("structure", "fit_mode", "polyak", "violation"):
+    if ablation in ("structure", "fit_mode", "polyak", "violation", "lower_bound"):
         return replace(cfg, value_function=replace(cfg.value_function, **{ablation: variant}))
     raise ValueError(f"unknown ablation {ablation!r}")
 
