@@ -165,14 +165,23 @@ def test_whole_run_interval_keeps_a_run_effect_that_per_episode_draws_average_aw
 
 
 def test_whole_run_interval_equals_the_episode_bootstrap_for_one_run_each():
-    """With one run on each side there is nothing to draw but episodes: both intervals are the
-    percentile interval of the mean per-episode difference, whose episodes are drawn first."""
+    """With one run on each side there is nothing to draw but episodes: the per-episode, the
+    whole-run and the paired-run intervals are all the percentile interval of the mean
+    per-episode difference over episode resamples drawn from the bootstrap's seeded generator
+    (one draw of the episodes per replication; a run index of one run consumes no draw),
+    written out here by hand."""
     rng = np.random.default_rng(13)
     ref = rng.gamma(2.0, 10.0, size=(1, 30))
     x = ref + rng.normal(1.0, 2.0, size=(1, 30))
     pc = st.paired_comparison(x, ref, seed=5, reps=REPS)
-    assert pc.gain_ci_whole_runs[0] < pc.gain < pc.gain_ci_whole_runs[1]
-    assert np.diff(pc.gain_ci_whole_runs)[0] == pytest.approx(np.diff(pc.gain_ci)[0], rel=0.25)
+    paired = st.paired_comparison(x, ref, seed=5, reps=REPS, paired_runs=True)
+    draws = np.random.default_rng(5)
+    diff = (ref - x)[0]
+    gains = [diff[draws.integers(30, size=30)].mean() for _ in range(REPS)]
+    by_hand = np.percentile(gains, [2.5, 97.5])
+    for ci in (pc.gain_ci, pc.gain_ci_whole_runs, paired.gain_ci_whole_runs):
+        np.testing.assert_allclose(ci, by_hand, rtol=1e-12)
+    assert by_hand[0] < pc.gain < by_hand[1]
 
 
 def test_paired_gain_coverage_near_nominal_over_repeated_draws():

@@ -1,0 +1,209 @@
+# Every number of the study. Loaded strictly by ahmpc.config (unknown/missing keys fail).
+# Units in comments; symbols as in the paper in brackets.
+
+cart_pendulum:
+  m: 0.2            # kg, pole mass [m]
+  M: 0.8            # kg, total mass of cart and pole [M]
+  l: 0.25           # m, half length of the pole [l]
+  g: 9.81           # m/s^2
+  dt: 0.04          # s, control interval
+  max_steps: 100    # steps per episode [t_max]
+  plant_substeps: 10  # RK4 substeps of the plant per dt (the MPC uses 1)
+  u_max: 5.0        # N, |u| <= u_max
+  eta_max: 1.5      # m, |eta| <= eta_max
+  beta_max: 1.5707963267948966  # rad, |beta| <= beta_max (90 deg)
+  position_weight: 10.0  # weight of (eta - eta_r)^2
+  input_weight: 0.1      # weight of u^2
+  reference_low: -1.0    # m, eta_r ~ U(low, high)
+  reference_high: 1.0
+  reference_period: 40   # steps between reference switches
+  # half-widths of the uniform initial-state box around the upright rest at eta = 0
+  init_eta: 0.5     # m
+  init_v: 0.5       # m/s
+  init_beta: 0.3    # rad
+  init_omega: 0.5   # rad/s
+
+collision_avoidance:
+  dt: 0.1           # s
+  max_steps: 150
+  plant_substeps: 4
+  us_max: 5.0       # m/s, 0 <= u_s <= us_max
+  uw_max: 4.0       # rad/s, |u_w| <= uw_max
+  ref_heading_max_deg: 45.0   # theta_r ~ U(-max, max)
+  ref_length_min: 60          # steps, length ~ randint(min, max)
+  ref_length_max: 100
+  ref_step: 0.3               # m per step along the reference
+  goal_tolerance: 0.5         # m
+  n_obstacles: 3
+  obstacle_radius_min: 0.5    # m
+  obstacle_radius_max: 1.0    # m
+  obstacle_clearance: 1.75    # centres farther than this times r from start and goal
+  bias_xy_min: 0.5            # m, |b_x|, |b_y| ~ U(min, max)
+  bias_xy_max: 2.0
+  bias_r_min: 0.01            # m, |b_r| ~ U(min, max)
+  bias_r_max: 0.1
+  bias_distance_scale: 12.0   # m, error grows as min(d / scale, 1)
+  bias_mode: episode          # episode: bias drawn once per episode [authors' code]; step: redrawn every step [paper text]
+  soft_radius_factor: 1.5     # soft constraint dist >= factor * r_hat
+  slack_weight: 1000.0        # cost per metre of slack
+  # value-function input z(x, p), a function of the MPC's terminal state and stage parameter
+  # (ahmpc.systems.collision_avoidance.features), with tau the step's reference point, which
+  # the stage cost measures against, and g the goal:
+  #   goal           = [px, py, theta, gx, gy] (SPEC 3)
+  #   reference      = [px - tx, py - ty, theta, gx - tx, gy - ty]
+  #   reference_time = reference + [time-to-go of the reference |g - tau| / ref_step * dt (s)]
+  #   heading        = [px - tx, py - ty, gx - tx, gy - ty, cos e, sin e], e = heading error to the goal
+  # Scored by the stage `ablations` on the validation episodes (reports/results.md, "Design choices"):
+  # with `goal` as the default, `reference` had the largest paired gain over it, 213.6 [101.7, 348.8]
+  # per (horizon, episode) (docs/vf_design_notes.md, "Choosing the defaults"), so it is the default.
+  vf_features: reference
+  vf_anchor: none             # reference: the value function's fit has no linear term in the position relative to the reference point
+
+mpc:
+  gamma: 0.97             # discount [gamma]
+  horizon_max: 50         # [N_max]
+  cart_pendulum:
+    solver: fatrop        # fatrop | ipopt
+    fallback: ipopt
+    input_change_weight: 0.0   # [D]
+    max_iter: 200
+    tol: 1.0e-6
+    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
+    # horizon: one library per horizon and solver (fastest solves, ~10-20 s of gcc each);
+    # stages: one library per system for every horizon and both solvers (~5 s of gcc), but
+    # measured no faster than jit: false (docs/speed_notes.md)
+    jit_scheme: horizon
+    starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
+    starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
+    stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
+  collision_avoidance:
+    solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
+    fallback: ipopt
+    input_change_weight: 0.0
+    max_iter: 300
+    tol: 1.0e-6
+    jit: true
+    jit_scheme: horizon
+    # warm start, then the detours left and right of the blocking obstacle after a stall (speed 0):
+    # on the validation set (stage ablations, no value function) a single start costs 295.3
+    # [50.7, 583.4] more per episode and misses 4 of 80 goals; the cold start (starts: 4) never
+    # won on its own 10 episodes (docs/multistart_notes.md)
+    starts: 3
+    starts_mode: stall
+    stall_tol: 1.0e-3
+
+value_function:
+  n_step: 32            # Bellman bootstrap length [n]
+  refit_every: 1000     # steps between refits [K]
+  iterations: 3         # fitted-value-iteration sweeps per refit
+  ridge: 1.0e-6         # Tikhonov weight on normalised coefficients
+  min_samples: 200      # no fit before this many transitions
+  solver: CLARABEL      # cvxpy solver for the PSD-constrained least squares
+  structure: diagonal   # full: P with every cross term; diagonal: P diagonal (the authors' variant);
+                        # diagonal by the selection rule on validation with 3 collection replicates
+                        # (unicycle, base reference + Polyak 0.5: +191.4 [69.2, 356.3]; docs/vf_design_notes.md)
+  fit_mode: joint       # fixed-horizon collection: joint = refit every refit_every steps and used as the
+                        # MPC's terminal cost from then on; offline = collected without value function, one fit at the end
+  polyak: 0.5           # a refit moves theta this fraction of the way to the new fit (1: replacement; RL and joint collection);
+                        # 0.5 by the selection rule on validation (unicycle ablation, base `reference`: +23.1 [8.5, 39.8]; docs/vf_design_notes.md)
+  violation: none       # target after a violation: none = no continuation; penalty = the horizon env's
+                        # constraint cost lambda_C (t_max - t) as terminal value (horizon_policy.<system>.lambda_C)
+  lower_bound: none     # none: the fit is free off the data; zero: V(z) >= 0 for every z, as a cost-to-go of
+                        # nonnegative stage costs is ([[P, q/2], [q'/2, c]] PSD; ahmpc.value_function.fit_quadratic)
+
+collect:
+  horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+  steps: 15000          # closed-loop steps of data per horizon
+  seed: 1000            # root seed of data collection (disjoint from test.seed)
+  replicates: 3         # independent collections per horizon, each evaluated (replicate 0: seed itself)
+  workers: 2            # processes (one thread each)
+
+horizon_policy:
+  cart_pendulum:
+    lambda_N: 3.0e-3    # computation weight [lambda_N]
+    lambda_C: 10.0      # constraint weight [lambda_C]
+    reward_scale: 0.6   # reward = -reward_scale * R
+  collision_avoidance:
+    lambda_N: 1.0e-3
+    lambda_C: 2.0
+    reward_scale: 0.3
+
+sac:
+  seeds: [0, 1, 2, 3, 4]
+  total_steps: 30000     # paper scale
+  eval_every: 2000      # steps between test-set evaluations (training curve)
+  learning_rate: 3.0e-4
+  batch_size: 256
+  buffer_size: 100000
+  tau: 0.005
+  gamma: 0.97
+  learning_starts: 256
+  policy_layers: [32, 32]
+  critic_layers: [256, 256]
+  workers: 2
+  backend: sb3          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx 1.5-1.6x faster per gradient step at load 2-6 (2.9x only at load 7; bench_sac, reports/bench/sac.json): below 2x, so sb3. RL results differ by backend
+  device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
+
+# The stored episode sets (stage make_episode_sets), each from its own seed stream
+# (docs/protocol.md: which set decides what). validation: every design choice, tuning and the
+# choice of "the best fixed horizon"; test: the paper's 10 episodes, for the table against the
+# paper; evaluation: the study's own conclusions.
+validation:
+  episodes: 20
+  seed: 20210202
+
+test:
+  episodes: 10
+  seed: 20210101
+
+evaluation:
+  episodes: 50
+  seed: 20210303
+
+recordings:
+  rerun: true           # rerun recordings of the test-set episodes (not of validation/evaluation: disk)
+
+# Design choices of the unicycle MPC, scored on the `episode_set` episodes (stage `ablations`),
+# one option varied at a time from the defaults above: the NLP solver and its starts (no value function) and
+# the value-function design (each value function learned from `steps` closed-loop steps at
+# that horizon, as in collect_fixed_horizon).
+ablations:
+  horizons: [5, 10, 20, 30]
+  steps: 5000
+  replicates: 3         # value functions per (variant, horizon), each from its own collection seed (as collect.replicates)
+  episode_set: validation
+  solvers: [fatrop]
+  starts: [3]
+  vf_features: [reference]
+  vf_anchor: [none]
+  structure: [diagonal]
+  fit_mode: [joint]
+  polyak: [0.5]
+  violation: [none]
+  lower_bound: [none, zero]                                   # value_function.lower_bound
+
+# Where the jobs of a stage run; never changes a result (docs/cluster.md).
+workers:
+  backend: process  # process: local pool of collect.workers / sac.workers processes; ray: Ray tasks at RAY_ADDRESS or a local Ray
+
+# The bootstrap of every interval of the report (ahmpc.evaluation.intervals, rliable):
+# stratified over (replicate or seed) x episode, percentile intervals
+statistics:
+  seed: 20260101
+  reps: 10000
+  confidence: 0.95
+
+# The horizon policies of related work (stages train_supervised_predictor, evaluate_baselines),
+# each run with the value function of every collection replicate
+baselines:
+  iterative_deepening:  # Krener (IFAC 2018)
+    horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+    alpha: 0.5
+    vf_horizons: [10, 30, 50]   # candidates for its value function, chosen on the validation set
+  supervised:           # Gardezi and Hasan (IEEE Access 2018)
+    horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+    tol: 0.02           # label: smallest N with |u0_N - u0_50| <= tol (inf-norm, scaled by the input range)
+    episodes: 20        # labelling episodes (own stream, not one of the stored sets)
+    seed: 20210505
+    hidden: [32, 32]
+    max_iter: 2000
