@@ -239,27 +239,23 @@ class PairedRunsBootstrap(PairedStratifiedBootstrap):
     A seed's effect common to both sides then cancels in the gain, as it does in the data."""
 
     def update_indices(self):
-        n_runs = set(self._num_arg_items)
-        if len(n_runs) != 1:
-            raise ValueError(f"paired runs need the same number of runs on every side, got {sorted(n_runs)}")
-        n_episodes = self._args_shapes[0][1]
+        n_runs, n_episodes = self._args_shapes[0]  # every side's, checked by _paired_interval
         episodes = self.generator.integers(n_episodes, size=(1, n_episodes))
-        runs = self.generator.integers(n_runs.pop(), size=(self._args_shapes[0][0], 1))
+        runs = self.generator.integers(n_runs, size=(n_runs, 1))
         return [(runs, episodes) for _ in self._args_shapes], {}
 
 
 def _paired_interval(matrices: Sequence[np.ndarray], func: Callable[..., np.ndarray], seed: int, reps: int,
-                     confidence: float, whole_runs: bool = False, paired_runs: bool = False) -> np.ndarray:
-    """``(2, k)`` percentile CI of ``func(*matrices)`` under :class:`PairedStratifiedBootstrap`
-    (``whole_runs``: :class:`PairedWholeRunBootstrap`; with ``paired_runs`` too:
-    :class:`PairedRunsBootstrap`)."""
+                     confidence: float, bootstrap: type[PairedStratifiedBootstrap] = PairedStratifiedBootstrap
+                     ) -> np.ndarray:
+    """``(2, k)`` percentile CI of ``func(*matrices)`` under ``bootstrap`` (one of the paired
+    bootstraps above; :class:`PairedRunsBootstrap` needs the same runs on every side)."""
     n_episodes = {m.shape[1] for m in matrices}
     if len(n_episodes) != 1:
         raise ValueError(f"paired statistics need the same episodes for every policy, got {sorted(n_episodes)} episodes")
-    if paired_runs and not whole_runs:
-        raise ValueError("paired runs are drawn whole: paired_runs needs whole_runs")
-    bootstrap = (PairedRunsBootstrap if paired_runs else PairedWholeRunBootstrap) if whole_runs \
-        else PairedStratifiedBootstrap
+    n_runs = {m.shape[0] for m in matrices}
+    if bootstrap is PairedRunsBootstrap and len(n_runs) != 1:
+        raise ValueError(f"paired runs need the same number of runs on every side, got {sorted(n_runs)}")
     bs = bootstrap(*matrices, seed=int(seed))
     return bs.conf_int(func, reps=reps, size=confidence, method="percentile")
 
@@ -362,9 +358,8 @@ def paired_comparison(scores: np.ndarray, reference: np.ndarray, seed: int, reps
     # the point estimate by rliable itself (higher is better there, so costs enter negated)
     point[2] = rlm.probability_of_improvement(-x, -ref)
     ci = _paired_interval([x, ref], _paired_statistics, seed, reps, confidence)
-    if paired_runs and x.shape[0] != ref.shape[0]:
-        raise ValueError(f"paired runs need the same number of runs, got {x.shape[0]} and {ref.shape[0]}")
-    whole = _paired_interval([x, ref], _paired_gain, seed, reps, confidence, whole_runs=True, paired_runs=paired_runs)
+    whole = _paired_interval([x, ref], _paired_gain, seed, reps, confidence,
+                             PairedRunsBootstrap if paired_runs else PairedWholeRunBootstrap)
     return PairedComparison(
         gain=float(point[0]), gain_ci=(float(ci[0, 0]), float(ci[1, 0])),
         relative_gain=float(point[1]), relative_gain_ci=(float(ci[0, 1]), float(ci[1, 1])),
