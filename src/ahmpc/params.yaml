@@ -111,7 +111,7 @@ value_function:
   lower_bound: zero     # none: the fit is free off the data; zero: V(z) >= 0 for every z, as a cost-to-go of
                         # nonnegative stage costs is ([[P, q/2], [q'/2, c]] PSD; ahmpc.value_function.fit_quadratic);
                         # zero by the selection rule on validation (unicycle ablation against none: +10.33 [1.66, 22.48],
-                        # whole replicates [-22.6, 43.6]; docs/vf_design_notes.md "Lower bound")
+                        # whole replicates [-22.6, 43.6]; docs/vf_design_notes.md, sixth pass)
 
 collect:
   horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
