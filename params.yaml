@@ -57,7 +57,10 @@ collision_avoidance:
   # with `goal` as the default, `reference` had the largest paired gain over it, 213.6 [101.7, 348.8]
   # per (horizon, episode) (docs/vf_design_notes.md, "Choosing the defaults"), so it is the default.
   vf_features: reference
-  vf_anchor: none             # reference: the value function's fit has no linear term in the position relative to the reference point
+  vf_anchor: reference        # none: a free linear term; reference: the value function's fit has no linear term in the
+                              # position relative to the reference point (smallest there, ahmpc.value_function.fit_quadratic);
+                              # reference by the selection rule on validation (ablation against none, with lower_bound zero:
+                              # +21.52 [12.92, 31.33], whole replicates [1.12, 48.01]; docs/vf_design_notes.md, seventh pass)
 
 mpc:
   gamma: 0.97             # discount [gamma]

@@ -54,6 +54,7 @@ __all__ = [
     "QuadraticValueFunction",
     "ValueFunctionLearner",
     "fit_quadratic",
+    "homogenised",
     "n_params",
     "n_step_targets",
     "polyak_average",
@@ -378,6 +379,13 @@ def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = (), lower_bo
     rows, cols = _triu(nz, structure)
     n_feat = rows.size + nz + 1
     constraints: list = []
+    # Constant selection matrix: triu(P) = S @ vec_C(P), so w is affine in the variables.
+    S = np.zeros((rows.size, nz * nz))
+    S[np.arange(rows.size), rows * nz + cols] = 1.0
+
+    def triu_of(P: cp.Expression) -> cp.Expression:
+        return S @ cp.vec(P, order="C")
+
     if lower_bound == "zero":
         H = cp.Variable((nz + 1, nz + 1), PSD=True)
         q: cp.Expression = 2.0 * H[:nz, nz]
@@ -389,9 +397,7 @@ def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = (), lower_bo
             w = cp.hstack([d_h, q, c])
         else:
             P = H[:nz, :nz]
-            S = np.zeros((rows.size, nz * nz))
-            S[np.arange(rows.size), rows * nz + cols] = 1.0
-            w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
+            w = cp.hstack([triu_of(P), q, c])
     elif structure == "diagonal":  # diagonal P is PSD iff its diagonal is nonnegative
         q = cp.Variable(nz)
         c = cp.Variable(1)
@@ -402,10 +408,7 @@ def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = (), lower_bo
         q = cp.Variable(nz)
         c = cp.Variable(1)
         P = cp.Variable((nz, nz), PSD=True)
-        # Constant selection matrix: triu(P) = S @ vec_C(P), so w is affine in the variables.
-        S = np.zeros((rows.size, nz * nz))
-        S[np.arange(rows.size), rows * nz + cols] = 1.0
-        w = cp.hstack([S @ cp.vec(P, order="C"), q, c])
+        w = cp.hstack([triu_of(P), q, c])
     F = cp.Parameter((n_feat, n_feat))
     g = cp.Parameter(n_feat)
     m = cp.Parameter(nz) if anchor else None
@@ -461,7 +464,8 @@ def fit_quadratic(
     relative-position features: at the reference point). In normalised coordinates this is the
     linear equality ``q_n[i] = 2 (P_n (mu / s))[i]`` (from step 4 below); the exact shortcut of
     step 3 is skipped, and ``q[i]`` is set to exactly 0 after mapping back (the solver meets
-    the equality to its tolerance).
+    the equality to its tolerance). With ``lower_bound="zero"`` as well, that reset comes after
+    the exact projection, so there ``V >= 0`` holds to the solver's tolerance, not exactly.
 
     With ``structure="diagonal"`` the cross terms of ``P`` are fixed at zero (then ``P >= 0``
     means a nonnegative diagonal); normalisation is a diagonal congruence, so a diagonal
