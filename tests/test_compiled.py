@@ -14,7 +14,7 @@ from ahmpc.envs import make_horizon_env
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc.compiled import verified
 from ahmpc.mpc.ocp import build_ocp
-from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp
+from ahmpc.mpc.stagewise import horizon_functions, stage_pieces
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -61,27 +61,33 @@ def test_compiled_solver_matches_the_vm_and_is_cached(cfg, system, tmp_path, mon
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
 @pytest.mark.parametrize("N", [1, 2, 7])
-def test_stagewise_nlp_is_the_nlp_of_build_ocp(cfg, system, N):
-    """The NLP assembled from the per-stage functions (``jit_scheme: stages``) has the same
-    objective and constraints as ``build_ocp``'s, at random points (here with the stage
-    functions on CasADi's VM: nothing compiled)."""
+def test_assembled_nlp_functions_are_casadis_own(cfg, system, N):
+    """``jit_scheme: stages``: every function the solvers evaluate, assembled from the
+    per-stage derivatives, has the value and the sparsity pattern of the function each solver
+    derives itself from ``build_ocp``'s problem (objective, constraints, gradient, constraint
+    Jacobian, Hessian of the Lagrangian with fatrop's and IPOPT's outputs), at random points
+    with random multipliers. Here on CasADi's VM: nothing compiled."""
     import casadi as ca
 
+    from ahmpc.mpc.ocp import solver_options
+
     mpc = make_mpc(cfg, system)
-    ocp, nlp = build_ocp(mpc.model, N, mpc.gamma, 0.3)  # a non-zero input-change weight, to check that term
-    stagewise = stagewise_nlp(ocp, *stage_functions(mpc.model, 0.3), mpc.gamma)
-    reference = ca.Function("ref", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
-    assembled = ca.Function("new", [stagewise["x"], stagewise["p"]], [stagewise["f"], stagewise["g"]])
-    assert assembled.sparsity_out(1).shape == reference.sparsity_out(1).shape
+    weight = 0.3  # a non-zero input-change weight: the term that couples neighbouring stages in the Hessian
+    ocp, nlp = build_ocp(mpc.model, N, mpc.gamma, weight)
+    assembled = horizon_functions(ocp, stage_pieces(mpc.model, weight), mpc.gamma)
     rng = np.random.default_rng(N)
-    for _ in range(3):
-        w, p = rng.normal(size=ocp.nw), rng.normal(size=nlp["p"].shape[0])
-        (f0, g0), (f1, g1) = reference(w, p), assembled(w, p)
-        assert float(f1) == pytest.approx(float(f0), rel=1e-12)
-        np.testing.assert_allclose(np.asarray(g1).ravel(), np.asarray(g0).ravel(), rtol=1e-12, atol=1e-12)
-    # the same Jacobian structure, which fatrop's structure detection reads
-    jac = lambda e: ca.Function("j", [e["x"], e["p"]], [ca.jacobian(e["g"], e["x"])]).sparsity_out(0)
-    assert jac(stagewise) == jac(nlp)
+    for solver in ("fatrop", "ipopt"):
+        own = ca.nlpsol("own", solver, nlp, solver_options(solver, mpc.cfg, ocp))
+        for name in ("nlp_f", "nlp_g", "nlp_jac_g", "nlp_grad_f", "nlp_hess_l"):
+            ref, new = own.get_function(name), assembled.get(f"{name}_{solver}", assembled.get(name))
+            assert new.name_out() == ref.name_out(), (solver, name)
+            for _ in range(2):
+                args = [rng.normal(size=ref.sparsity_in(i).nnz()) for i in range(ref.n_in())]
+                for i, (a, b) in enumerate(zip(ref.call(args), new.call(args))):
+                    assert new.sparsity_out(i) == ref.sparsity_out(i), (solver, name, i)
+                    a, b = np.asarray(a.nonzeros()), np.asarray(b.nonzeros())
+                    np.testing.assert_allclose(b, a, rtol=1e-11, atol=1e-11 * max(1.0, np.abs(a).max()),
+                                               err_msg=f"{solver} {name} output {i}")
 
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
@@ -116,7 +122,6 @@ from ahmpc.config import SYSTEMS, load_config, with_solver_options
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc.compiled import verified
 from ahmpc.mpc.ocp import build_ocp
-from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp
 from ahmpc.mpc.compiled import cache_key
 from ahmpc.mpc.ocp import build_ocp, solver_options
 m = make_mpc(with_solver_options(load_config({params!r}), SYSTEMS, jit=False), {system!r})

@@ -7,9 +7,9 @@ faster (``make bench`` against ``make bench-vm``). Two schemes (``mpc.<system>.j
 * ``horizon``: the NLP functions a solver evaluates, generated from the whole NLP of one
   horizon (``nlpsol.generate_dependencies``): one library per horizon and solver, the
   fastest solves, 10-20 s of gcc each (:func:`nlp_library`).
-* ``stages``: the per-stage functions of :mod:`ahmpc.mpc.stagewise` and their derivatives,
-  one library per system that serves every horizon and both solvers, seconds of gcc in all
-  (:func:`functions_library`).
+* ``stages``: every horizon's NLP functions assembled from the per-stage derivatives of
+  :mod:`ahmpc.mpc.stagewise`, one library per system that serves every horizon and both
+  solvers, about 12 s of gcc per system (:func:`functions_library`).
 
 Cache key: the SHA-256 of what determines the generated code: the functions themselves
 (``Function.serialize()``: model, horizon, discount, weights), the solver plugin and its
@@ -203,15 +203,26 @@ def nlp_library(nlp: dict, solver: str, opts: dict, system: str, horizon: int) -
     return cached_library(name, cache_key(nlp, solver, opts), generate, system, horizon, solver)
 
 
-def functions_library(functions: list[ca.Function], system: str, name: str) -> Path:
-    """Scheme ``stages``: one library with ``functions`` (loaded one by one with ``ca.external``)."""
+def functions_library(functions: list[ca.Function] | Callable[[], list[ca.Function]], system: str, name: str,
+                      key_parts: Iterable[str] | None = None) -> Path:
+    """Scheme ``stages``: one library with ``functions`` (loaded one by one with ``ca.external``).
+
+    ``functions`` may be a callable that builds them, called only when the library must be
+    built; then ``key_parts`` (what determines their code) give the cache key."""
+    if key_parts is None:
+        if callable(functions):
+            raise TypeError("functions_library: a callable needs key_parts")
+        key = functions_key(functions)
+    else:
+        key = _digest(key_parts)
+
     def generate(source: Path) -> None:
         generator = ca.CodeGenerator(source.name)
-        for f in functions:
+        for f in functions() if callable(functions) else functions:
             generator.add(f)
         generator.generate()
 
-    return cached_library(f"{system}_{name}", functions_key(functions), generate, system)
+    return cached_library(f"{system}_{name}", key, generate, system)
 
 
 def load_external(name: str, library: Path, system: str) -> ca.Function:

@@ -24,7 +24,7 @@ from ahmpc.mpc import compiled
 from ahmpc.mpc.buffered import BufferedSolver
 from ahmpc.mpc.compiled import functions_library, load_external, nlp_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
-from ahmpc.mpc.stagewise import stage_functions, stagewise_nlp, with_derivatives
+from ahmpc.mpc import stagewise
 from ahmpc.systems.base import SystemModel
 
 
@@ -144,7 +144,8 @@ class MPC:
         self.gamma = gamma
         self.horizon_max = horizon_max
         self._ocps: dict[int, OCP] = {}
-        self._stages: list[ca.Function] | None = None  # jit_scheme "stages": the loaded stage functions
+        self._stage_library: Path | None = None  # jit_scheme "stages": the system's library (every horizon)
+        self._externals: dict[str, ca.Function] = {}  # its loaded functions, by symbol
 
     # ------------------------------------------------------------------ building
     def ocp(self, N: int) -> OCP:
@@ -182,7 +183,7 @@ class MPC:
         if not self.cfg.jit:
             return
         if self.cfg.jit_scheme == "stages":
-            self.stage_externals()
+            self.stage_library()
             return
         if not compiled.cannot_build():
             return
@@ -211,13 +212,24 @@ class MPC:
         # other outputs than IPOPT's), so each solver gets its own library
         return nlp_library(ocp.nlp, solver, opts, self.model.name, ocp.N)
 
-    def stage_externals(self) -> list[ca.Function]:
-        """Scheme ``stages``: ``[stage, terminal]`` loaded from the system's library (built once)."""
-        if self._stages is None:
-            functions = stage_functions(self.model, self.cfg.input_change_weight)
-            library = functions_library(with_derivatives(functions), self.model.name, "stages")
-            self._stages = [load_external(f.name(), library, self.model.name) for f in functions]
-        return self._stages
+    def _solvers(self) -> tuple[str, ...]:
+        return (self.cfg.solver,) + ((self.cfg.fallback,) if self.cfg.fallback not in ("none", self.cfg.solver) else ())
+
+    def stage_library(self) -> Path:
+        """Scheme ``stages``: the system's library with the NLP functions of every horizon
+        ``1..horizon_max`` and both solvers (built once, then verified)."""
+        if self._stage_library is None:
+            args = (self.model, self.cfg.input_change_weight, self.gamma, self.horizon_max, self._solvers())
+            self._stage_library = functions_library(lambda: stagewise.library_functions(*args), self.model.name,
+                                                    "stages", key_parts=stagewise.library_key(*args))
+        return self._stage_library
+
+    def _stage_cache(self, solver: str, N: int) -> dict[str, ca.Function]:
+        library = self.stage_library()
+        for symbol in stagewise.symbols(solver, N):
+            if symbol not in self._externals:
+                self._externals[symbol] = load_external(symbol, library, self.model.name)
+        return stagewise.solver_cache(self._externals, solver, N)
 
     def _nlpsol(self, ocp: OCP, solver: str, name: str, role: str) -> ca.Function:
         opts = self._options(ocp, solver, role)
@@ -231,9 +243,8 @@ class MPC:
             if role == "primary":
                 ocp.library = library
             return nlpsol_from_library(name, solver, library, opts)
-        # the same NLP as an MX graph over the compiled stage functions (not expandable to SX)
-        nlp = stagewise_nlp(ocp, *self.stage_externals(), self.gamma)
-        return ca.nlpsol(name, solver, nlp, {k: v for k, v in opts.items() if k != "expand"})
+        # build_ocp's problem as the oracle; what the solver evaluates comes compiled from the cache
+        return ca.nlpsol(name, solver, ocp.nlp, {**opts, "cache": self._stage_cache(solver, ocp.N)})
 
     def fallback_solver(self, ocp: OCP) -> ca.Function | None:
         """The retry solver of ``ocp``, built on first use (most horizons never need it)."""

@@ -1,113 +1,252 @@
-"""The OCP of :mod:`ahmpc.mpc.ocp` assembled from per-stage functions: one compile serves every horizon.
+"""The NLP functions of :mod:`ahmpc.mpc.ocp` assembled from per-stage derivatives: one compile serves every horizon.
 
-``build_ocp`` writes the NLP of a horizon ``N`` as one SX expression, so compiling it
-(``mpc.<system>.jit``) means one C library per horizon and solver. Here the same NLP is
-built from two small functions of the system, the same for every ``N``:
+``build_ocp`` writes the NLP of a horizon ``N`` as one SX expression; compiling what the
+solver derives from it (``jit_scheme: horizon``) costs one C library per horizon and solver,
+10-20 s of gcc each, because the generated code grows with ``N``. Here the functions a solver
+evaluates (objective, constraints, gradient, constraint Jacobian, Hessian of the Lagrangian)
+are assembled from three small **pieces**, the same for every ``N``:
 
-* ``stage(x_k, u_k, s_k, u_{k-1}, p_k, x_{k+1}) -> (gap_k, path_k, cost_k)`` with the gap
-  ``x_{k+1} - F(x_k, u_k)``, the path constraints of step ``k`` (hard, then soft plus slack)
-  and the undiscounted stage cost (tracking, input change, slack penalty);
-* ``terminal(x_N, s_N, p_N, theta) -> (path_N, cost_N)``: the last path constraints, the
-  slack penalty and the quadratic value function ``V(z)``.
+* ``first`` (``k = 0``): variables ``[x_0, u_0, x_1]``, parameters ``[p_0, u_prev]``; the gap
+  ``x_1 - F(x_0, u_0)`` and the tracking and input-change cost (no slack, no path constraint
+  at ``k = 0``: the initial state is fixed);
+* ``middle`` (``k = 1..N-1``): variables ``[x_k, u_k, s_k, u_{k-1}, x_{k+1}]``; the gap, the
+  path constraints of step ``k`` (hard, then soft plus slack) and the stage cost with the slack
+  penalty;
+* ``last`` (``k = N``): variables ``[x_N, s_N]``, parameters ``[p_N, theta]``; the last path
+  constraints, the slack penalty and the quadratic value function ``V(z)``;
 
-Both are compiled once per system together with their first and second derivatives
-(``jac_<name>``, ``jac_jac_<name>``: CasADi differentiates a call of an external function
-through the Jacobian functions it finds in the library), loaded with ``ca.external`` and
-called by an MX graph of horizon ``N``: ``stage`` mapped over ``k = 0..N-1``
-(``Function.map``), ``terminal`` once. The solvers (fatrop, IPOPT) derive their NLP functions
-(gradient, constraint Jacobian, Hessian of the Lagrangian) from that graph by AD, so no
-horizon needs a compiler. Variables, constraints, their order and bounds are those of
-``build_ocp`` (its index maps are reused); ``tests/test_compiled.py`` checks objective and
-constraints against it on random points.
+plus the linear ``x_0 - xbar``. Each piece has its own SX derivatives (gradient of the cost,
+Jacobian of the constraints, lower triangle of the Hessian of ``sigma cost + lam' con``),
+differentiated once, symbolically, on a handful of variables. A horizon's function calls them
+(``Function.map`` over ``k = 1..N-1``) and scatters their nonzeros into the NLP's with one
+constant sparse matrix (summing where stages share a variable: ``u_{k-1}`` in the input-change
+term). No AD runs on the horizon's graph, so its generated code is a few loops and index
+arrays, and :func:`library_functions` puts every horizon ``1..N_max`` and both solvers into
+**one library per system**: about 12 s of gcc per system on this machine, against 100
+libraries of 10-20 s each.
 
-Measured (``python -m ahmpc.tools.compare_jit_schemes``, CPU time per warm solve, interleaved with the
-per-horizon library and the VM; ``docs/speed_notes.md``): compiles in about 5 s per system,
-but solves take 1.4-2.5 times as long as with the per-horizon library, as long as on
-CasADi's VM or longer: what the compiled stage functions save, the MX graph around them
-(the map, the Jacobian-times-seed wrappers CasADi builds for the derivatives) spends again.
-Closed-loop trajectories differ from the per-horizon library's at floating-point level
-(1e-16 to 1e-11 on test episodes); a long cold solve can end in another local optimum.
+The solvers load them through ``nlpsol``'s function cache (:func:`solver_cache`), with
+``build_ocp``'s SX problem as the oracle for anything else. Same values as CasADi's own
+derivatives of ``build_ocp`` to rounding and the same sparsity patterns (both triangles for
+fatrop, the upper one for IPOPT): ``tests/test_compiled.py``. Closed-loop trajectories differ
+from the per-horizon libraries' at floating-point level (the sums are taken in another order).
 """
 
 from __future__ import annotations
 
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
-from ahmpc.mpc.ocp import OCP
+from ahmpc.mpc.ocp import OCP, build_ocp
 from ahmpc.systems.base import SystemModel
 from ahmpc.value_function import n_params
 
+SOLVERS = ("fatrop", "ipopt")  # whose NLP functions are assembled here
+# the functions a solver evaluates, by nlpsol cache name; the ones that differ between solvers
+# (outputs of the gradient; both triangles of the Hessian or the upper one) carry the solver
+SHARED = ("nlp_f", "nlp_g", "nlp_jac_g")
+PER_SOLVER = ("nlp_grad_f", "nlp_hess_l")
 
-def stage_functions(model: SystemModel, input_change_weight: float) -> list[ca.Function]:
-    """``[stage, terminal]`` of ``model`` (SX; names carry the system)."""
+
+@dataclass(frozen=True)
+class Piece:
+    """A local part of the NLP: constraints ``con(v, par)`` (rows of ``g``) and a cost term
+    ``cost(v, par)`` of the decision variables ``v`` it touches, with their derivatives in ``v``."""
+
+    con: ca.Function  # (v, par) -> con
+    cost: ca.Function  # (v, par) -> cost
+    grad: ca.Function  # (v, par) -> d cost / d v (dense)
+    jac: ca.Function  # (v, par) -> d con / d v (sparse)
+    hess: ca.Function  # (v, par, lam, sigma) -> lower triangle of the Hessian of sigma cost + lam' con
+    nv: int
+    nc: int
+
+
+def _piece(name: str, v: ca.SX, par: ca.SX, con: ca.SX, cost: ca.SX) -> Piece:
+    lam, sigma = ca.SX.sym("lam", con.shape[0]), ca.SX.sym("sigma")
+    hess = ca.tril(ca.hessian(sigma * cost + ca.dot(lam, con), v)[0])
+    return Piece(con=ca.Function(f"{name}_con", [v, par], [con]), cost=ca.Function(f"{name}_cost", [v, par], [cost]),
+                 grad=ca.Function(f"{name}_grad", [v, par], [ca.gradient(cost, v)]),
+                 jac=ca.Function(f"{name}_jac", [v, par], [ca.jacobian(con, v)]),
+                 hess=ca.Function(f"{name}_hess", [v, par, lam, sigma], [hess]), nv=v.shape[0], nc=con.shape[0])
+
+
+def stage_pieces(model: SystemModel, input_change_weight: float) -> tuple[Piece, Piece, Piece]:
+    """``(first, middle, last)`` of ``model`` (see the module docstring)."""
     nx, nu, ns, npk, nz = model.nx, model.nu, model.n_soft, model.np_stage, model.nz
     F = model.discrete(1)
     x, u, s = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("s", ns)
     u_last, p, x_next = ca.SX.sym("u_last", nu), ca.SX.sym("p", npk), ca.SX.sym("x_next", nx)
-
-    def path_and_slack(x, p, s):
-        path = []
-        if model.n_hard:
-            path.append(model.hard(x, p))
-        if ns:
-            path.append(model.soft(x, p) + s)
-        return ca.vertcat(*path) if path else ca.SX(0, 1), model.slack_weight * ca.sum1(s) if ns else 0
-
-    du = u - u_last
-    path, slack = path_and_slack(x, p, s)
-    cost = model.stage_cost(x, u, p) + input_change_weight * ca.dot(du, du) + slack
-    # the parameters are not differentiated (is_diff_in): no solver needs derivatives w.r.t. them
-    # and their Jacobian blocks made the unicycle's solves 1.3 times slower (parametric
-    # sensitivities, lam_p, of this NLP are therefore zero)
-    stage = ca.Function(f"stage_{model.name}", [x, u, s, u_last, p, x_next], [x_next - F(x, u), path, cost],
-                        ["x", "u", "s", "u_last", "p", "x_next"], ["gap", "path", "cost"],
-                        {"is_diff_in": [True, True, True, True, False, True]})
-
     theta = ca.SX.sym("theta", n_params(nz))
+    path = ([model.hard(x, p)] if model.n_hard else []) + ([model.soft(x, p) + s] if ns else [])
+    path = ca.vertcat(*path) if path else ca.SX(0, 1)
+    slack = model.slack_weight * ca.sum1(s) if ns else 0
+    du = u - u_last
+    track = model.stage_cost(x, u, p) + input_change_weight * ca.dot(du, du)
+    gap = x_next - F(x, u)
     z = model.z(x, p)
     P = ca.reshape(theta[: nz * nz], nz, nz).T  # theta holds P row-major (as in build_ocp)
-    q = theta[nz * nz: nz * nz + nz]
-    path, slack = path_and_slack(x, p, s)
-    terminal = ca.Function(f"terminal_{model.name}", [x, s, p, theta],
-                           [path, slack + ca.dot(z, ca.mtimes(P, z)) + ca.dot(q, z) + theta[-1]],
-                           ["x", "s", "p", "theta"], ["path", "cost"], {"is_diff_in": [True, True, False, False]})
-    return [stage, terminal]
+    V = ca.dot(z, ca.mtimes(P, z)) + ca.dot(theta[nz * nz: nz * nz + nz], z) + theta[-1]
+    first = _piece(f"first_{model.name}", ca.vertcat(x, u, x_next), ca.vertcat(p, u_last), gap, track)
+    middle = _piece(f"middle_{model.name}", ca.vertcat(x, u, s, u_last, x_next), p, ca.vertcat(gap, path), track + slack)
+    last = _piece(f"last_{model.name}", ca.vertcat(x, s), ca.vertcat(p, theta), path, slack + V)
+    return first, middle, last
 
 
-def with_derivatives(functions: list[ca.Function]) -> list[ca.Function]:
-    """Each function with the derivative functions CasADi looks up by name in its library.
+def _scatter(rows: np.ndarray, cols: np.ndarray, target: ca.Sparsity, weights: np.ndarray | None = None) -> ca.DM:
+    """The constant ``M`` with ``M[nz index of (rows[i], cols[i]) in target, i] = weights[i]``
+    (entries with a negative row or column dropped; repeated targets summed)."""
+    keep = (rows >= 0) & (cols >= 0)
+    where = {rc: i for i, rc in enumerate(zip(*target.get_triplet()))}
+    idx = np.array([where[rc] for rc in zip(rows[keep].tolist(), cols[keep].tolist())], dtype=int)
+    values = np.ones(rows.size) if weights is None else np.asarray(weights, dtype=float)
+    M = sp.csc_matrix((values[keep], (idx, np.flatnonzero(keep))), shape=(target.nnz(), rows.size))
+    M.sum_duplicates()
+    return ca.DM(ca.Sparsity(M.shape[0], M.shape[1], M.indptr.tolist(), M.indices.tolist()), M.data)
 
-    ``jac_f`` and ``jac_jac_f`` suffice for every first and second derivative CasADi needs
-    (it forms directional derivatives from Jacobians when no ``fwd<n>_f`` / ``adj<n>_f`` is
-    found); ``adj1_f`` (the gradient) and ``jac_adj1_f`` (stage Hessian blocks) make the
-    gradient and the Hessian of the Lagrangian cheaper. Measured on both systems at N = 50
-    against adding ``fwd<n>_f`` / ``fwd<n>_adj1_f`` (n = 1, 2, 4, 8 or 1..10): no faster
-    within the noise of a loaded machine, and 5-15 times the compile time.
-    """
+
+def horizon_functions(ocp: OCP, pieces: tuple[Piece, Piece, Piece], gamma: float) -> dict[str, ca.Function]:
+    """The NLP functions of ``ocp``'s horizon by cache name (``nlp_grad_f_fatrop`` etc. where
+    they differ between solvers), with the signatures and sparsity patterns the solvers derive
+    themselves from ``build_ocp``'s problem."""
+    first, middle, last = pieces
+    model, N, nw, ng = ocp.model, ocp.N, ocp.nw, ocp.ng
+    nx, nu, npk = model.nx, model.nu, model.np_stage
+    w, pv = ca.MX.sym("x", nw), ca.MX.sym("p", nx + nu + npk * (N + 1) + ocp.n_theta)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+    Pk = ca.reshape(pv[nx + nu: nx + nu + npk * (N + 1)], npk, N + 1)
+    u_prev, theta = pv[nx: nx + nu], pv[nx + nu + npk * (N + 1):]
+    K = np.arange(1, N)
+    # (piece, calls, variable indices (nv x calls), constraint rows (nc x calls; -1: none), parameters, cost weights)
+    uses = [(first, 1, np.concatenate([ocp.idx_x[0], ocp.idx_u[0], ocp.idx_x[1]])[:, None], ocp.idx_gap[0][:, None],
+             ca.vertcat(Pk[:, 0], u_prev), np.ones(1)),
+            (middle, N - 1, np.concatenate([ocp.idx_x[K].T, ocp.idx_u[K].T, ocp.idx_s[K].T, ocp.idx_u[K - 1].T,
+                                            ocp.idx_x[K + 1].T]),
+             np.concatenate([ocp.idx_gap[K].T, ocp.idx_path[K].T]), Pk[:, 1:N], gamma ** K.astype(float)),
+            (last, 1, np.concatenate([ocp.idx_x[N], ocp.idx_s[N]])[:, None], ocp.idx_path[N][:, None],
+             ca.vertcat(Pk[:, N], theta), np.full(1, gamma**N))]
+
+    f = 0
+    g_src, g_rows, grad_src, grad_rows, grad_w = [], [], [], [], []
+    jac_src, jac_r, jac_c, hess_src, hess_r, hess_c = [], [], [], [], [], []
+    lam_padded = ca.vertcat(lam_g, 0)  # index ng: the multiplier of a row that is not a constraint
+    for piece, calls, vidx, crow, par, weight in uses:
+        if calls == 0:  # N = 1 has no middle stage
+            continue
+
+        def call(fun: ca.Function, *args):
+            return fun(*args) if calls == 1 else fun.map(calls)(*args)
+
+        v = ca.reshape(w[vidx.ravel(order="F").tolist()], piece.nv, calls)
+        f += ca.mtimes(call(piece.cost, v, par), ca.DM(weight))
+        g_src.append(ca.vec(call(piece.con, v, par)))
+        g_rows.append(crow.ravel(order="F"))
+        grad_src.append(ca.vec(call(piece.grad, v, par)))
+        grad_rows.append(vidx.ravel(order="F"))
+        grad_w.append(np.repeat(weight, piece.nv))
+        jr, jc = (np.asarray(a, dtype=int) for a in piece.jac.sparsity_out(0).get_triplet())
+        jac_src.append(call(piece.jac, v, par).nz[:])  # the calls' blocks side by side: nonzeros block after block
+        jac_r.append(crow[jr].ravel(order="F"))
+        jac_c.append(vidx[jc].ravel(order="F"))
+        lam = ca.reshape(lam_padded[np.where(crow >= 0, crow, ng).ravel(order="F").tolist()], piece.nc, calls)
+        hr, hc = (np.asarray(a, dtype=int) for a in piece.hess.sparsity_out(0).get_triplet())
+        hess_src.append(call(piece.hess, v, par, lam, lam_f * ca.DM(weight).T).nz[:])
+        hess_r.append(vidx[hr].ravel(order="F"))
+        hess_c.append(vidx[hc].ravel(order="F"))
+    g_src.append(w[ocp.idx_x[0].tolist()] - pv[:nx])  # x_0 - xbar
+    g_rows.append(ocp.idx_init)
+    jac_src.append(ca.DM.ones(nx))
+    jac_r.append(ocp.idx_init)
+    jac_c.append(ocp.idx_x[0])
+
+    rows = np.concatenate(g_rows)
+    order = np.full(ng, -1)
+    order[rows[rows >= 0]] = np.flatnonzero(rows >= 0)
+    assert (order >= 0).all(), "a constraint row of the NLP is not produced by any piece"
+    g = ca.vertcat(*g_src)[order.tolist()]
+    gr = np.concatenate(grad_rows)
+    grad_f = ca.mtimes(_scatter(gr, np.zeros_like(gr), ca.Sparsity.dense(nw, 1), np.concatenate(grad_w)),
+                       ca.vertcat(*grad_src))
+    jr, jc = np.concatenate(jac_r), np.concatenate(jac_c)
+    keep = (jr >= 0) & (jc >= 0)
+    jac_sp = ca.Sparsity.triplet(ng, nw, jr[keep].tolist(), jc[keep].tolist())
+    jac = ca.MX(jac_sp, ca.mtimes(_scatter(jr, jc, jac_sp), ca.vertcat(*jac_src)))
+    hr, hc = np.concatenate(hess_r), np.concatenate(hess_c)
+    h_src = ca.vertcat(*hess_src)
+    ok = (hr >= 0) & (hc >= 0)  # entries of a parameter (u_prev) or of an absent slack (s_0) dropped
+    lo, hi = np.where(ok, np.minimum(hr, hc), -1), np.where(ok, np.maximum(hr, hc), -1)
+    triu = ca.Sparsity.triplet(nw, nw, lo[ok].tolist(), hi[ok].tolist())  # IPOPT: the upper triangle
+    hess_triu = ca.MX(triu, ca.mtimes(_scatter(lo, hi, triu), h_src))
+    mirror = ok & (lo != hi)  # fatrop: both triangles
+    fr, fc = np.concatenate([lo, np.where(mirror, hi, -1)]), np.concatenate([hi, np.where(mirror, lo, -1)])
+    kf = (fr >= 0) & (fc >= 0)
+    both = ca.Sparsity.triplet(nw, nw, fr[kf].tolist(), fc[kf].tolist())
+    hess_both = ca.MX(both, ca.mtimes(_scatter(fr, fc, both), ca.vertcat(h_src, h_src)))
+    xp, xpl = ["x", "p"], ["x", "p", "lam_f", "lam_g"]
+    return {
+        "nlp_f": ca.Function("nlp_f", [w, pv], [f], xp, ["f"]),
+        "nlp_g": ca.Function("nlp_g", [w, pv], [g], xp, ["g"]),
+        "nlp_jac_g": ca.Function("nlp_jac_g", [w, pv], [g, jac], xp, ["g", "jac_g_x"]),
+        "nlp_grad_f_fatrop": ca.Function("nlp_grad_f", [w, pv], [grad_f], xp, ["grad_f_x"]),
+        "nlp_grad_f_ipopt": ca.Function("nlp_grad_f", [w, pv], [f, grad_f], xp, ["f", "grad_f_x"]),
+        "nlp_hess_l_fatrop": ca.Function("nlp_hess_l", [w, pv, lam_f, lam_g],
+                                         [lam_f * grad_f + ca.mtimes(jac.T, lam_g), hess_both], xpl,
+                                         ["grad_gamma_x", "hess_gamma_x_x"]),
+        "nlp_hess_l_ipopt": ca.Function("nlp_hess_l", [w, pv, lam_f, lam_g], [hess_triu], xpl, ["triu_hess_gamma_x_x"]),
+    }
+
+
+def _symbol(name: str, solver: str, N: int) -> str:
+    return f"{name}_{solver}_N{N}" if name in PER_SOLVER else f"{name}_N{N}"
+
+
+def library_key(model: SystemModel, input_change_weight: float, gamma: float, horizon_max: int,
+                solvers: tuple[str, ...]) -> list[str]:
+    """What determines :func:`library_functions`' code, cheap to compute (nothing of a horizon
+    is built): the pieces, the discount, the horizons, the solvers and this module's source."""
+    pieces = stage_pieces(model, input_change_weight)
+    source = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+    return [*(f.serialize() for p in pieces for f in (p.con, p.cost, p.grad, p.jac, p.hess)),
+            repr((float(gamma), int(horizon_max), tuple(solvers))), source]
+
+
+def library_functions(model: SystemModel, input_change_weight: float, gamma: float, horizon_max: int,
+                      solvers: tuple[str, ...]) -> list[ca.Function]:
+    """Every horizon's NLP functions for ``solvers``, named ``<cache name>[_<solver>]_N<N>``
+    (one library; the pieces are generated once, shared by all)."""
+    unknown = set(solvers) - set(SOLVERS)
+    if unknown:
+        raise ValueError(f"jit_scheme stages assembles the NLP functions of {', '.join(SOLVERS)}, not {sorted(unknown)}")
+    pieces = stage_pieces(model, input_change_weight)
     out = []
-    for f in functions:
-        jac, adj = f.jacobian(), f.reverse(1)
-        out += [f, jac, jac.jacobian(), adj, adj.jacobian()]
+    for N in range(1, horizon_max + 1):
+        ocp, _ = build_ocp(model, N, gamma, input_change_weight)
+        functions = horizon_functions(ocp, pieces, gamma)
+        names = [*SHARED, *(f"{name}_{s}" for name in PER_SOLVER for s in solvers)]
+        for key in names:
+            base, solver = (key.rsplit("_", 1) if key not in SHARED else (key, solvers[0]))
+            f = functions[key]
+            args = f.mx_in()
+            out.append(ca.Function(_symbol(base, solver, N), args, f.call(args), f.name_in(), f.name_out()))
     return out
 
 
-def stagewise_nlp(ocp: OCP, stage: ca.Function, terminal: ca.Function, gamma: float) -> dict:
-    """The MX ``nlp`` dict of ``ocp``'s horizon built from (external) ``stage``/``terminal``."""
-    model, N = ocp.model, ocp.N
-    nx, nu, ns, npk = model.nx, model.nu, model.n_soft, model.np_stage
-    w = ca.MX.sym("w", ocp.nw)
-    pv = ca.MX.sym("p", nx + nu + npk * (N + 1) + ocp.n_theta)
-    X = ca.reshape(w[ocp.idx_x.ravel().tolist()], nx, N + 1)
-    U = ca.reshape(w[ocp.idx_u.ravel().tolist()], nu, N)
-    S = ca.horzcat(ca.MX(ns, 1), ca.reshape(w[ocp.idx_s[1:].ravel().tolist()], ns, N)) if ns else ca.MX(0, N + 1)
-    xbar, u_prev = pv[:nx], pv[nx:nx + nu]
-    Pk = ca.reshape(pv[nx + nu: nx + nu + npk * (N + 1)], npk, N + 1)
-    theta = pv[nx + nu + npk * (N + 1):]
-    U_last = ca.horzcat(u_prev, U[:, : N - 1])
-    gap, path, cost = stage.map(N)(X[:, :N], U, S[:, :N], U_last, Pk[:, :N], X[:, 1:])
-    path_N, cost_N = terminal(X[:, N], S[:, N], Pk[:, N], theta)
-    J = ca.mtimes(cost, ca.DM(gamma ** np.arange(N))) + gamma**N * cost_N
-    # stage-wise order of build_ocp: gap_0, x_0 - xbar, (gap_k, path_k) for k = 1..N-1, path_N
-    g = ca.vertcat(gap[:, 0], X[:, 0] - xbar, ca.vec(ca.vertcat(gap[:, 1:], path[:, 1:])), path_N)
-    return {"x": w, "p": pv, "f": J, "g": g}
+def solver_cache(externals: dict[str, ca.Function], solver: str, N: int) -> dict[str, ca.Function]:
+    """``nlpsol``'s ``cache`` option for ``solver`` at horizon ``N``: each loaded function under
+    the name the solver asks for (the cache matches by name; the wrapper is one call)."""
+    out = {}
+    for name in (*SHARED, *PER_SOLVER):
+        f = externals[_symbol(name, solver, N)]
+        args = f.mx_in()
+        out[name] = ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
+    return out
+
+
+def symbols(solver: str, N: int) -> list[str]:
+    """The library's function names that :func:`solver_cache` needs for ``solver`` at ``N``."""
+    return [_symbol(name, solver, N) for name in (*SHARED, *PER_SOLVER)]

@@ -3,8 +3,9 @@
 With ``mpc.<system>.jit: true`` the MPC loads compiled NLP functions from a per-machine
 cache (:mod:`ahmpc.mpc.compiled`); what is compiled depends on ``mpc.<system>.jit_scheme``:
 
-* ``stages``: one library per system (the stage functions of :mod:`ahmpc.mpc.stagewise` and
-  their derivatives) serves every horizon and both solvers: one job per system, seconds.
+* ``stages``: one library per system (every horizon's NLP functions, assembled from the
+  per-stage derivatives of :mod:`ahmpc.mpc.stagewise`) serves every horizon and both solvers:
+  one job per system, about 15 s each.
 * ``horizon``: one library per horizon and solver (primary and fallback of every horizon
   ``1..N_max``), about 10-20 s of gcc each, on ``collect.workers`` processes, longest
   horizons first. The fallback's libraries are compiled too: the stages build or check both
@@ -32,7 +33,7 @@ def _compile(cfg: Config, system: str, horizons: list[int]) -> tuple[str, list[i
     t0 = time.perf_counter()
     mpc = make_mpc(cfg, system)
     if getattr(cfg.mpc, system).jit_scheme == "stages":
-        mpc.stage_externals()
+        mpc.stage_library()
     else:
         mpc.prepare(horizons)  # builds (or verifies) both solvers' libraries of these horizons
     return system, horizons, time.perf_counter() - t0
