@@ -1,6 +1,7 @@
 """Solve time of the two compile schemes and the VM, interleaved on the same problems.
 
     python -m ahmpc.tools.compare_jit_schemes cart_pendulum 50 [steps]
+    python -m ahmpc.tools.compare_jit_schemes closed-loop cart_pendulum 30 [seeds]
 
 A closed-loop episode (seed 3) with the VM MPC gives the problems: state, last input,
 stage parameters and the shifted warm start of each step. Each problem is then solved by
@@ -10,6 +11,10 @@ per variant: median CPU time of the process (``time.process_time``: robust again
 processes on a loaded machine) and median wall time of the solve, the ratio to ``horizon``,
 and the largest difference of the solution to ``horizon``'s. Libraries go to
 ``$AHMPC_JIT_CACHE`` (compiled on first use).
+
+``closed-loop``: whole episodes (reset seeds ``0..seeds-1``, default 3) at the fixed horizon
+with each compiled scheme; printed per episode: steps, the largest difference of the state
+trajectories and both returns.
 """
 
 from __future__ import annotations
@@ -71,5 +76,30 @@ def main(system: str, N: int, steps: int = 30, rounds: int = 3) -> None:
               f"wall {1e3 * w:7.3f} ms ({w / np.median(wall['horizon']):4.2f}x)  max|x - x_horizon| {diff[name]:.1e}")
 
 
+def closed_loop(system: str, N: int, seeds: int = 3) -> None:
+    cfg = load_config("params.yaml")
+    for seed in range(seeds):
+        runs = {}
+        for scheme in ("horizon", "stages"):
+            c = with_solver_options(cfg, [system], jit=True, jit_scheme=scheme)
+            env = make_horizon_env(c, system, mpc=make_mpc(c, system))
+            env.reset(seed=seed)
+            states, total = [env.plant.x.copy()], 0.0
+            while True:
+                _, reward, terminated, truncated, _ = env.step_horizon(N)
+                states.append(env.plant.x.copy())
+                total += reward
+                if terminated or truncated:
+                    break
+            runs[scheme] = (np.array(states), total)
+        (a, ra), (b, rb) = runs["horizon"], runs["stages"]
+        n = min(len(a), len(b))
+        print(f"{system} N={N} seed {seed}: steps {len(a)} / {len(b)}, max|x_stages - x_horizon| "
+              f"{np.max(np.abs(a[:n] - b[:n])):.1e}, return {ra:.6f} / {rb:.6f}", flush=True)
+
+
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]), *(int(a) for a in sys.argv[3:]))
+    if sys.argv[1] == "closed-loop":
+        closed_loop(sys.argv[2], int(sys.argv[3]), *(int(a) for a in sys.argv[4:]))
+    else:
+        main(sys.argv[1], int(sys.argv[2]), *(int(a) for a in sys.argv[3:]))
