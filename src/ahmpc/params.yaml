@@ -72,9 +72,9 @@ mpc:
     max_iter: 200
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
-    # horizon: one library per horizon and solver (fastest solves, ~10-20 s of gcc each);
-    # stages: one library per system for every horizon and both solvers (~5 s of gcc), but
-    # measured no faster than jit: false (docs/speed_notes.md)
+    # horizon: one library per horizon and solver (~10-20 s of gcc each, 16.9 min for all on a fresh machine);
+    # stages: one library per system for every horizon and both solvers (about 15 s per system), solves within
+    # 0.66-1.05x of horizon's CPU time; results equal to floating point, not bit for bit (docs/speed_notes.md)
     jit_scheme: horizon
     starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
     starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
