@@ -230,21 +230,20 @@ def library_functions(model: SystemModel, input_change_weight: float, gamma: flo
         names = [*SHARED, *(f"{name}_{s}" for name in PER_SOLVER for s in solvers)]
         for key in names:
             base, solver = (key.rsplit("_", 1) if key not in SHARED else (key, solvers[0]))
-            f = functions[key]
-            args = f.mx_in()
-            out.append(ca.Function(_symbol(base, solver, N), args, f.call(args), f.name_in(), f.name_out()))
+            out.append(_renamed(functions[key], _symbol(base, solver, N)))
     return out
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """``f`` under another name: an MX function with one call of ``f``."""
+    args = f.mx_in()
+    return ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
 
 
 def solver_cache(externals: dict[str, ca.Function], solver: str, N: int) -> dict[str, ca.Function]:
     """``nlpsol``'s ``cache`` option for ``solver`` at horizon ``N``: each loaded function under
     the name the solver asks for (the cache matches by name; the wrapper is one call)."""
-    out = {}
-    for name in (*SHARED, *PER_SOLVER):
-        f = externals[_symbol(name, solver, N)]
-        args = f.mx_in()
-        out[name] = ca.Function(name, args, f.call(args), f.name_in(), f.name_out())
-    return out
+    return {name: _renamed(externals[_symbol(name, solver, N)], name) for name in (*SHARED, *PER_SOLVER)}
 
 
 def symbols(solver: str, N: int) -> list[str]:
