@@ -20,11 +20,10 @@ import casadi as ca
 import numpy as np
 
 from ahmpc.config import SolverConfig
-from ahmpc.mpc import compiled
+from ahmpc.mpc import compiled, stagewise
 from ahmpc.mpc.buffered import BufferedSolver
 from ahmpc.mpc.compiled import functions_library, load_external, nlp_library, nlpsol_from_library
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
-from ahmpc.mpc import stagewise
 from ahmpc.systems.base import SystemModel
 
 
@@ -162,7 +161,7 @@ class MPC:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
             ocp.solvers["primary"] = self._buffered(self._nlpsol(ocp, self.cfg.solver, f"mpc_{N}", "primary"), ocp)
-            if self.cfg.jit and self.cfg.jit_scheme == "horizon" and self.cfg.fallback not in ("none", self.cfg.solver):
+            if self.cfg.jit and self.cfg.jit_scheme == "horizon" and len(self._solvers()) > 1:
                 self._library(ocp, self.cfg.fallback, self._fallback_options(ocp))
             self._ocps[N] = ocp
         return self._ocps[N]
@@ -187,8 +186,7 @@ class MPC:
             return
         if not compiled.cannot_build():
             return
-        solvers = [(self.cfg.solver, "primary")] + ([(self.cfg.fallback, "fallback")]
-                                                     if self.cfg.fallback not in ("none", self.cfg.solver) else [])
+        solvers = list(zip(self._solvers(), ("primary", "fallback")))
         for N in range(1, self.horizon_max + 1):
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             ocp.nlp = nlp
@@ -213,6 +211,7 @@ class MPC:
         return nlp_library(ocp.nlp, solver, opts, self.model.name, ocp.N)
 
     def _solvers(self) -> tuple[str, ...]:
+        """The solvers that need NLP functions: the primary, then the fallback if it is another."""
         return (self.cfg.solver,) + ((self.cfg.fallback,) if self.cfg.fallback not in ("none", self.cfg.solver) else ())
 
     def stage_library(self) -> Path:

@@ -223,14 +223,11 @@ def library_functions(model: SystemModel, input_change_weight: float, gamma: flo
     if unknown:
         raise ValueError(f"jit_scheme stages assembles the NLP functions of {', '.join(SOLVERS)}, not {sorted(unknown)}")
     pieces = stage_pieces(model, input_change_weight)
+    keys = [*SHARED, *(f"{name}_{s}" for name in PER_SOLVER for s in solvers)]  # of horizon_functions
     out = []
     for N in range(1, horizon_max + 1):
-        ocp, _ = build_ocp(model, N, gamma, input_change_weight)
-        functions = horizon_functions(ocp, pieces, gamma)
-        names = [*SHARED, *(f"{name}_{s}" for name in PER_SOLVER for s in solvers)]
-        for key in names:
-            base, solver = (key.rsplit("_", 1) if key not in SHARED else (key, solvers[0]))
-            out.append(_renamed(functions[key], _symbol(base, solver, N)))
+        functions = horizon_functions(build_ocp(model, N, gamma, input_change_weight)[0], pieces, gamma)
+        out += [_renamed(functions[key], f"{key}_N{N}") for key in keys]  # = _symbol(name, solver, N)
     return out
 
 

@@ -14,7 +14,7 @@ and the largest difference of the solution to ``horizon``'s. Libraries go to
 
 ``closed-loop``: whole episodes (reset seeds ``0..seeds-1``, default 3) at the fixed horizon
 with each compiled scheme; printed per episode: steps, the largest difference of the state
-trajectories and both returns.
+trajectories and both total costs (``cost_total`` summed, what the env's reward scales).
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ import time
 
 import numpy as np
 
+from ahmpc.agents import FixedHorizon
 from ahmpc.config import load_config, with_solver_options
 from ahmpc.envs import make_horizon_env
+from ahmpc.evaluation import runner
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc.controller import _shift_g, _shift_w
 
@@ -83,19 +85,12 @@ def closed_loop(system: str, N: int, seeds: int = 3) -> None:
         for scheme in ("horizon", "stages"):
             c = with_solver_options(cfg, [system], jit=True, jit_scheme=scheme)
             env = make_horizon_env(c, system, mpc=make_mpc(c, system))
-            env.reset(seed=seed)
-            states, total = [env.plant.x.copy()], 0.0
-            while True:
-                _, reward, terminated, truncated, _ = env.step_horizon(N)
-                states.append(env.plant.x.copy())
-                total += reward
-                if terminated or truncated:
-                    break
-            runs[scheme] = (np.array(states), total)
-        (a, ra), (b, rb) = runs["horizon"], runs["stages"]
+            steps = list(runner.closed_loop(env, FixedHorizon(N), seeds=[seed]))
+            runs[scheme] = (np.array(env.plant.trajectory), sum(s.info["cost_total"] for s in steps))
+        (a, ca_), (b, cb) = runs["horizon"], runs["stages"]
         n = min(len(a), len(b))
-        print(f"{system} N={N} seed {seed}: steps {len(a)} / {len(b)}, max|x_stages - x_horizon| "
-              f"{np.max(np.abs(a[:n] - b[:n])):.1e}, return {ra:.6f} / {rb:.6f}", flush=True)
+        print(f"{system} N={N} seed {seed}: steps {len(a) - 1} / {len(b) - 1}, max|x_stages - x_horizon| "
+              f"{np.max(np.abs(a[:n] - b[:n])):.1e}, total cost {ca_:.6f} / {cb:.6f}", flush=True)
 
 
 if __name__ == "__main__":
