@@ -9,7 +9,7 @@ faster (``make bench`` against ``make bench-vm``). Two schemes (``mpc.<system>.j
   fastest solves, 10-20 s of gcc each (:func:`nlp_library`).
 * ``stages``: every horizon's NLP functions assembled from the per-stage derivatives of
   :mod:`ahmpc.mpc.stagewise`, one library per system that serves every horizon and both
-  solvers, about 12 s of gcc per system (:func:`functions_library`).
+  solvers, under a minute for both systems on an empty cache (:func:`functions_library`).
 
 Cache key: the SHA-256 of what determines the generated code: the functions themselves
 (``Function.serialize()``: model, horizon, discount, weights), the solver plugin and its
