@@ -73,7 +73,7 @@ mpc:
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
     # horizon: one library per horizon and solver (~10-20 s of gcc each, 16.9 min for all on a fresh machine);
-    # stages: one library per system for every horizon and both solvers (about 15 s per system), solves within
+    # stages: one library per system for every horizon and both solvers (53 s for both, empty cache), solves within
     # 0.66-1.05x of horizon's CPU time; results equal to floating point, not bit for bit (docs/speed_notes.md)
     jit_scheme: horizon
     starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)

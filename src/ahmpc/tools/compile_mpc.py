@@ -5,7 +5,7 @@ cache (:mod:`ahmpc.mpc.compiled`); what is compiled depends on ``mpc.<system>.ji
 
 * ``stages``: one library per system (every horizon's NLP functions, assembled from the
   per-stage derivatives of :mod:`ahmpc.mpc.stagewise`) serves every horizon and both solvers:
-  one job per system, about 15 s each.
+  one job per system (53 s for both on an empty cache, docs/speed_notes.md).
 * ``horizon``: one library per horizon and solver (primary and fallback of every horizon
   ``1..N_max``), about 10-20 s of gcc each, on ``collect.workers`` processes, longest
   horizons first. The fallback's libraries are compiled too: the stages build or check both
