@@ -378,7 +378,9 @@ POOL_SCRIPT = textwrap.dedent("""
     from ahmpc.stages.common import cli, run_pool
 
     def job(i, folder):
-        Path(folder, f"{i}.pid").write_text(str(os.getpid()))
+        tmp = Path(folder, f"{i}.tmp")
+        tmp.write_text(str(os.getpid()))
+        tmp.rename(Path(folder, f"{i}.pid"))  # the test reads a .pid as soon as it exists: never half-written
         time.sleep(300)
         return i
 
