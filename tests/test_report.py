@@ -209,13 +209,19 @@ def test_metrics_match_hand_computation(project: Path):
         # short horizons (5, 10) vs long (20)
         assert m["vf_improvement_short_mean_pct"] == pytest.approx(30.0)
         assert m["vf_improvement_long_mean_pct"] == pytest.approx(0.0)
+        assert m["vf_lowers_fixed_horizons"] == [5, 10] and m["vf_fixed_horizons"] == 3  # N=20: 0 %, not lower
+        assert m["episodes_per_replicate"] == {"N=5": [2], "N=10": [2], "N=20": [2]}
     assert metrics["collision_avoidance"]["goals_reached"] == {"N=5": 1, "N=10": 1, "N=20": 1, "RL": 2}
     assert metrics["collision_avoidance"]["timeouts_novf"]["N=5"] == 0  # both episodes ended in a violation
     assert "goals_reached" not in metrics["cart_pendulum"]
+    assert metrics["collision_avoidance"]["goals_per_replicate"] == {"N=5": [1], "N=10": [1], "N=20": [1]}
+    assert "goals_per_replicate" not in metrics["cart_pendulum"]
     text = (project / "reports" / "results.md").read_text()
     assert text.startswith("# Results") and "generated" in text
     assert "figures/test_costs.png" in text and "| paper finding | paper | ours (test set) |" in text
     assert "101.5" in text  # total wall time of the stages
+    assert "at 2 of 3 fixed horizons (N = 5, 10), a majority." in text
+    assert "Goals per collection replicate (fixed horizons with VF): N=5 1/2; N=10 1/2; N=20 1/2." in text
     assert "the largest change between consecutive evaluations is 1.92x for the mean over seeds (at step 300)" in text
 
 
@@ -278,3 +284,18 @@ def test_report_and_figures_read_what_the_runner_writes(evaluation_root: Path, t
         np.testing.assert_allclose(per_ep.sort_index().to_numpy(), joined.sort_index().to_numpy(), rtol=1e-12)
     written = make_figures(cfg, root, formats=("png",), dpi=40)
     assert sorted(p.stem for p in written) == sorted(FIGURE_NAMES)
+
+
+def test_per_replicate_counts_and_vf_majority_on_made_up_records():
+    """One replicate's misses stay visible (not averaged away), and the VF-lowers count is paired."""
+    rows = [{"policy": "N=5", "kind": "fixed", "vf": True, "replicate": r, "goal_reached": g}
+            for r, goals in ((1, [True, True]), (0, [False, True])) for g in goals]
+    rows += [{"policy": "N=5", "kind": "fixed", "vf": False, "replicate": -1, "goal_reached": True},
+             {"policy": "RL", "kind": "rl", "vf": True, "replicate": -1, "goal_reached": False}]
+    eps = pd.DataFrame(rows)
+    assert statistics.per_replicate(eps, "goal_reached") == {"N=5": [1, 2]}  # replicate 0 first
+    assert statistics.vf_lowers_fixed({"N=5": 50.0, "N=10": 0.0, "N=20": -3.0, "N=30": math.nan, "RL": 9.0}) == [5]
+    m = {"vf_lowers_fixed_horizons": [5, 15], "vf_fixed_horizons": 4,
+         "goals_per_replicate": {"N=5": [7, 10]}, "episodes_per_replicate": {"N=5": [10, 10]}}
+    assert markdown.vf_lowers(m).endswith("at 2 of 4 fixed horizons (N = 5, 15), not a majority.")
+    assert markdown.per_replicate_goals(m) == "N=5 7/10, 10/10"

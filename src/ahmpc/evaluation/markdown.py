@@ -110,6 +110,21 @@ def late_jumps(j: dict) -> str:
             f"{fmt(worst['ratio'])}x for a single seed (seed {worst['seed']}, step {worst['step']:,})")
 
 
+def vf_lowers(m: dict) -> str:
+    """Sentence: at how many fixed horizons the value function lowers the mean total (paired)."""
+    lower, n = m["vf_lowers_fixed_horizons"], m["vf_fixed_horizons"]
+    which = f" (N = {', '.join(map(str, lower))})" if lower else ""
+    return (f"The VF lowers the mean total (paired, same episodes) at {len(lower)} of {n} fixed horizons{which}"
+            f"{', a majority' if 2 * len(lower) > n else ', not a majority'}.")
+
+
+def per_replicate_goals(m: dict) -> str:
+    """``N=5 7/10, 10/10, 10/10; N=10 ...``: goals reached per collection replicate."""
+    eps = m["episodes_per_replicate"]
+    return "; ".join(f"{p} " + ", ".join(f"{g}/{e}" for g, e in zip(goals, eps[p]))
+                     for p, goals in m["goals_per_replicate"].items())
+
+
 def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
     """The report's "Design choices" section: per option of the stage ``ablations`` its table and
     every variant against the default, paired, with the decision the selection rule gives.
@@ -424,6 +439,9 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                 f"- RL without VF: {fmt(m['rl_cost_mean_novf'])}; VF improvement per policy: "
                 + ", ".join(f"{('N=' + k) if k != RL else k} {pct(v)}" for k, v in m["vf_improvement_pct"].items())
                 + ".",
+                "- " + vf_lowers(m),
+                *([f"- Goals per collection replicate (fixed horizons with VF): {per_replicate_goals(m)}."]
+                  if "goals_per_replicate" in m else []),
                 "- Convergence of training: " + (f"{m['convergence_steps']:,} steps" if m["convergence_steps"] is not None
                                                  else "not converged")
                 + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).",

@@ -20,8 +20,8 @@ import pandas as pd
 from ahmpc.config import SYSTEMS, StatisticsConfig
 from ahmpc.evaluation.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, WRITER,
                                       Records, horizon_of, load_curve, load_episodes, policy_order)
-from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, policy_stats,
-                                         ranked_fixed, short_long_split, vf_improvement)
+from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, per_replicate,
+                                         policy_stats, ranked_fixed, short_long_split, vf_improvement, vf_lowers_fixed)
 
 def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGENCE_TOL,
                    goals: bool = True) -> dict[str, Any]:
@@ -51,6 +51,8 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
         "vf_improvement_pct": {(str(horizon_of(p)) if horizon_of(p) is not None else p): v for p, v in vf.items()},
         "vf_improvement_short_mean_pct": _mean([vf.get(f"N={n}", math.nan) for n in shorts]),
         "vf_improvement_long_mean_pct": _mean([vf.get(f"N={n}", math.nan) for n in longs]),
+        "vf_lowers_fixed_horizons": vf_lowers_fixed(vf),
+        "vf_fixed_horizons": sum(horizon_of(p) is not None and np.isfinite(v) for p, v in vf.items()),
         "convergence_steps": convergence_step(curve, tol),
         "convergence_tolerance": tol,
         "curve_late_jumps": curve_jumps(curve),
@@ -66,6 +68,9 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
         for vf_flag, suffix in ((True, ""), (False, "_novf")):
             sub = stats.xs(vf_flag, level="vf") if vf_flag in stats.index.get_level_values("vf") else None
             out[key + suffix] = {} if sub is None else {p: int(sub.loc[p, col]) for p in policy_order(sub.index)}
+    out["episodes_per_replicate"] = per_replicate(eps.assign(one=True), "one")
+    if goals:
+        out["goals_per_replicate"] = per_replicate(eps, "goal_reached")
     return out
 
 

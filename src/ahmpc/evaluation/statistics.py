@@ -94,6 +94,21 @@ def vf_improvement(stats: pd.DataFrame) -> dict[str, float]:
     return {p: improvement_pct(without.get(p, math.nan), with_vf[p]) for p in with_vf.index}
 
 
+def per_replicate(eps: pd.DataFrame, column: str) -> dict[str, list[int]]:
+    """Fixed horizons with value function: the count of the flag ``column`` (e.g. ``goal_reached``)
+    in each collection replicate, replicates in ascending order, so that one replicate's failures
+    are not averaged away by the others."""
+    d = eps[(eps.kind == "fixed") & eps.vf]
+    counts = d.groupby(["policy", "replicate"])[column].sum()
+    return {p: [int(c) for c in counts.loc[p].sort_index()] for p in policy_order(d.policy.unique())}
+
+
+def vf_lowers_fixed(vf_pct: dict[str, float]) -> list[int]:
+    """The fixed horizons whose mean total (paired: the same episodes) the value function lowers,
+    from :func:`vf_improvement` (a positive improvement; NaN, no counterpart, does not count)."""
+    return sorted(horizon_of(p) for p, v in vf_pct.items() if horizon_of(p) is not None and v > 0)
+
+
 def vf_improvement_per_seed(eps: pd.DataFrame) -> pd.Series:
     """RL only: the value-function improvement of every seed (for error bars)."""
     d = eps[eps.policy == RL].groupby(["seed", "vf"]).total.mean().unstack("vf")
