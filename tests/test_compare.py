@@ -27,3 +27,22 @@ def test_timing_columns_are_ignored_and_values_are_not(tmp_path: Path):
     (c / "data" / "fixed" / "extra.parquet").parent.mkdir(exist_ok=True)
     pd.DataFrame({"x": [1]}).to_parquet(c / "data" / "fixed" / "extra.parquet")
     assert compare(a, c, log=lambda s: None) == 2  # plus a file only one side has
+
+
+def test_metrics_mode_lists_exactly_the_numbers_that_differ(tmp_path: Path, capsys):
+    import json
+
+    from ahmpc.tools.compare import metrics_differences
+
+    a = {"s": {"gain": {"mean": 1.5, "ci95": [1.0, 2.0]}, "verdict": "confirmed", "n": 10, "none": None}}
+    b = {"s": {"gain": {"mean": 1.5, "ci95": [0.5, 2.0]}, "verdict": "contradicted", "n": 10, "none": None, "new": 3}}
+    assert metrics_differences(a, b) == [("s.gain.ci95.0", 1.0, 0.5), ("s.new", None, 3),
+                                         ("s.verdict", "confirmed", "contradicted")]
+    assert metrics_differences(a, a) == []
+    for name, m in (("a", a), ("b", b)):
+        (tmp_path / name / "reports").mkdir(parents=True)
+        (tmp_path / name / "reports" / "metrics.json").write_text(json.dumps(m))
+    assert main(["--metrics", str(tmp_path / "a"), str(tmp_path / "a")]) == 0
+    assert main(["--metrics", str(tmp_path / "a"), str(tmp_path / "b")]) == 1
+    out = capsys.readouterr().out
+    assert "| s.gain.ci95.0 | 1 | 0.5 | -0.5 |" in out and "3 of 7 values differ" in out
