@@ -147,6 +147,10 @@ def test_protocol_numbers_have_known_answers(project):
     m = metrics.clean(metrics.protocol_metrics(pr, STATS))
     assert (m["evaluation_episodes"], m["vf_replicates"], m["sac_seeds"]) == (50, 3, 5)
     assert m["best_fixed_horizon_validation"] == 10
+    va = records.load_episodes(project, "cart_pendulum", kinds=("fixed",), episode_set="validation")
+    va = va[va.vf]
+    assert m["fixed_means_validation"] == pytest.approx({str(N): v for N, v in va.groupby("N_fixed").total.mean().items()})
+    assert m["fixed_means_validation"]["5"] - m["fixed_means_validation"]["10"] == pytest.approx(2.0, abs=0.01)
     ev = records.load_episodes(project, "cart_pendulum", kinds=("fixed", "rl"), episode_set="evaluation")
     mean = lambda d: d.groupby("episode").total.mean().mean()  # noqa: E731
     rl, best = ev[(ev.policy == "RL") & ev.vf], ev[(ev.policy == "N=10") & ev.vf]

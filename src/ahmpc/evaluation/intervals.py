@@ -387,13 +387,18 @@ def _fixed_horizon_means(fixed: pd.DataFrame, column: str, run: str) -> pd.DataF
     return table
 
 
+def fixed_horizon_means(fixed: pd.DataFrame, column: str = "total", run: str = "seed") -> pd.Series:
+    """Each fixed horizon's mean cost over runs and episodes, indexed by ``N_fixed`` (ascending)."""
+    return _fixed_horizon_means(fixed, column, run).mean(axis=0).sort_index()
+
+
 def best_fixed_horizon(fixed: pd.DataFrame, column: str = "total", run: str = "seed") -> int:
     """The fixed horizon with the lowest mean cost over runs and episodes (ties: the shorter).
 
     Call it on the **validation** episodes: chosen and scored on the same episodes it is
     biased in the fixed horizon's favour.
     """
-    means = _fixed_horizon_means(fixed, column, run).mean(axis=0)
+    means = fixed_horizon_means(fixed, column, run)
     return int(means.index[np.argmin(means.to_numpy())])
 
 

@@ -363,6 +363,8 @@ def protocol_section(protocols: dict[str, Any], confidence: float, missing: dict
                 f"value function) costs {fmt(g.headroom)} less than the best fixed horizon N={pr.best_N} "
                 f"({fmt(100 * g.headroom / best_cost)} % of its {fmt(best_cost)}); {gap}, "
                 f"RL costing {fmt(abs(rl_more))} {'more' if rl_more > 0 else 'less'} than N={pr.best_N}.", "",
+                "Mean validation total of each fixed horizon with value function (the choice of the best): "
+                + ", ".join(f"N={N} {fmt(v)}" for N, v in pr.validation_means.items()) + ".", "",
                 interval_table(pr), "",
                 f"![Performance profiles, {SYSTEM_TITLES[system]}, evaluation set](figures/performance_profile_{system}.png)",
                 ""]

@@ -68,7 +68,7 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
         for vf_flag, suffix in ((True, ""), (False, "_novf")):
             sub = stats.xs(vf_flag, level="vf") if vf_flag in stats.index.get_level_values("vf") else None
             out[key + suffix] = {} if sub is None else {p: int(sub.loc[p, col]) for p in policy_order(sub.index)}
-    out["episodes_per_replicate"] = per_replicate(eps.assign(one=True), "one")
+    out["episodes_per_replicate"] = per_replicate(eps)
     if goals:
         out["goals_per_replicate"] = per_replicate(eps, "goal_reached")
     return out
@@ -144,7 +144,8 @@ class Protocol:
     ``best_N`` is chosen on the validation set; everything else is measured on ``episode_set``
     (the evaluation set). ``table``: one row per policy (``<policy>/vf|novf``, the oracle
     rows included) of :func:`ahmpc.evaluation.intervals.interval_estimates`; ``scores`` its
-    ``(runs, episodes)`` matrices; ``rl`` the paired comparison of RL against the best fixed
+    ``(runs, episodes)`` matrices; ``validation_means`` every fixed horizon's mean validation
+    total (the choice of ``best_N`` and its margin); ``rl`` the paired comparison of RL against the best fixed
     horizon, ``vf_effect`` per fixed horizon and RL the paired comparison with against without
     value function, ``gap`` the share of the oracle's headroom RL closes.
     """
@@ -157,6 +158,7 @@ class Protocol:
     gap: Any
     baselines_vs_best: dict[str, Any]
     vf_effect: dict[str, Any]
+    validation_means: dict[int, float]
 
 
 def score_matrices_of(eps: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -176,14 +178,19 @@ def score_matrices_of(eps: pd.DataFrame) -> dict[str, np.ndarray]:
     return scores
 
 
+def validation_fixed(root: Path, system: str) -> pd.DataFrame:
+    """The validation-set rows of the fixed horizons with value function (what the choice reads)."""
+    validation = load_episodes(root, system, kinds=("fixed",), episode_set="validation")
+    if validation.empty:
+        raise ValueError(f"{system}: no validation-set rows in the fixed-horizon records (rerun evaluate_fixed_horizons)")
+    return validation[validation.vf]
+
+
 def best_fixed_on_validation(root: Path, system: str) -> int:
     """The fixed horizon (with value function) of the lowest mean validation total (ties: the shorter)."""
     from ahmpc.evaluation import intervals as st
 
-    validation = load_episodes(root, system, kinds=("fixed",), episode_set="validation")
-    if validation.empty:
-        raise ValueError(f"{system}: no validation-set rows in the fixed-horizon records (rerun evaluate_fixed_horizons)")
-    return st.best_fixed_horizon(validation[validation.vf], run="replicate")
+    return st.best_fixed_horizon(validation_fixed(root, system), run="replicate")
 
 
 def profile_scores(root: Path, system: str, episode_set: str = "evaluation") -> dict[str, np.ndarray]:
@@ -212,7 +219,9 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
     """The :class:`Protocol` of ``system`` from its records of every set (validation: the choice)."""
     from ahmpc.evaluation import intervals as st
 
-    best_N = best_fixed_on_validation(root, system)
+    validation = validation_fixed(root, system)
+    best_N = st.best_fixed_horizon(validation, run="replicate")
+    validation_means = {int(N): float(v) for N, v in st.fixed_horizon_means(validation, run="replicate").items()}
     eps = load_episodes(root, system, kinds=(*KINDS, BASELINES), episode_set=episode_set)
     scores = score_matrices_of(eps)
     boot = {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence}
@@ -225,7 +234,7 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
     vf_effect = {p: st.paired_comparison(scores[f"{p}/vf"], scores[f"{p}/novf"], **boot)
                  for p in policy_order(k.rsplit("/", 1)[0] for k in scores)
                  if f"{p}/vf" in scores and f"{p}/novf" in scores and p != ORACLE}
-    return Protocol(episode_set, best_N, scores, table, rl, gap, baselines, vf_effect)
+    return Protocol(episode_set, best_N, scores, table, rl, gap, baselines, vf_effect, validation_means)
 
 
 def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
@@ -244,6 +253,7 @@ def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
         "vf_replicates": int(min(pr.scores[k].shape[0] for k in fixed_vf)),
         "sac_seeds": int(pr.scores[f"{RL}/vf"].shape[0]),
         "best_fixed_horizon_validation": pr.best_N,
+        "fixed_means_validation": pr.validation_means,
         "rl_vs_best_fixed": pr.rl.as_dict(),
         "gap_closed": pr.gap.as_dict(),
         "baselines": {"oracle_per_episode": estimate(f"{ORACLE}/vf"),

@@ -94,12 +94,13 @@ def vf_improvement(stats: pd.DataFrame) -> dict[str, float]:
     return {p: improvement_pct(without.get(p, math.nan), with_vf[p]) for p in with_vf.index}
 
 
-def per_replicate(eps: pd.DataFrame, column: str) -> dict[str, list[int]]:
-    """Fixed horizons with value function: the count of the flag ``column`` (e.g. ``goal_reached``)
-    in each collection replicate, replicates in ascending order, so that one replicate's failures
-    are not averaged away by the others."""
+def per_replicate(eps: pd.DataFrame, column: str | None = None) -> dict[str, list[int]]:
+    """Fixed horizons with value function: the count of the flag ``column`` (e.g. ``goal_reached``;
+    ``None``: of episodes) in each collection replicate, replicates in ascending order, so that one
+    replicate's failures are not averaged away by the others."""
     d = eps[(eps.kind == "fixed") & eps.vf]
-    counts = d.groupby(["policy", "replicate"])[column].sum()
+    by = d.groupby(["policy", "replicate"])
+    counts = by.size() if column is None else by[column].sum()
     return {p: [int(c) for c in counts.loc[p].sort_index()] for p in policy_order(d.policy.unique())}
 
 
