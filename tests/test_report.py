@@ -295,7 +295,7 @@ def test_per_replicate_counts_and_vf_majority_on_made_up_records():
     eps = pd.DataFrame(rows)
     assert statistics.per_replicate(eps, "goal_reached") == {"N=5": [1, 2]}  # replicate 0 first
     assert statistics.per_replicate(eps) == {"N=5": [2, 2]}  # episodes per replicate
-    assert statistics.vf_lowers_fixed({"N=5": 50.0, "N=10": 0.0, "N=20": -3.0, "N=30": math.nan, "RL": 9.0}) == [5]
+    assert statistics.vf_lowers_fixed({"N=5": 50.0, "N=10": 0.0, "N=20": -3.0, "N=30": math.nan, "RL": 9.0}) == ([5], 3)
     m = {"vf_lowers_fixed_horizons": [5, 15], "vf_fixed_horizons": 4,
          "goals_per_replicate": {"N=5": [7, 10]}, "episodes_per_replicate": {"N=5": [10, 10]}}
     assert markdown.vf_lowers(m).endswith("at 2 of 4 fixed horizons (N = 5, 15), not a majority.")

@@ -149,6 +149,40 @@ def test_zero_lower_bound_recovers_a_nonnegative_quadratic_exactly(structure: st
         fit_quadratic(z, y, lower_bound="positive")
 
 
+@pytest.mark.parametrize("structure", ["full", "diagonal"])
+def test_anchored_nonnegative_fit_is_nonnegative_to_rounding(structure: str) -> None:
+    # Targets below zero in part of the data, so the bound V >= 0 is active, and an anchor on
+    # z0, z1. Resetting q[0], q[1] to exactly 0 after the solve moves V's minimum off the
+    # projected solution by the solver's tolerance: before the repair these fits (full P) had a
+    # homogenised matrix with smallest eigenvalue -2e-10 .. -3e-9 (seeds 20-29), 1e5 times
+    # rounding; now it is PSD to rounding and the anchor still holds exactly.
+    from ahmpc.value_function import homogenised
+    for seed in range(20, 30):
+        rng = np.random.default_rng(seed)
+        z = rng.normal(size=(400, 4)) * [1.0, 2.0, 0.5, 1.0] + [0.3, -1.0, 2.0, 0.5]
+        y = (z[:, 0] - 0.5) ** 2 + 0.3 * z[:, 1] * z[:, 2] + z[:, 3] - 1.0 + 0.1 * rng.normal(size=400)
+        vf = fit_quadratic(z, y, structure=structure, anchor=(0, 1), lower_bound="zero")
+        H = homogenised(vf.P, vf.q, vf.c)
+        assert np.linalg.eigvalsh(H)[0] >= -1e-14 * np.linalg.norm(H), seed  # rounding
+        assert vf.q[0] == 0.0 and vf.q[1] == 0.0
+        if structure == "diagonal":
+            assert np.count_nonzero(vf.P - np.diag(np.diag(vf.P))) == 0
+
+
+def test_raising_to_nonnegative_is_the_smallest_identity_shift_and_leaves_a_valid_fit_alone() -> None:
+    from ahmpc.value_function import _raised_to_nonnegative, homogenised
+    # V = z0^2 + z1^2 + 2 z1 + c: minimum c - 1 at z = (0, -1); with c = 1 - 1e-9 it is -1e-9
+    P, q = np.eye(2), np.array([0.0, 2.0])
+    P2, c2 = _raised_to_nonnegative(P, q, 1.0 - 1e-9)
+    lam_before = np.linalg.eigvalsh(homogenised(P, q, 1.0 - 1e-9))[0]
+    d = c2 - (1.0 - 1e-9)
+    assert lam_before < 0 and d == pytest.approx(-lam_before, rel=1e-5)  # the smallest shift, plus rounding
+    np.testing.assert_array_equal(P2, P + d * np.eye(2))
+    assert np.linalg.eigvalsh(homogenised(P2, q, c2))[0] >= 0.0
+    P3, c3 = _raised_to_nonnegative(P, q, 1.5)  # already nonnegative: the same objects back
+    assert P3 is P and c3 == 1.5
+
+
 def test_the_learner_fits_with_its_configured_lower_bound() -> None:
     rng = np.random.default_rng(7)
     free, bounded = (ValueFunctionLearner(1, _vcfg(n_step=1, lower_bound=b), 0.5) for b in ("none", "zero"))

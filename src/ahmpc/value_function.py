@@ -358,6 +358,23 @@ def _nonnegative(P_n: np.ndarray, q_n: np.ndarray, c_n: float, t: float, structu
     return 0.5 * (H[:nz, :nz] + H[:nz, :nz].T), 2.0 * H[:nz, nz], float(H[nz, nz]) - t
 
 
+def _raised_to_nonnegative(P: np.ndarray, q: np.ndarray, c: float) -> tuple[np.ndarray, float]:
+    """``(P, c)`` unchanged if ``V(z) = z'Pz + q'z + c >= 0`` everywhere to rounding (the smallest
+    eigenvalue of its homogenised matrix ``H`` is at least ``-r``, ``r = 10 eps ||H||_F``), else
+    ``(P + d I, c + d)`` with ``d = r - lambda_min(H)``: the smallest shift of ``H`` by a multiple of
+    the identity that makes it PSD, plus the rounding margin. Used after the anchor reset of
+    :func:`fit_quadratic`, which moves ``q`` off the solver's solution by the solver's tolerance
+    (about 1e-9); a rounding-level eigenvalue (-1e-15, as an eigen-decomposition of a PSD matrix
+    returns) is left alone. ``P`` stays diagonal if it was; ``q`` is not touched."""
+    H = homogenised(P, q, c)
+    lam = float(np.linalg.eigvalsh(H)[0])
+    r = 10.0 * np.finfo(float).eps * float(np.linalg.norm(H))
+    if lam >= -r:
+        return P, c
+    d = r - lam
+    return P + d * np.eye(P.shape[0]), c + d
+
+
 def _triu(nz: int, structure: str = "full") -> tuple[np.ndarray, np.ndarray]:
     """Row/column indices of the free entries of ``P``: the upper triangle with the diagonal
     (``full``) or the diagonal only (``diagonal``)."""
@@ -465,7 +482,10 @@ def fit_quadratic(
     linear equality ``q_n[i] = 2 (P_n (mu / s))[i]`` (from step 4 below); the exact shortcut of
     step 3 is skipped, and ``q[i]`` is set to exactly 0 after mapping back (the solver meets
     the equality to its tolerance). With ``lower_bound="zero"`` as well, that reset comes after
-    the exact projection, so there ``V >= 0`` holds to the solver's tolerance, not exactly.
+    the exact projection and can move ``V``'s minimum below 0 by the solver's tolerance (about
+    1e-9); then the homogenised matrix is raised by the smallest multiple of the identity that
+    makes it PSD again (:func:`_raised_to_nonnegative`: ``P`` and ``c`` grow by that amount, ``q``
+    keeps its zeros), so ``V >= 0`` holds exactly (to rounding) there too.
 
     With ``structure="diagonal"`` the cross terms of ``P`` are fixed at zero (then ``P >= 0``
     means a nonnegative diagonal); normalisation is a diagonal congruence, so a diagonal
@@ -609,6 +629,8 @@ def fit_quadratic(
     q = y_scale * d * q_n - 2.0 * P @ mu
     c = float(mu @ P @ mu - y_scale * (q_n * d) @ mu + y_scale * c_n + y_mean)
     q[list(anchor)] = 0.0
+    if anchor and lower_bound == "zero":
+        P, c = _raised_to_nonnegative(P, q, c)
     return QuadraticValueFunction(P=P, q=q, c=c)
 
 

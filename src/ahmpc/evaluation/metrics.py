@@ -38,6 +38,7 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
     rl_mean = float(rl["total_mean"]) if rl is not None else math.nan
     vf = vf_improvement(stats)
     shorts, longs = short_long_split([horizon_of(p) for p, _ in ranked])
+    vf_lowers, vf_compared = vf_lowers_fixed(vf)
     out: dict[str, Any] = {
         "best_fixed_horizon": horizon_of(best[0]) if best[0] else None,
         "best_fixed_cost": best[1],
@@ -51,8 +52,8 @@ def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGE
         "vf_improvement_pct": {(str(horizon_of(p)) if horizon_of(p) is not None else p): v for p, v in vf.items()},
         "vf_improvement_short_mean_pct": _mean([vf.get(f"N={n}", math.nan) for n in shorts]),
         "vf_improvement_long_mean_pct": _mean([vf.get(f"N={n}", math.nan) for n in longs]),
-        "vf_lowers_fixed_horizons": vf_lowers_fixed(vf),
-        "vf_fixed_horizons": sum(horizon_of(p) is not None and np.isfinite(v) for p, v in vf.items()),
+        "vf_lowers_fixed_horizons": vf_lowers,
+        "vf_fixed_horizons": vf_compared,
         "convergence_steps": convergence_step(curve, tol),
         "convergence_tolerance": tol,
         "curve_late_jumps": curve_jumps(curve),

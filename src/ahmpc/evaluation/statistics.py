@@ -104,10 +104,12 @@ def per_replicate(eps: pd.DataFrame, column: str | None = None) -> dict[str, lis
     return {p: [int(c) for c in counts.loc[p].sort_index()] for p in policy_order(d.policy.unique())}
 
 
-def vf_lowers_fixed(vf_pct: dict[str, float]) -> list[int]:
-    """The fixed horizons whose mean total (paired: the same episodes) the value function lowers,
-    from :func:`vf_improvement` (a positive improvement; NaN, no counterpart, does not count)."""
-    return sorted(horizon_of(p) for p, v in vf_pct.items() if horizon_of(p) is not None and v > 0)
+def vf_lowers_fixed(vf_pct: dict[str, float]) -> tuple[list[int], int]:
+    """From :func:`vf_improvement`: the fixed horizons whose mean total (paired: the same
+    episodes) the value function lowers (a positive improvement), and the number of fixed
+    horizons compared at all (NaN, no counterpart, counts in neither)."""
+    fixed = {horizon_of(p): v for p, v in vf_pct.items() if horizon_of(p) is not None and np.isfinite(v)}
+    return sorted(n for n, v in fixed.items() if v > 0), len(fixed)
 
 
 def vf_improvement_per_seed(eps: pd.DataFrame) -> pd.Series:
