@@ -8,8 +8,9 @@ Runs the fixed horizons of a finished study (ROOT: a project root after ``dvc re
 episode set, every replicate's value function and none, twice per job, interleaved: with the
 study's own ``mpc.<system>.fallback`` and with ``--fallback``. Prints a Markdown table per
 horizon: episodes, steps where every solver failed, episodes whose total differs between the
-two (and by how much at most), and the process CPU time of each (robust against other work on
-the machine, unlike wall time). The first run is also checked against ROOT's stored episode
+two (and by how much at most), and the process CPU time of each (less sensitive to other work
+on the machine than wall time, not immune: under load rows without any failed step differed by
+up to 20 %; compare the two columns of a row, and measure on an idle machine for a speed claim). The first run is also checked against ROOT's stored episode
 records (``reports/eval/<system>_fixed_episodes.csv``): it must reproduce them exactly, or the
 comparison is not of the study's runs and the tool says so.
 
