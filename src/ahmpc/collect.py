@@ -93,7 +93,8 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     learner = ValueFunctionLearner.for_model(env.plant.model, cfg)
     joint = cfg.value_function.fit_mode == "joint"
     seeds = episode_seeds(ss, steps + 1)  # at most one episode per step
-    extra: dict[str, list] = {"episode": [], "t": [], "solve_time_s": [], "success": [], "violation": []}
+    extra: dict[str, list] = {"episode": [], "t": [], "solve_time_s": [], "success": [], "fallback_used": [],
+                              "violation": []}
     episodes, violations, goals = 0, 0, 0
     with tqdm(total=steps, desc=f"collect {system} N={N}", mininterval=5.0, disable=not progress) as bar:
         for step in closed_loop(env, FixedHorizon(N), seeds=seeds, steps=steps, terminal_cost=learner if joint else None):
@@ -102,7 +103,8 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
                 learner.add(info["z"], info["stage_cost"], info["z_next"], step.terminated, step.done,
                             terminal_value=info["cost_constraint"], refit=False)
             for key, value in (("episode", step.episode), ("t", info["t"]), ("solve_time_s", step.record.solve_time_s),
-                               ("success", info["success"]), ("violation", info["violation"])):
+                               ("success", info["success"]), ("fallback_used", info["fallback_used"]),
+                               ("violation", info["violation"])):
                 extra[key].append(value)
             bar.update()
             if step.done:
@@ -116,6 +118,7 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
         "system": system, "N": N, "steps": steps, "episodes_completed": episodes,
         "violations": violations, "goals": goals, "fits": learner.n_fits,
         "solver_failure_rate": float(1 - np.mean(extra["success"])),
+        "fallback_steps": int(np.sum(extra["fallback_used"])),
         "median_solve_ms": float(1e3 * np.median(extra["solve_time_s"])),
         "wall_s": time.perf_counter() - t0,
     }

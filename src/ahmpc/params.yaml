@@ -67,7 +67,10 @@ mpc:
   horizon_max: 50         # [N_max]
   cart_pendulum:
     solver: fatrop        # fatrop | ipopt
-    fallback: ipopt
+    # none from study8 on (study6 and study7 ran with ipopt): on study6's validation episodes IPOPT's
+    # fallback rescued none of 1,595 failed steps and no episode total changed, at 3.3x the CPU time
+    # of N = 5-15 (python -m ahmpc.tools.fallback_effect; docs/evidence/fallback_effect_cart_validation.md)
+    fallback: none        # fatrop | ipopt | none: a second solver after the primary's failure
     input_change_weight: 0.0   # [D]
     max_iter: 200
     tol: 1.0e-6
