@@ -146,8 +146,8 @@ def test_fallback_library_is_built_at_the_first_use_of_a_horizon(cfg, monkeypatc
     # the primary "library" is served by CasADi's VM from the NLP it was asked for
     monkeypatch.setattr(controller, "nlpsol_from_library",
                         lambda name, solver, library, opts: ca.nlpsol(name, solver, nlps[solver], opts))
-    jit = with_solver_options(cfg, [SYSTEM], jit=True, jit_scheme="horizon")
-    assert jit.mpc.cart_pendulum.fallback == "ipopt" and jit.mpc.cart_pendulum.solver == "fatrop"
+    jit = with_solver_options(cfg, [SYSTEM], jit=True, jit_scheme="horizon", fallback="ipopt")
+    assert jit.mpc.cart_pendulum.solver == "fatrop"
     mpc = make_mpc(jit, SYSTEM)
     with pytest.raises(CompileError, match="N=4 ipopt"):
         mpc.ocp(4)

@@ -20,7 +20,7 @@ PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 
 def _jit_cfg(cfg, system: str):
-    return with_solver_options(cfg, [system], jit=True, jit_scheme="horizon")
+    return with_solver_options(cfg, [system], jit=True, jit_scheme="horizon", fallback="ipopt")  # the fallback tested too
 
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
@@ -96,7 +96,7 @@ def test_stage_library_serves_every_horizon_and_both_solvers(cfg, system, tmp_pa
     and the fallback solver of any horizon reach the VM's optimum with it."""
     monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
     vm = make_mpc(cfg, system)
-    stages = make_mpc(with_solver_options(cfg, [system], jit=True, jit_scheme="stages"), system)
+    stages = make_mpc(with_solver_options(cfg, [system], jit=True, jit_scheme="stages", fallback="ipopt"), system)
     env = make_horizon_env(cfg, system, mpc=vm)
     env.reset(seed=3)
     p = env.plant

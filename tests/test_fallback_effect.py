@@ -33,3 +33,15 @@ def test_a_root_without_records_is_a_one_line_error(tmp_path: Path, capsys) -> N
     assert fallback_effect.main([str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "cart_pendulum_fixed_episodes.csv not found" in err and err.count("\n") == 1
+
+
+def test_comparing_the_study_s_own_fallback_with_itself_is_a_one_line_error(tmp_path: Path, capsys) -> None:
+    """The stored records exist, the alternative is the study's own fallback: refused before any run."""
+    import shutil
+
+    (tmp_path / "reports" / "eval").mkdir(parents=True)
+    (tmp_path / "reports" / "eval" / "cart_pendulum_fixed_episodes.csv").write_text("N\n")
+    shutil.copy(Path(__file__).resolve().parents[1] / "params.yaml", tmp_path / "params.yaml")  # cart-pendulum fallback: none
+    assert fallback_effect.main([str(tmp_path), "--fallback", "none"]) == 2
+    err = capsys.readouterr().err
+    assert "--fallback none is the study's own mpc.cart_pendulum.fallback" in err and err.count("\n") == 1

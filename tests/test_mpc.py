@@ -27,7 +27,7 @@ from ahmpc.value_function import QuadraticValueFunction
 
 @pytest.fixture(scope="module")
 def cp_mpc(cfg) -> MPC:
-    """Cart-pendulum MPC as configured (fatrop, IPOPT fallback)."""
+    """Cart-pendulum MPC as configured (fatrop, no fallback)."""
     return make_mpc(cfg, "cart_pendulum")
 
 

@@ -105,8 +105,8 @@ def test_failed_solve_applies_the_shifted_previous_plan(cfg, system):
 def test_fallback_solves_after_the_primary_fails(cfg, system):
     N = 8
     warm, x0, u_prev, P_stage = _first_and_second_state(cfg, system, N)
-    mpc = make_mpc(cfg, system)
-    assert mpc.cfg.solver == "fatrop" and mpc.cfg.fallback == "ipopt"
+    mpc = make_mpc(with_solver_options(cfg, [system], fallback="ipopt"), system)  # the cart-pendulum's default is none
+    assert mpc.cfg.solver == "fatrop"
     reference, _ = mpc.solve(N, x0, u_prev, P_stage, warm=warm)
     assert reference.success and not reference.fallback_used
 

@@ -1,12 +1,13 @@
 """What does the fallback solver change? ``python -m ahmpc.tools.fallback_effect ROOT``.
 
     python -m ahmpc.tools.fallback_effect ROOT [--system cart_pendulum] [--set validation]
-                                               [--fallback none] [--horizons 5 10 15]
+                                               [--fallback ipopt|none] [--horizons 5 10 15]
 
 Runs the fixed horizons of a finished study (ROOT: a project root after ``dvc repro``, with
 ``params.yaml``, the stored episode sets and the collection's value functions) on one stored
 episode set, every replicate's value function and none, twice per job, interleaved: with the
-study's own ``mpc.<system>.fallback`` and with ``--fallback``. Prints a Markdown table per
+study's own ``mpc.<system>.fallback`` and with ``--fallback`` (default: ``ipopt`` if the study's
+own is ``none``, else ``none``). Prints a Markdown table per
 horizon: episodes, steps where every solver failed, episodes whose total differs between the
 two (and by how much at most), and the process CPU time of each (less sensitive to other work
 on the machine than wall time, not immune: under load rows without any failed step differed by
@@ -15,8 +16,9 @@ records (``reports/eval/<system>_fixed_episodes.csv``): it must reproduce them e
 comparison is not of the study's runs and the tool says so.
 
 Written for the cart-pendulum, whose IPOPT fallback ran on every failed step of study6 and
-rescued none of the fixed-horizon ones (``docs/evidence/solve_time_split_study6.md``); the
-episode set defaults to ``validation``, where design choices are made.
+rescued none of the fixed-horizon ones (``docs/evidence/solve_time_split_study6.md``; from study8
+on its default is ``none``); the episode set defaults to ``validation``, where design choices
+are made.
 """
 
 from __future__ import annotations
@@ -66,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("root", type=Path, help="a project root after dvc repro")
     ap.add_argument("--system", choices=SYSTEMS, default="cart_pendulum")
     ap.add_argument("--set", dest="episode_set", default="validation", help="stored episode set (default: validation)")
-    ap.add_argument("--fallback", default="none", help="the alternative mpc.<system>.fallback (default: none)")
+    ap.add_argument("--fallback", choices=("fatrop", "ipopt", "none"),
+                    help="the alternative mpc.<system>.fallback (default: ipopt if the study's is none, else none)")
     ap.add_argument("--horizons", type=int, nargs="*", help="default: the study's collection horizons")
     args = ap.parse_args(argv)
     stored_path = args.root / "reports" / "eval" / f"{args.system}_fixed_episodes.csv"
@@ -74,11 +77,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fallback_effect: {stored_path} not found (run dvc repro in {args.root} first)", file=sys.stderr)
         return 2
     cfg = load_config(args.root / "params.yaml")
+    own = getattr(cfg.mpc, args.system).fallback
+    args.fallback = args.fallback or ("ipopt" if own == "none" else "none")
+    if args.fallback == own:
+        print(f"fallback_effect: --fallback {own} is the study's own mpc.{args.system}.fallback: nothing to compare",
+              file=sys.stderr)
+        return 2
     alt = with_solver_options(cfg, [args.system], fallback=args.fallback)
     episodes = read_episode_set(cfg, args.root, args.system, args.episode_set)
     stored = pd.read_csv(stored_path)
     stored = stored[stored.set == args.episode_set]
-    own = getattr(cfg.mpc, args.system).fallback
     print(f"{args.system}, {args.episode_set} set ({len(episodes)} episodes), fallback {own} against {args.fallback}")
     print(f"| N | episodes | failed steps | totals differ (max abs.) | CPU s, {own} | CPU s, {args.fallback} |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: |")
