@@ -24,14 +24,18 @@ compile: install
 
 # Wall time of one step of `make study`, appended to reports/timings/make_study.jsonl (one line
 # per step and invocation, so a resumed study keeps the time of its earlier runs). $(1) step,
-# $(2) command; the compile line counts the libraries in the cache before it ran.
+# $(2) command; the compile line counts the libraries in the cache before it ran. The CPU model
+# and its SIMD flags are recorded too: floating-point results differ between machines of one
+# kind (docs/evidence/machine_spread_study8.md).
 JIT_CACHE = $(or $(AHMPC_JIT_CACHE),$(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ahmpc/jit)
 define timed
 	@mkdir -p reports/timings; libs=$$(ls "$(JIT_CACHE)" 2>/dev/null | grep -c '\.so$$'); \
+	cpu=$$(grep -m1 '^model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | sed 's/^ *//'); \
+	simd=$$(grep -m1 '^flags' /proc/cpuinfo 2>/dev/null | tr ' ' '\n' | grep -x -E 'fma|avx2|avx512f' | sort | tr '\n' ' ' | sed 's/ $$//'); \
 	start=$$(date -u +%FT%TZ); s=$$(date +%s.%N); $(2); rc=$$?; e=$$(date +%s.%N); \
-	printf '{"step": "%s", "started": "%s", "wall_s": %s, "exit": %d, "commit": "%s", "cpus": %s, "cached_libraries_before": %s}\n' \
+	printf '{"step": "%s", "started": "%s", "wall_s": %s, "exit": %d, "commit": "%s", "cpus": %s, "cpu_model": "%s", "cpu_simd": "%s", "cached_libraries_before": %s}\n' \
 	  "$(1)" "$$start" "$$(awk "BEGIN {print $$e - $$s}")" $$rc "$$(git rev-parse HEAD 2>/dev/null)" \
-	  "$$(nproc)" "$$libs" >> reports/timings/make_study.jsonl; exit $$rc
+	  "$$(nproc)" "$$cpu" "$$simd" "$$libs" >> reports/timings/make_study.jsonl; exit $$rc
 endef
 
 # Install and reproduce every result of the study (paper scale); `make study STAGES=ablations`
