@@ -191,7 +191,7 @@ def test_stage_make_episode_sets(pipeline):
 def test_stage_collect_fixed_horizon(pipeline, system):
     out = pipeline / "data" / "fixed" / system
     assert not out.with_name(out.name + ".partial").exists()
-    assert (out / "provenance.json").is_file()
+    fallback = json.loads((out / "provenance.json").read_text())["config"]["mpc"][system]["fallback"]
     table = pd.read_csv(pipeline / "reports" / "fixed" / f"{system}_collection.csv")
     assert table.N.tolist() == [5, 10, 5, 10] and table.replicate.tolist() == [0, 0, 1, 1]
     assert (table.steps == TINY["collect"]["steps"]).all()
@@ -202,6 +202,9 @@ def test_stage_collect_fixed_horizon(pipeline, system):
         summary = json.loads((d / "summary.json").read_text())
         assert summary["N"] == N and summary["steps"] == TINY["collect"]["steps"]
         assert summary["fits"] == 3  # at 100 and 200 transitions, then the final fit
+        # every step says whether the fallback solver ran; none runs where there is none
+        assert df.fallback_used.dtype == bool and summary["fallback_steps"] == int(df.fallback_used.sum())
+        assert not (fallback == "none" and df.fallback_used.any())
         vf = QuadraticValueFunction.load(d / "value_function.json")  # validates symmetry and PSD
         nz = sum(1 for c in df.columns if c.startswith("z") and not c.startswith("z_next"))
         assert vf.nz == nz
