@@ -41,7 +41,11 @@ def test_comparing_the_study_s_own_fallback_with_itself_is_a_one_line_error(tmp_
 
     (tmp_path / "reports" / "eval").mkdir(parents=True)
     (tmp_path / "reports" / "eval" / "cart_pendulum_fixed_episodes.csv").write_text("N\n")
-    shutil.copy(Path(__file__).resolve().parents[1] / "params.yaml", tmp_path / "params.yaml")  # cart-pendulum fallback: none
-    assert fallback_effect.main([str(tmp_path), "--fallback", "none"]) == 2
+    from ahmpc.config import load_config
+
+    params = Path(__file__).resolve().parents[1] / "params.yaml"
+    shutil.copy(params, tmp_path / "params.yaml")
+    own = load_config(params).mpc.cart_pendulum.fallback  # whatever the default is
+    assert fallback_effect.main([str(tmp_path), "--fallback", own]) == 2
     err = capsys.readouterr().err
-    assert "--fallback none is the study's own mpc.cart_pendulum.fallback" in err and err.count("\n") == 1
+    assert f"--fallback {own} is the study's own mpc.cart_pendulum.fallback" in err and err.count("\n") == 1

@@ -26,13 +26,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ahmpc.agents import FixedHorizon
-from ahmpc.config import SYSTEMS, load_config, with_solver_options
+from ahmpc.config import SYSTEMS, SolverConfig, load_config, with_solver_options
 from ahmpc.evaluation.jobs import evaluate_job
 from ahmpc.evaluation.records import Records, fixed_labels
 from ahmpc.stages.inputs import read_episode_set
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("root", type=Path, help="a project root after dvc repro")
     ap.add_argument("--system", choices=SYSTEMS, default="cart_pendulum")
     ap.add_argument("--set", dest="episode_set", default="validation", help="stored episode set (default: validation)")
-    ap.add_argument("--fallback", choices=("fatrop", "ipopt", "none"),
+    ap.add_argument("--fallback", choices=typing.get_args(typing.get_type_hints(SolverConfig)["fallback"]),
                     help="the alternative mpc.<system>.fallback (default: ipopt if the study's is none, else none)")
     ap.add_argument("--horizons", type=int, nargs="*", help="default: the study's collection horizons")
     args = ap.parse_args(argv)
