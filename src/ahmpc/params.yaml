@@ -150,7 +150,7 @@ sac:
   policy_layers: [32, 32]
   critic_layers: [256, 256]
   workers: 2
-  backend: sb3          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx 1.5-1.9x faster per gradient step on one host (2.9x only at load 7; bench_sac, reports/bench/sac.json), 2.05-2.6x on another (docs/sac_speed_notes.md): sb3 until a study runs sbx. RL results differ by backend
+  backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx measured faster per gradient step on every host (1.5-2.9x; bench_sac, docs/sac_speed_notes.md) and the clean-clone study does not fit a 3-hour session with sb3 on the slower host (docs/evidence/study8_partial); from study9 on. RL results differ by backend
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
 # The stored episode sets (stage make_episode_sets), each from its own seed stream
