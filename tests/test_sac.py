@@ -33,11 +33,12 @@ def tiny(cfg):
     """Study settings with tiny budgets: learning starts at 50, the value function refits every
     50 steps (so the joint learning really happens), one test episode, the curve evaluated at the
     start and at ``TOTAL_STEPS`` (a multiple of ``eval_every``: the case where SB3 calls the
-    callback before its last gradient step)."""
+    callback before its last gradient step). The backend is ``sb3`` whatever the study's
+    (``params.yaml``): these tests read torch state; ``test_sbx_training_is_reproducible`` runs sbx."""
     return dataclasses.replace(
         cfg,
         mpc=dataclasses.replace(cfg.mpc, horizon_max=H_MAX),
-        sac=dataclasses.replace(cfg.sac, learning_starts=50, eval_every=TOTAL_STEPS),
+        sac=dataclasses.replace(cfg.sac, learning_starts=50, eval_every=TOTAL_STEPS, backend="sb3"),
         value_function=dataclasses.replace(cfg.value_function, refit_every=50, min_samples=50),
         test=dataclasses.replace(cfg.test, episodes=1),
     )
