@@ -17,7 +17,7 @@ from pathlib import Path
 from ahmpc.config import Config
 from ahmpc.evaluation.records import rl_labels
 from ahmpc.stages.common import Timer, cli, fingerprint, run_evaluation, scratch_job, start
-from ahmpc.stages.inputs import check_model, check_value_function, read_episode_sets
+from ahmpc.stages.inputs import check_models, check_value_function, read_episode_sets
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, episode_set: str, episodes: list,
@@ -38,13 +38,15 @@ _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch fol
 def main(argv: list[str] | None = None) -> None:
     args, cfg, records = start(__doc__, "many", argv)
     groups, inputs = {}, []
+    # every model first, in one spawned process (check_models: no JAX in this one before its pool forks)
+    check_models(cfg, [(system, records.rl_seed_dir(system, s) / "model.zip") for system in args.systems
+                       for s in cfg.sac.seeds])
     for system in args.systems:
         sets, set_files = read_episode_sets(cfg, args.root, system)
         inputs += set_files
         files = {}
         for s in cfg.sac.seeds:
             run_dir = records.rl_seed_dir(system, s)
-            check_model(cfg, system, run_dir / "model.zip")
             check_value_function(cfg, system, run_dir / "value_function.json", "train_horizon_policy")
             files[s] = {name: (run_dir / name).read_bytes() for name in ("model.zip", "value_function.json")}
             inputs += [run_dir / "model.zip", run_dir / "value_function.json"]

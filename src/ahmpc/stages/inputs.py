@@ -1,7 +1,7 @@
 """Input checks of the stages, run before a stage deletes or writes anything.
 
 :func:`read_episode_set` (a stored episode set), :func:`check_value_function` (a stored value
-function of the right size), :func:`check_model` (a saved SAC model of the right system)
+function of the right size), :func:`check_model` / :func:`check_models` (saved SAC models of the right system)
 raise :class:`ahmpc.stages.common.InputError` with one line naming the file and field.
 Kept apart from ``stages.common`` so the stages that read only tables (figures, report)
 do not depend on the envs and the MPC.
@@ -69,12 +69,34 @@ def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> No
 def check_model(cfg: Config, system: str, path: Path) -> None:
     """``path`` is a saved SAC model of ``cfg.sac.backend`` whose observations are ``system``'s
     horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both)."""
+    check_models(cfg, [(system, path)])
+
+
+def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
+    """:func:`check_model` of every ``(system, path)``, all loaded in one fresh (spawned) process.
+
+    Not in the caller's process: loading an sbx model starts JAX's thread pools, and a stage
+    whose job pool forks after that deadlocks in the workers' first JAX compile (seen in
+    ``evaluate_horizon_policy`` with ``sac.backend: sbx``). The first bad model raises.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        error = pool.submit(_first_model_error, cfg, [(system, str(path)) for system, path in models]).result()
+    if error is not None:
+        raise InputError(f"{error}; run `dvc repro train_horizon_policy`")
+
+
+def _first_model_error(cfg: Config, models: list[tuple[str, str]]) -> str | None:
     from ahmpc.agents.sac import ModelFileError, load_sac
 
-    try:
-        load_sac(path, cfg.sac.backend, cfg, system)
-    except ModelFileError as exc:
-        raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
+    for system, path in models:
+        try:
+            load_sac(Path(path), cfg.sac.backend, cfg, system)
+        except ModelFileError as exc:
+            return str(exc)
+    return None
 
 
 
