@@ -258,7 +258,10 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
             records.rl_seed_dir("cart_pendulum", s) / "value_function.json")
     wrong = records.rl_seed_dir("cart_pendulum", 0) / "model.zip"
     _save_model(wrong, "collision_avoidance")
-    args = ["--systems", "cart_pendulum", "--params", str(write_params(root.parent, tiny_raw())), "--root", str(root)]
+    # sac.backend sb3 whatever the study's: the models here are SB3's (the other backend's model is
+    # test_sac_backends' test_model_of_the_other_backend_is_a_clear_error)
+    params = write_params(root.parent, tiny_raw(sac={"backend": "sb3"}))
+    args = ["--systems", "cart_pendulum", "--params", str(params), "--root", str(root)]
     before = snapshot(root)
     one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(wrong), "another system")
     assert snapshot(root) == before
