@@ -66,6 +66,13 @@ def main(folder: Path) -> None:
                 print(f"- **test**: N = 5 with VF, goals by replicate: {goals}")
                 nv = test[(test.kind == "fixed") & ~test.vf & (test.N_fixed >= 10)]
                 print(f"- **test**: no VF, N >= 10, episodes without goal: {int((~nv.goal_reached.astype(bool)).sum())}")
+            curve_path = folder / f"{system}_curve.csv"
+            if curve_path.is_file():
+                curve = pd.read_csv(curve_path)
+                final = curve[curve.step == curve.step.max()].set_index("seed").total
+                print(f"- training curve (test set, seeds {sorted(curve.seed.unique().tolist())}): convergence step "
+                      f"{convergence_step(curve)}; late jumps {curve_jumps(curve)}; final test total by seed "
+                      + ", ".join(f"{int(k)} {v:.2f}" for k, v in final.items()))
             if "rl" not in kinds:
                 continue
             ev = load_episodes(tmp, system, kinds=tuple(kinds), episode_set="evaluation")
@@ -87,10 +94,6 @@ def main(folder: Path) -> None:
                   + ", ".join(f"{int(k)} {v:.2f}" for k, v in rl[rl.vf].groupby("seed").total.mean().items()))
             print(f"- **evaluation** RL goals: {int(rl[rl.vf].goal_reached.sum()) if rl.goal_reached.notna().any() else 'n/a'} of {int(rl.vf.sum())} (VF), "
                   f"largest total {rl[rl.vf].total.max():.1f} (VF) / {rl[~rl.vf].total.max():.1f} (no VF); mean horizon {rl[rl.vf].mean_N.mean():.1f}")
-            curve_path = folder / f"{system}_curve.csv"
-            if curve_path.is_file():
-                curve = pd.read_csv(curve_path)
-                print(f"- training curve (test set): convergence {convergence_step(curve)}; late jumps {curve_jumps(curve)}")
 
 
 if __name__ == "__main__":
