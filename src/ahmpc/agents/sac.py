@@ -2,9 +2,10 @@
 
 ``sac.backend`` (``params.yaml``) picks the implementation of the same algorithm:
 
-* ``sb3``: stable-baselines3's SAC (torch), what the study was run with;
+* ``sb3``: stable-baselines3's SAC (torch), what the committed records (study6) ran with;
 * ``sbx``: sbx-rl's SAC (JAX/flax), SB3's algorithm and API with a jitted update (measured
-  by ``python -m ahmpc.tools.bench_sac``, ``reports/bench/sac.json``).
+  by ``python -m ahmpc.tools.bench_sac``, ``docs/sac_speed_notes.md``); the study's backend
+  from ``6f51859`` on.
 
 Both are built by :func:`make_sac` with the paper's settings (SPEC 4) and the same seed
 (:func:`sac_seed`), saved by :func:`save_sac` as a byte-reproducible ``model.zip`` and

@@ -1,7 +1,7 @@
 """Input checks of the stages, run before a stage deletes or writes anything.
 
 :func:`read_episode_set` (a stored episode set), :func:`check_value_function` (a stored value
-function of the right size), :func:`check_model` / :func:`check_models` (saved SAC models of the right system)
+function of the right size), :func:`check_models` (saved SAC models of the right system)
 raise :class:`ahmpc.stages.common.InputError` with one line naming the file and field.
 Kept apart from ``stages.common`` so the stages that read only tables (figures, report)
 do not depend on the envs and the MPC.
@@ -66,14 +66,10 @@ def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> No
                          f"nz = {nz}; {remedy}")
 
 
-def check_model(cfg: Config, system: str, path: Path) -> None:
-    """``path`` is a saved SAC model of ``cfg.sac.backend`` whose observations are ``system``'s
-    horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both)."""
-    check_models(cfg, [(system, path)])
-
-
 def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
-    """:func:`check_model` of every ``(system, path)``, all loaded in one fresh (spawned) process.
+    """Every ``(system, path)`` is a saved SAC model of ``cfg.sac.backend`` whose observations are
+    ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both), all
+    loaded in one fresh (spawned) process.
 
     Not in the caller's process: loading an sbx model starts JAX's thread pools, and a stage
     whose job pool forks after that deadlocks in the workers' first JAX compile (seen in
