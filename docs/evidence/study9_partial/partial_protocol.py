@@ -22,9 +22,9 @@ import pandas as pd
 
 from ahmpc.config import SYSTEMS, load_config
 from ahmpc.evaluation import intervals as st
-from ahmpc.evaluation.metrics import score_matrices_of
+from ahmpc.evaluation.metrics import score_matrices_of, validation_fixed
 from ahmpc.evaluation.records import BASELINES, ITERATIVE_DEEPENING, SUPERVISED, Records, load_episodes
-from ahmpc.evaluation.statistics import (convergence_step, curve_jumps, per_replicate, policy_stats, ranked_fixed,
+from ahmpc.evaluation.statistics import (convergence_step, curve_jumps, per_replicate, policy_stats,
                                          vf_improvement, vf_lowers_fixed)
 
 
@@ -50,8 +50,7 @@ def main(folder: Path) -> None:
             if not kinds:
                 continue
             print(f"\n## {system}\n")
-            val = load_episodes(tmp, system, kinds=("fixed",), episode_set="validation")
-            val = val[val.vf]
+            val = validation_fixed(Path(tmp), system)  # what the report's choice reads
             best_N = st.best_fixed_horizon(val, run="replicate")
             means = st.fixed_horizon_means(val, run="replicate").sort_values()
             print(f"- best fixed horizon on **validation**: N = {best_N}; validation means "
