@@ -150,7 +150,7 @@ sac:
   policy_layers: [32, 32]
   critic_layers: [256, 256]
   workers: 2
-  backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx measured faster per gradient step on every host (1.5-2.9x; bench_sac, docs/sac_speed_notes.md) and the clean-clone study does not fit a 3-hour session with sb3 on the slower host (docs/evidence/study8_partial); from study9 on. RL results differ by backend
+  backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): issue 12's bar (>= 2x per gradient step) met on the AMD EPYC hosts the study runs on (2.05-2.59x; bench_sac, docs/sac_speed_notes.md); from study9 on. RL results differ by backend
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
 # The stored episode sets (stage make_episode_sets), each from its own seed stream
