@@ -202,42 +202,16 @@ def test_bench_sac_times_every_candidate_at_the_study_settings(cfg):
     assert critic == [*cfg.sac.critic_layers, 1] and len(m.policy.critic.q_networks) == 2
 
 
-def test_checking_an_sbx_model_leaves_jax_out_of_the_caller(runs):
-    """``check_models`` loads the models in a spawned process, so the caller, which forks its job
-    pool next, has not started JAX's thread pools: a fork after that deadlocked the workers of
-    ``evaluate_horizon_policy`` in their first JAX compile. Checked on the property itself (a
-    forked child compiles and runs a jitted function) and on the caller's OS threads (as many
-    after the check as before; ``import jax`` alone, which cvxpy does, starts none). A bad model
-    still raises the one-line input error through the spawned process."""
-    import subprocess
-    import sys
+def test_check_models_names_the_model_of_the_wrong_system(cfg, runs):
+    """``check_models`` accepts a model of the system it is checked for and refuses one of the
+    other system with the one-line input error: the file and the stage that remakes it."""
+    from ahmpc.stages.common import InputError
+    from ahmpc.stages.inputs import check_models
 
-    root = Path(__file__).resolve().parents[1]
-    model = str(runs["sbx"]["a"])  # a cart-pendulum model
-    code = "\n".join([
-        "import dataclasses, multiprocessing as mp, os",
-        "from ahmpc.config import load_config",
-        "from ahmpc.stages.common import InputError",
-        "from ahmpc.stages.inputs import check_models",
-        "cfg = load_config('params.yaml')",
-        "cfg = dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, backend='sbx'))",
-        "threads = len(os.listdir('/proc/self/task'))",
-        f"check_models(cfg, [('cart_pendulum', {model!r})])",
-        "assert len(os.listdir('/proc/self/task')) == threads, 'threads started in the caller'",
-        "def child(q):",
-        "    import jax, jax.numpy as jnp",
-        "    q.put(float(jax.jit(lambda x: x + 1)(jnp.float32(1))))",
-        "ctx = mp.get_context('fork'); q = ctx.Queue(); p = ctx.Process(target=child, args=(q,)); p.start()",
-        "print('forked child:', q.get(timeout=120)); p.join()",
-        "try:",
-        f"    check_models(cfg, [('collision_avoidance', {model!r})])",
-        "except InputError as exc:",
-        "    print('error:', exc)",
-        "else:",
-        "    raise SystemExit('a cart-pendulum model passed as the unicycle one')",
-    ])
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=600)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert "forked child: 2.0" in out.stdout
-    (line,) = [s for s in out.stdout.splitlines() if s.startswith("error:")]
-    assert model in line and "run `dvc repro train_horizon_policy`" in line
+    cfg = _cfg(cfg, "sbx")
+    model = runs["sbx"]["a"]  # a cart-pendulum model
+    check_models(cfg, [("cart_pendulum", model)])
+    with pytest.raises(InputError) as err:
+        check_models(cfg, [("cart_pendulum", model), ("collision_avoidance", model)])
+    assert str(model) in str(err.value) and "run `dvc repro train_horizon_policy`" in str(err.value)
+    assert "\n" not in str(err.value)

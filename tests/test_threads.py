@@ -43,3 +43,39 @@ def test_pool_workers_run_one_thread_whatever_the_parent_uses():
     for env, n in results:
         assert n == 1
         assert set(env.values()) == {"1"}
+
+
+AFTER_JAX = """
+import sys
+from ahmpc.stages.common import run_pool
+
+
+def job(x):
+    inherited = "jax" in sys.modules  # a forked worker has the parent's JAX, threads and locks
+    import jax
+    return inherited, float(jax.jit(lambda v: v * 2.0)(x))
+
+
+if __name__ == "__main__":
+    import jax
+    print("parent", float(jax.jit(lambda v: v + 1.0)(1.0)))  # JAX's thread pools run in the stage process
+    (first,) = run_pool(job, [(1.0,)], 1, "one job")  # a fresh worker's first job: did JAX come with it?
+    print("fresh worker has jax:", first[0])
+    print("jobs", [y for _, y in run_pool(job, [(1.0,), (2.0,), (3.0,)], 2, "after jax")])
+"""
+
+
+def test_a_pool_after_jax_in_the_stage_process_spawns_clean_workers(tmp_path):
+    """A stage that starts JAX before its pool (loading an sbx model does) gets workers that
+    hold none of it: they are spawned, so none inherits the threads' locks that deadlocked
+    forked workers in their first JAX compile, and every job compiles and runs."""
+    script = tmp_path / "after_jax.py"
+    script.write_text(AFTER_JAX)
+    env = {**os.environ, "PYTHONPATH": str(SRC)}
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True,
+                         timeout=120)  # forked, the workers hang here (seen)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stdout.splitlines()
+    assert "parent 2.0" in lines
+    assert "fresh worker has jax: False" in lines
+    assert "jobs [2.0, 4.0, 6.0]" in lines

@@ -467,7 +467,12 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     """``fn(*job)`` for every job, results in job order; ``on_done(i, result)`` runs in the stage
     process as soon as job ``i`` finishes (a resumable stage stores the job there).
 
-    ``backend="process"``: ``workers`` local processes (one thread each). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
+    ``backend="process"``: ``workers`` local processes (one thread each), *spawned*, not forked:
+    a worker starts from a fresh interpreter and imports what ``fn`` needs, so nothing of the
+    stage process reaches it but the job (a fork copies its threads' locks: a stage that had
+    started JAX's thread pools before its pool forked deadlocked in the workers' first JAX
+    compile). ``fn`` must be importable by name (a module-level function or a
+    :func:`functools.partial` of one). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
     cluster at ``RAY_ADDRESS`` or a local Ray instance of ``workers`` CPUs. On SIGINT/SIGTERM
     the queued jobs are cancelled, the running ones stopped and :class:`Interrupted` raised
     within seconds. If a job fails, the queued ones are cancelled, the running ones finish
@@ -487,7 +492,7 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     # a CasADi call it would become a SystemError) and stopping the workers stops the work
     with _interruptible() as received:
         pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), initializer=_worker_init,
-                                   initargs=(os.getpid(),))
+                                   initargs=(os.getpid(),), mp_context=multiprocessing.get_context("spawn"))
         try:
             futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
             results: dict[int, Any] = {}

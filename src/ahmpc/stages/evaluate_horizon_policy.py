@@ -38,7 +38,7 @@ _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch fol
 def main(argv: list[str] | None = None) -> None:
     args, cfg, records = start(__doc__, "many", argv)
     groups, inputs = {}, []
-    # every model first, in one spawned process (check_models: no JAX in this one before its pool forks)
+    # every model first: a bad one fails the stage before any job runs
     check_models(cfg, [(system, records.rl_seed_dir(system, s) / "model.zip") for system in args.systems
                        for s in cfg.sac.seeds])
     for system in args.systems:

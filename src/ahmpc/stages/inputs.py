@@ -68,31 +68,17 @@ def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> No
 
 def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
     """Every ``(system, path)`` is a saved SAC model of ``cfg.sac.backend`` whose observations are
-    ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both), all
-    loaded in one fresh (spawned) process.
-
-    Not in the caller's process: loading an sbx model starts JAX's thread pools, and a stage
-    whose job pool forks after that deadlocks in the workers' first JAX compile (seen in
-    ``evaluate_horizon_policy`` with ``sac.backend: sbx``). The first bad model raises.
+    ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both); the
+    first bad model raises. Loading an sbx model here starts JAX in the stage process, which is
+    harmless: :func:`ahmpc.stages.common.run_pool` spawns its workers, it does not fork them.
     """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        error = pool.submit(_first_model_error, cfg, [(system, str(path)) for system, path in models]).result()
-    if error is not None:
-        raise InputError(f"{error}; run `dvc repro train_horizon_policy`")
-
-
-def _first_model_error(cfg: Config, models: list[tuple[str, str]]) -> str | None:
     from ahmpc.agents.sac import ModelFileError, load_sac
 
     for system, path in models:
         try:
             load_sac(Path(path), cfg.sac.backend, cfg, system)
         except ModelFileError as exc:
-            return str(exc)
-    return None
+            raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
 
 
 
