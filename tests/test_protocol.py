@@ -176,6 +176,31 @@ def test_protocol_numbers_have_known_answers(project):
     json.dumps(m, allow_nan=False)  # plain JSON
 
 
+def test_protocol_of_a_study_without_rl_or_baselines_yet(project, tmp_path):
+    """Before the RL and baseline stages have run, the protocol has the fixed horizons' part: the
+    same choice on validation, the same oracle comparison and value-function effects as the
+    complete study; no RL comparison, and metrics.json refuses it (every key or none)."""
+    import shutil
+
+    full = metrics.protocol(project, "cart_pendulum", STATS)
+    root = tmp_path / "partial"
+    shutil.copytree(project, root)
+    rec = records.Records(root)
+    rec.episodes("cart_pendulum", "baselines").unlink()
+    no_baselines = metrics.protocol(root, "cart_pendulum", STATS)
+    assert no_baselines.rl.as_dict() == full.rl.as_dict() and not no_baselines.complete
+    assert set(no_baselines.baselines_vs_best) == {"oracle"}
+    rec.episodes("cart_pendulum", "rl").unlink()
+    pr = metrics.protocol(root, "cart_pendulum", STATS)
+    assert pr.rl is None and pr.gap is None and not pr.complete and full.complete
+    assert pr.best_N == full.best_N == 10 and pr.validation_means == full.validation_means
+    assert pr.baselines_vs_best["oracle"].as_dict() == full.baselines_vs_best["oracle"].as_dict()
+    assert pr.vf_effect["N=5"].as_dict() == full.vf_effect["N=5"].as_dict()
+    assert not any(k.startswith("RL/") for k in pr.scores)
+    with pytest.raises(ValueError, match="without RL or baseline records"):
+        metrics.protocol_metrics(pr, STATS)
+
+
 def test_results_page_states_the_set_and_the_verdict(project):
     from ahmpc.evaluation.markdown import fmt, interval_table, protocol_section
 

@@ -1,6 +1,7 @@
-"""The protocol's numbers that the finished stages of a study allow, computed with the report's
-own functions (``ahmpc.evaluation.metrics`` / ``intervals`` / ``statistics``), for a study whose
-baselines, ablations and report did not run.
+"""The protocol's numbers that the finished stages of a study allow, for a study whose
+baselines, ablations and report did not run: the report's own :func:`ahmpc.evaluation.metrics.protocol`
+(which uses the RL and baseline records where they exist) and its test-set criteria
+(``ahmpc.evaluation.statistics``).
 
     PYTHONPATH=src python docs/evidence/study9_partial/partial_protocol.py docs/evidence/study9_partial
 
@@ -21,9 +22,8 @@ from pathlib import Path
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, load_config
-from ahmpc.evaluation import intervals as st
-from ahmpc.evaluation.metrics import score_matrices_of, validation_fixed
-from ahmpc.evaluation.records import BASELINES, ITERATIVE_DEEPENING, SUPERVISED, Records, load_episodes
+from ahmpc.evaluation.metrics import protocol
+from ahmpc.evaluation.records import BASELINES, Records, load_episodes
 from ahmpc.evaluation.statistics import (convergence_step, curve_jumps, per_replicate, policy_stats,
                                          vf_improvement, vf_lowers_fixed)
 
@@ -36,7 +36,6 @@ def _ci(c) -> str:
 
 def main(folder: Path) -> None:
     cfg = load_config("params.yaml").statistics
-    boot = {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence}
     with tempfile.TemporaryDirectory() as tmp:
         rec = Records(tmp)
         for system in SYSTEMS:
@@ -50,11 +49,10 @@ def main(folder: Path) -> None:
             if not kinds:
                 continue
             print(f"\n## {system}\n")
-            val = validation_fixed(Path(tmp), system)  # what the report's choice reads
-            best_N = st.best_fixed_horizon(val, run="replicate")
-            means = st.fixed_horizon_means(val, run="replicate").sort_values()
-            print(f"- best fixed horizon on **validation**: N = {best_N}; validation means "
-                  + ", ".join(f"N = {int(N)} {v:.2f}" for N, v in means.head(4).items()))
+            pr = protocol(Path(tmp), system, cfg)  # the report's protocol, on the records there are
+            means = sorted(pr.validation_means.items(), key=lambda kv: kv[1])
+            print(f"- best fixed horizon on **validation**: N = {pr.best_N}; validation means "
+                  + ", ".join(f"N = {N} {v:.2f}" for N, v in means[:4]))
             test = load_episodes(tmp, system, kinds=tuple(k for k in kinds if k != BASELINES), episode_set="test")
             ps = policy_stats(test)
             lowers, compared = vf_lowers_fixed(vf_improvement(ps))
@@ -72,26 +70,22 @@ def main(folder: Path) -> None:
                 print(f"- training curve (test set, seeds {sorted(curve.seed.unique().tolist())}): convergence step "
                       f"{convergence_step(curve)}; late jumps {curve_jumps(curve)}; final test total by seed "
                       + ", ".join(f"{int(k)} {v:.2f}" for k, v in final.items()))
-            if "rl" not in kinds:
+            for name, c in pr.baselines_vs_best.items():
+                print(f"- **evaluation** {name} against N = {pr.best_N}: {_ci(c)}")
+            if pr.rl is None:
                 continue
-            ev = load_episodes(tmp, system, kinds=tuple(kinds), episode_set="evaluation")
-            scores = score_matrices_of(ev)
-            # means only: the report's per-policy intervals share one bootstrap stream over all
-            # policies (interval_estimates), so a subset would not reproduce them; the paired
-            # comparisons below are seeded per call, as in the report
-            for key in ("RL/vf", "RL/novf", f"N={best_N}/vf", "oracle/vf", f"{ITERATIVE_DEEPENING}/vf", f"{SUPERVISED}/vf"):
-                if key in scores:
-                    print(f"- **evaluation** {key}: mean {scores[key].mean():.2f}")
-            print(f"- **evaluation** RL against N = {best_N} (paired gain): {_ci(st.paired_comparison(scores['RL/vf'], scores[f'N={best_N}/vf'], **boot))}")
-            print(f"- **evaluation** oracle against N = {best_N}: {_ci(st.paired_comparison(scores['oracle/vf'], scores[f'N={best_N}/vf'], **boot))}")
-            for name in (ITERATIVE_DEEPENING, SUPERVISED):
-                if f"{name}/vf" in scores:
-                    print(f"- **evaluation** {name} against N = {best_N}: {_ci(st.paired_comparison(scores[f'{name}/vf'], scores[f'N={best_N}/vf'], **boot))}")
-            print(f"- **evaluation** RL with against without its value function: {_ci(st.paired_comparison(scores['RL/vf'], scores['RL/novf'], **boot))}")
+            # the per-policy intervals of pr.table share one bootstrap stream over the policies
+            # there are: of a study without every policy they differ from the report's; the
+            # paired comparisons are seeded per call, as in the report
+            for key in ("RL/vf", "RL/novf", f"N={pr.best_N}/vf"):
+                print(f"- **evaluation** {key}: mean {pr.scores[key].mean():.2f}")
+            print(f"- **evaluation** RL against N = {pr.best_N} (paired gain): {_ci(pr.rl)}")
+            print(f"- **evaluation** RL with against without its value function: {_ci(pr.vf_effect['RL'])}")
+            ev = load_episodes(tmp, system, kinds=("rl",), episode_set="evaluation")
             rl = ev[ev.kind == "rl"]
             print(f"- **evaluation** RL with its value function, per seed: "
                   + ", ".join(f"{int(k)} {v:.2f}" for k, v in rl[rl.vf].groupby("seed").total.mean().items()))
-            print(f"- **evaluation** RL goals: {int(rl[rl.vf].goal_reached.sum()) if rl.goal_reached.notna().any() else 'n/a'} of {int(rl.vf.sum())} (VF), "
+            print(f"- **evaluation** RL goals: {int(rl[rl.vf].goal_reached.sum()) if system == 'collision_avoidance' else 'n/a (no goal)'} of {int(rl.vf.sum())} (VF), "
                   f"largest total {rl[rl.vf].total.max():.1f} (VF) / {rl[~rl.vf].total.max():.1f} (no VF); mean horizon {rl[rl.vf].mean_N.mean():.1f}")
 
 

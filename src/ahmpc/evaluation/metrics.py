@@ -148,7 +148,9 @@ class Protocol:
     ``(runs, episodes)`` matrices; ``validation_means`` every fixed horizon's mean validation
     total (the choice of ``best_N`` and its margin); ``rl`` the paired comparison of RL against the best fixed
     horizon, ``vf_effect`` per fixed horizon and RL the paired comparison with against without
-    value function, ``gap`` the share of the oracle's headroom RL closes.
+    value function, ``gap`` the share of the oracle's headroom RL closes. A study whose RL or
+    baseline stages have not run yet gets the rest: ``rl`` and ``gap`` are ``None`` without RL
+    records, ``baselines_vs_best`` holds only the policies that have records (:attr:`complete`).
     """
 
     episode_set: str
@@ -160,6 +162,11 @@ class Protocol:
     baselines_vs_best: dict[str, Any]
     vf_effect: dict[str, Any]
     validation_means: dict[int, float]
+
+    @property
+    def complete(self) -> bool:
+        """Every policy of the study has records (what the results page and metrics need)."""
+        return self.rl is not None and set(self.baselines_vs_best) == {ORACLE, ITERATIVE_DEEPENING, SUPERVISED}
 
 
 def score_matrices_of(eps: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -217,21 +224,24 @@ def protocol_inputs_missing(root: Path, system: str) -> str | None:
 
 
 def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = "evaluation") -> Protocol:
-    """The :class:`Protocol` of ``system`` from its records of every set (validation: the choice)."""
+    """The :class:`Protocol` of ``system`` from its records of every set (validation: the choice).
+    The fixed-horizon records are required; RL and baseline records are used where they exist."""
     from ahmpc.evaluation import intervals as st
 
     validation = validation_fixed(root, system)
     best_N = st.best_fixed_horizon(validation, run="replicate")
     validation_means = {int(N): float(v) for N, v in st.fixed_horizon_means(validation, run="replicate").items()}
-    eps = load_episodes(root, system, kinds=(*KINDS, BASELINES), episode_set=episode_set)
-    scores = score_matrices_of(eps)
+    rec = Records(root)
+    kinds = ("fixed", *(k for k in ("rl", BASELINES) if rec.episodes(system, k).is_file()))
+    scores = score_matrices_of(load_episodes(root, system, kinds=kinds, episode_set=episode_set))
     boot = {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence}
     best = scores[f"N={best_N}/vf"]
     table = st.interval_estimates(scores, **boot)
-    rl = st.paired_comparison(scores[f"{RL}/vf"], best, **boot)
-    gap = st.gap_closed(scores[f"{RL}/vf"], best, scores["oracle/vf"], **boot)
+    has_rl = f"{RL}/vf" in scores
+    rl = st.paired_comparison(scores[f"{RL}/vf"], best, **boot) if has_rl else None
+    gap = st.gap_closed(scores[f"{RL}/vf"], best, scores["oracle/vf"], **boot) if has_rl else None
     baselines = {name: st.paired_comparison(scores[f"{name}/vf"], best, **boot)
-                 for name in (ORACLE, ITERATIVE_DEEPENING, SUPERVISED)}
+                 for name in (ORACLE, ITERATIVE_DEEPENING, SUPERVISED) if f"{name}/vf" in scores}
     vf_effect = {p: st.paired_comparison(scores[f"{p}/vf"], scores[f"{p}/novf"], **boot)
                  for p in policy_order(k.rsplit("/", 1)[0] for k in scores)
                  if f"{p}/vf" in scores and f"{p}/novf" in scores and p != ORACLE}
@@ -239,7 +249,10 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
 
 
 def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
-    """The protocol's numbers in ``metrics.json`` (``ci95``: the ``statistics.confidence`` interval)."""
+    """The protocol's numbers in ``metrics.json`` (``ci95``: the ``statistics.confidence`` interval);
+    only of a :attr:`Protocol.complete` one (``metrics.json`` has every key or none)."""
+    if not pr.complete:
+        raise ValueError(f"protocol of the {pr.episode_set} set without RL or baseline records")
     rows = pr.table.set_index("policy")
 
     def estimate(key: str) -> dict[str, Any]:
