@@ -1,7 +1,7 @@
 """The protocol's numbers that the finished stages of a study allow, for a study whose
 baselines, ablations and report did not run: the report's own :func:`ahmpc.evaluation.metrics.protocol`
-(which uses the RL and baseline records where they exist) and its test-set criteria
-(``ahmpc.evaluation.statistics``).
+(which uses the RL and baseline records where they exist) and its test-set numbers
+(:func:`ahmpc.evaluation.metrics.system_metrics`).
 
     PYTHONPATH=src python docs/evidence/study9_partial/partial_protocol.py docs/evidence/study9_partial
 
@@ -22,10 +22,8 @@ from pathlib import Path
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, load_config
-from ahmpc.evaluation.metrics import protocol
+from ahmpc.evaluation.metrics import protocol, system_metrics
 from ahmpc.evaluation.records import BASELINES, Records, load_episodes
-from ahmpc.evaluation.statistics import (convergence_step, curve_jumps, per_replicate, policy_stats,
-                                         vf_improvement, vf_lowers_fixed)
 
 
 def _ci(c) -> str:
@@ -53,22 +51,22 @@ def main(folder: Path) -> None:
             means = sorted(pr.validation_means.items(), key=lambda kv: kv[1])
             print(f"- best fixed horizon on **validation**: N = {pr.best_N}; validation means "
                   + ", ".join(f"N = {N} {v:.2f}" for N, v in means[:4]))
+            # the test-set numbers of metrics.json (the report's system_metrics), of the records there are
             test = load_episodes(tmp, system, kinds=tuple(k for k in kinds if k != BASELINES), episode_set="test")
-            ps = policy_stats(test)
-            lowers, compared = vf_lowers_fixed(vf_improvement(ps))
-            print(f"- **test**: the value function lowers the paired mean at N = {lowers} ({len(lowers)} of {compared})")
-            fx = test[(test.kind == "fixed") & test.vf]
-            if system == "collision_avoidance":  # the cart-pendulum has no goal
-                goals = per_replicate(fx, "goal_reached").get("N=5")
-                print(f"- **test**: N = 5 with VF, goals by replicate: {goals}")
-                nv = test[(test.kind == "fixed") & ~test.vf & (test.N_fixed >= 10)]
-                print(f"- **test**: no VF, N >= 10, episodes without goal: {int((~nv.goal_reached.astype(bool)).sum())}")
             curve_path = folder / f"{system}_curve.csv"
+            curve = pd.read_csv(curve_path) if curve_path.is_file() else pd.DataFrame(columns=["seed", "step", "total"])
+            goals = system == "collision_avoidance"  # the cart-pendulum has no goal
+            m = system_metrics(test, curve, goals=goals)
+            lowers = m["vf_lowers_fixed_horizons"]
+            print(f"- **test**: the value function lowers the paired mean at N = {lowers} ({len(lowers)} of {m['vf_fixed_horizons']})")
+            if goals:
+                print(f"- **test**: N = 5 with VF, goals by replicate: {m['goals_per_replicate'].get('N=5')}")
+                stalls = sum(n for p, n in m["timeouts_novf"].items() if p.startswith("N=") and int(p[2:]) >= 10)
+                print(f"- **test**: no VF, N >= 10, time-outs (stalls): {stalls}")
             if curve_path.is_file():
-                curve = pd.read_csv(curve_path)
                 final = curve[curve.step == curve.step.max()].set_index("seed").total
                 print(f"- training curve (test set, seeds {sorted(curve.seed.unique().tolist())}): convergence step "
-                      f"{convergence_step(curve)}; late jumps {curve_jumps(curve)}; final test total by seed "
+                      f"{m['convergence_steps']}; late jumps {m['curve_late_jumps']}; final test total by seed "
                       + ", ".join(f"{int(k)} {v:.2f}" for k, v in final.items()))
             for name, c in pr.baselines_vs_best.items():
                 print(f"- **evaluation** {name} against N = {pr.best_N}: {_ci(c)}")
