@@ -5,6 +5,7 @@ is asserted: machines are shared."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,3 +65,17 @@ def test_bench_is_deterministic_and_its_seeds_flow_from_the_root_seed(small):
     assert seeds != bench.bench_seeds(8, "cart_pendulum", 3)[0]
     assert seeds != bench.bench_seeds(7, "collision_avoidance", 3)[0]
     assert len(set(seeds)) == 3 and not np.array_equal(seeds, [7, 8, 9])  # not seed, seed + 1, ...
+
+
+@pytest.mark.skipif(not Path("/proc/cpuinfo").is_file(), reason="no /proc/cpuinfo")
+def test_machine_info_names_the_cpu_that_moves_the_records():
+    """The benchmark JSON says which CPU it ran on (results differ between CPU kinds,
+    docs/evidence/machine_spread_study10.md): the model and the SIMD flags of /proc/cpuinfo."""
+    from ahmpc.tools.bench import machine_info
+
+    text = Path("/proc/cpuinfo").read_text()
+    model = next(line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name"))
+    flags = next(line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags"))
+    info = machine_info()
+    assert info["cpu_model"] == model
+    assert info["cpu_simd"] == sorted(set(flags) & {"fma", "avx2", "avx512f"})

@@ -60,7 +60,22 @@ def bench_seeds(seed: int, system: str, episodes: int) -> tuple[list[int], np.ra
             np.random.default_rng(seed_sequence(seed, "bench-switching", system)))
 
 
+def _cpuinfo() -> tuple[str | None, list[str]]:
+    """The CPU model and its SIMD flags that move floating-point results (Linux ``/proc/cpuinfo``;
+    the same fields as the Makefile's ``make_study.jsonl`` lines)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None, []
+    fields: dict[str, str] = {}
+    for key, _, value in (line.partition(":") for line in text.splitlines() if ":" in line):
+        fields.setdefault(key.strip(), value.strip())  # the first processor's
+    flags = set(fields.get("flags", "").split())
+    return fields.get("model name"), sorted(flags & {"fma", "avx2", "avx512f"})
+
+
 def machine_info() -> dict[str, Any]:
+    cpu_model, cpu_simd = _cpuinfo()
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -69,6 +84,8 @@ def machine_info() -> dict[str, Any]:
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "machine": platform.machine(),
+        "cpu_model": cpu_model,
+        "cpu_simd": cpu_simd,
         "cpu_count": os.cpu_count(),
         "cpus_usable": usable,
         "python": platform.python_version(),
