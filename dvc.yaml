@@ -9,19 +9,25 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
+      - src/ahmpc/envs/__init__.py
+      - src/ahmpc/envs/cart_pendulum.py
+      - src/ahmpc/envs/collision_avoidance.py
+      - src/ahmpc/envs/plant.py
       - src/ahmpc/errors.py
-      - src/ahmpc/envs
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging
-      - src/ahmpc/mpc
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/episode_sets.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/runtime/__init__.py
+      - src/ahmpc/runtime/cli.py
+      - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/make_episode_sets.py
       - src/ahmpc/systems
-      - src/ahmpc/value_function.py
     params:
       - cart_pendulum
       - collision_avoidance
@@ -43,20 +49,23 @@ stages:
     cmd: python -m ahmpc.stages.collect_fixed_horizon --system ${item.system}
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/logging
+      - src/ahmpc/errors.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/rollout/runner.py
+      - src/ahmpc/runtime
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/collect_fixed_horizon.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
     params:
@@ -80,21 +89,18 @@ stages:
     cmd: python -m ahmpc.stages.evaluate_fixed_horizons --system ${item.system}
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/jobs.py
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout
+      - src/ahmpc/runtime
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/evaluate_fixed_horizons.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
@@ -126,23 +132,25 @@ stages:
     cmd: python -m ahmpc.stages.ablations
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/jobs.py
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout
+      - src/ahmpc/runtime/__init__.py
+      - src/ahmpc/runtime/cli.py
+      - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/pool.py
+      - src/ahmpc/runtime/signals.py
+      - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/ablations.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
@@ -170,20 +178,22 @@ stages:
     cmd: python -m ahmpc.stages.train_horizon_policy
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/episode_sets.py
+      - src/ahmpc/rollout/evaluate.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/rollout/runner.py
+      - src/ahmpc/runtime
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_horizon_policy.py
       - src/ahmpc/systems
@@ -213,21 +223,18 @@ stages:
     cmd: python -m ahmpc.stages.evaluate_horizon_policy
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/jobs.py
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout
+      - src/ahmpc/runtime
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/evaluate_horizon_policy.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
@@ -268,16 +275,23 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging
+      - src/ahmpc/errors.py
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/episode_sets.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/runtime/__init__.py
+      - src/ahmpc/runtime/cli.py
+      - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/pool.py
+      - src/ahmpc/runtime/signals.py
+      - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_supervised_predictor.py
       - src/ahmpc/systems
@@ -312,19 +326,15 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
       - src/ahmpc/config.py
-      - src/ahmpc/errors.py
       - src/ahmpc/envs
-      - src/ahmpc/evaluation/jobs.py
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/rollout.py
-      - src/ahmpc/evaluation/runner.py
-      - src/ahmpc/evaluation/test_set.py
+      - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout
+      - src/ahmpc/runtime
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/evaluate_baselines.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/systems
@@ -374,12 +384,15 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/config.py
       - src/ahmpc/errors.py
-      - src/ahmpc/evaluation/records.py
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/runtime/__init__.py
+      - src/ahmpc/runtime/cli.py
+      - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/timing.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/notebooks.py
-      - src/ahmpc/value_function.py
       - notebooks/vf_ablation.py
       - notebooks/learned_horizon.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
@@ -409,26 +422,32 @@ stages:
     cmd: python -m ahmpc.stages.figures
     deps:
       - src/ahmpc/__init__.py
+      - src/ahmpc/analysis/__init__.py
+      - src/ahmpc/analysis/figures.py
+      - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/analysis/markdown.py
+      - src/ahmpc/analysis/metrics.py
+      - src/ahmpc/analysis/statistics.py
       - src/ahmpc/config.py
+      - src/ahmpc/envs/__init__.py
+      - src/ahmpc/envs/cart_pendulum.py
+      - src/ahmpc/envs/collision_avoidance.py
+      - src/ahmpc/envs/plant.py
       - src/ahmpc/errors.py
-      - src/ahmpc/envs
-      - src/ahmpc/evaluation/figures.py
-      - src/ahmpc/evaluation/intervals.py
-      - src/ahmpc/evaluation/markdown.py
-      - src/ahmpc/evaluation/metrics.py
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/report.py
-      - src/ahmpc/evaluation/statistics.py
-      - src/ahmpc/evaluation/test_set.py
-      - src/ahmpc/logging
-      - src/ahmpc/mpc
+      - src/ahmpc/logging/__init__.py
+      - src/ahmpc/logging/scene.py
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/episode_sets.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/runtime/__init__.py
+      - src/ahmpc/runtime/cli.py
+      - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/figures.py
       - src/ahmpc/systems
-      - src/ahmpc/value_function.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv
@@ -466,17 +485,20 @@ stages:
     cmd: python -m ahmpc.stages.report
     deps:
       - src/ahmpc/__init__.py
+      - src/ahmpc/analysis/__init__.py
+      - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/analysis/markdown.py
+      - src/ahmpc/analysis/metrics.py
+      - src/ahmpc/analysis/report.py
+      - src/ahmpc/analysis/statistics.py
       - src/ahmpc/config.py
       - src/ahmpc/errors.py
-      - src/ahmpc/evaluation/intervals.py
-      - src/ahmpc/evaluation/markdown.py
-      - src/ahmpc/evaluation/metrics.py
-      - src/ahmpc/evaluation/records.py
-      - src/ahmpc/evaluation/report.py
-      - src/ahmpc/evaluation/statistics.py
       - src/ahmpc/registration.py
+      - src/ahmpc/rollout/__init__.py
+      - src/ahmpc/rollout/records.py
+      - src/ahmpc/runtime/__init__.py
+      - src/ahmpc/runtime/cli.py
       - src/ahmpc/stages/__init__.py
-      - src/ahmpc/stages/common.py
       - src/ahmpc/stages/report.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv

@@ -45,9 +45,9 @@ import pandas as pd
 import seaborn as sns
 from IPython.display import Markdown, display
 
+from ahmpc.analysis.notebook import inputs_report, project_root, skip_remaining_cells
 from ahmpc.config import SYSTEMS, load_config
-from ahmpc.evaluation import records
-from ahmpc.evaluation.notebook import inputs_report, project_root, skip_remaining_cells
+from ahmpc.rollout import records
 
 root = project_root(ROOT)
 rec = records.Records(root)

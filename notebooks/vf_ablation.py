@@ -25,7 +25,7 @@
 # positive when the value function helps. We report the mean of $\Delta$ over the test
 # episodes (and a fixed horizon's collection replicates), the same as a percentage of the cost
 # without the value function, and 95 % confidence intervals of rliable's stratified bootstrap,
-# paired by episode (`ahmpc.evaluation.intervals.paired_comparison`, the `statistics` seed and
+# paired by episode (`ahmpc.analysis.intervals.paired_comparison`, the `statistics` seed and
 # resamples of params.yaml; the report uses the same call on the evaluation set). The paper (Fig. 2) finds the
 # value function helps most near the horizon where performance changes abruptly and least for
 # long horizons.
@@ -50,9 +50,10 @@ import pandas as pd
 import seaborn as sns
 from IPython.display import Markdown, display
 
+from ahmpc.analysis import intervals
+from ahmpc.analysis.notebook import inputs_report, project_root, skip_remaining_cells
 from ahmpc.config import SYSTEMS, load_config
-from ahmpc.evaluation import intervals, records
-from ahmpc.evaluation.notebook import inputs_report, project_root, skip_remaining_cells
+from ahmpc.rollout import records
 from ahmpc.value_function import QuadraticValueFunction
 
 root = project_root(ROOT)

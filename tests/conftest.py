@@ -39,7 +39,7 @@ def evaluation_root(cfg, tmp_path_factory) -> Path:
 
     ``evaluate_policy`` (the runner) on 2 stored test episodes of 12 steps per system: fixed
     horizons 3 and 6 and a stand-in RL policy of seeds 0 and 1 (:class:`ObservedHorizon`), each
-    with and without a (random PSD) value function; labels from :mod:`ahmpc.evaluation.records`,
+    with and without a (random PSD) value function; labels from :mod:`ahmpc.rollout.records`,
     files at the :class:`Records` paths in the formats the stages write. The training curve has
     one row per seed at steps 0, 100, 200 from the RL episode rows (:func:`records.curve_row`); the
     ablation table relabels the fixed-horizon rows of collision avoidance (its schema, not an
@@ -52,11 +52,11 @@ def evaluation_root(cfg, tmp_path_factory) -> Path:
     import pandas as pd
 
     from ahmpc.agents import FixedHorizon
-    from ahmpc.envs import make_horizon_env
-    from ahmpc.evaluation import records
-    from ahmpc.evaluation.rollout import evaluate_policy
-    from ahmpc.evaluation.test_set import draw_test_set, save_test_set
+    from ahmpc.envs.horizon import make_horizon_env
     from ahmpc.mpc import make_mpc
+    from ahmpc.rollout import records
+    from ahmpc.rollout.episode_sets import draw_test_set, save_test_set
+    from ahmpc.rollout.evaluate import evaluate_policy
     from ahmpc.value_function import QuadraticValueFunction
 
     root = tmp_path_factory.mktemp("evaluation_root")

@@ -12,7 +12,7 @@ import scipy.linalg as sla
 from ahmpc.agents.baselines import (HorizonChoice, IterativeDeepening, SupervisedHorizon, SupervisedHorizonModel,
                                     decrease_margin, fit_supervised_predictor, iterative_deepening,
                                     label_best_horizons)
-from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import MPC, make_mpc
 from ahmpc.systems.base import SystemModel
 from ahmpc.value_function import QuadraticValueFunction

@@ -12,8 +12,8 @@ import pytest
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import SYSTEMS
-from ahmpc.envs import make_horizon_env
-from ahmpc.evaluation.runner import closed_loop
+from ahmpc.envs.horizon import make_horizon_env
+from ahmpc.rollout.runner import closed_loop
 from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.tools import bench
 

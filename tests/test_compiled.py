@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ahmpc.config import with_solver_options
-from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc.compiled import verified
 from ahmpc.mpc.ocp import build_ocp
@@ -121,8 +121,8 @@ _KEY_SCRIPT = """
 from ahmpc.config import SYSTEMS, load_config, with_solver_options
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc.compiled import verified
-from ahmpc.mpc.ocp import build_ocp
 from ahmpc.mpc.compiled import cache_key
+from ahmpc.mpc.ocp import build_ocp
 from ahmpc.mpc.ocp import build_ocp, solver_options
 m = make_mpc(with_solver_options(load_config({params!r}), SYSTEMS, jit=False), {system!r})
 ocp, nlp = build_ocp(m.model, {N}, m.gamma, m.cfg.input_change_weight)

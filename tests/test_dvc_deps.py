@@ -67,6 +67,9 @@ def import_closure(module: str) -> set[Path]:
         path = module_file(name)
         files.add(path)
         files.update(_package_inits(name))
+        parts = name.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))  # their packages' imports run too
+                 if module_file(".".join(parts[:i])) is not None]
         todo += sorted(imported_modules(path, name))
     return files
 
@@ -93,10 +96,12 @@ def test_closure_follows_imports_inside_functions_and_packages():
     # known answers: stages.train_horizon_policy imports ahmpc.train inside its job function;
     # ahmpc.config is imported by every stage; the package __init__ runs on every import
     closure = {str(f.relative_to(SRC)) for f in import_closure("ahmpc.stages.train_horizon_policy")}
-    assert {"ahmpc/train.py", "ahmpc/config.py", "ahmpc/__init__.py", "ahmpc/stages/common.py"} <= closure
+    assert {"ahmpc/train.py", "ahmpc/config.py", "ahmpc/__init__.py", "ahmpc/runtime/cli.py"} <= closure
     # and nothing outside the package (numpy, torch...) nor an unrelated stage
     assert all(f.startswith("ahmpc/") for f in closure)
     assert "ahmpc/stages/report.py" not in closure
+    # importing any module runs ahmpc/__init__.py, which imports ahmpc.registration
+    assert "ahmpc/registration.py" in {str(f.relative_to(SRC)) for f in import_closure("ahmpc.errors")}
 
 
 def test_uncovered_finds_a_missing_file():
@@ -127,7 +132,7 @@ def test_every_output_persists():
 def test_the_design_choice_defaults_the_stage_shows_are_its_parameters(stage):
     """Both stages mark the variant ``params.yaml`` uses in every ablation (``statistics.
     ablation_defaults``, keys in ``ABLATION_TITLES``): a changed default must rerun them."""
-    from ahmpc.evaluation.statistics import ABLATION_TITLES
+    from ahmpc.analysis.statistics import ABLATION_TITLES
 
     params = [str(p) for p in yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"][stage]["params"]]
     missing = [key for _, key in ABLATION_TITLES.values()

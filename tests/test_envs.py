@@ -17,7 +17,8 @@ from gymnasium.utils.env_checker import check_env
 
 import ahmpc  # noqa: F401  (registers the env ids)
 from ahmpc.config import config_from_dict, load_config
-from ahmpc.envs import HorizonEnv, horizon_to_action, make_horizon_env, make_plant, spec_to_json
+from ahmpc.envs import make_plant, spec_to_json
+from ahmpc.envs.horizon import HorizonEnv, horizon_to_action, make_horizon_env
 from ahmpc.mpc import make_mpc
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"

@@ -11,10 +11,10 @@ import pytest
 import yaml
 
 from ahmpc.config import EPISODE_SETS, SYSTEMS, ConfigError, config_from_dict, load_config
-from ahmpc.evaluation.records import Records
-from ahmpc.evaluation.test_set import draw_episode_set, load_episode_set
+from ahmpc.rollout.episode_sets import draw_episode_set, load_episode_set
+from ahmpc.rollout.records import Records
+from ahmpc.runtime.cli import InputError
 from ahmpc.stages import make_episode_sets
-from ahmpc.stages.common import InputError
 from ahmpc.stages.inputs import read_episode_set
 
 ROOT = Path(__file__).resolve().parents[1]

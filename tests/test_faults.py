@@ -25,13 +25,17 @@ import pytest
 import yaml
 
 from ahmpc.config import SYSTEMS, ConfigError
-from ahmpc.evaluation.records import Records
+from ahmpc.rollout.records import Records
+from ahmpc.rollout.records import load_timings
+from ahmpc.runtime.cli import cli
+from ahmpc.runtime.files import atomic_file
+from ahmpc.runtime.provenance import fingerprint
+from ahmpc.runtime.resume import Partial
+from ahmpc.runtime.timing import Timer
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
 from ahmpc.stages import evaluate_horizon_policy as evaluate_rl_stage
 from ahmpc.stages import make_episode_sets as test_set_stage
-from ahmpc.evaluation.records import load_timings
-from ahmpc.stages.common import Partial, Timer, atomic_file, cli, fingerprint
 from ahmpc.systems import make_model
 from ahmpc.tools.quick import MARKER, check_target, merge, prepare
 from ahmpc.value_function import QuadraticValueFunction
@@ -326,7 +330,7 @@ def test_a_stage_fingerprint_hashes_the_source_its_dvc_stage_depends_on():
     import yaml
 
     import ahmpc
-    from ahmpc.stages.common import stage_sources
+    from ahmpc.runtime.provenance import stage_sources
 
     package = Path(ahmpc.__file__).parent
     every = sorted(package.rglob("*.py"))
@@ -378,7 +382,8 @@ def config_with_steps(cfg, steps: int):
 POOL_SCRIPT = textwrap.dedent("""
     import os, sys, time
     from pathlib import Path
-    from ahmpc.stages.common import cli, run_pool
+    from ahmpc.runtime.cli import cli
+    from ahmpc.runtime.pool import run_pool
 
     def job(i, folder):
         tmp = Path(folder, f"{i}.tmp")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ahmpc.config import HorizonCostConfig
-from ahmpc.envs import make_horizon_env
-from ahmpc.mpc import make_mpc
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.envs.horizon import action_to_horizon, horizon_cost, horizon_to_action
+from ahmpc.mpc import make_mpc
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 N_MAX = 50

@@ -1,4 +1,4 @@
-"""Statistics of episode costs (ahmpc.evaluation.intervals): known answers on synthetic data."""
+"""Statistics of episode costs (ahmpc.analysis.intervals): known answers on synthetic data."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from rliable import metrics as rlm
 
-from ahmpc.evaluation import intervals as st
+from ahmpc.analysis import intervals as st
 
 REPS = 300  # bootstrap resamples in these tests: enough for the properties checked, cheap
 

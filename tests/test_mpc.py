@@ -16,7 +16,7 @@ import pytest
 import scipy.linalg
 
 from ahmpc.config import SolverConfig
-from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc import MPC
 from ahmpc.systems import cart_pendulum

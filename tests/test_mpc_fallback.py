@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ahmpc.config import with_solver_options
-from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import make_mpc
 from ahmpc.mpc.controller import _shift_g, _shift_w
 from ahmpc.mpc.ocp import solver_options

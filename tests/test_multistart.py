@@ -25,12 +25,12 @@ import pytest
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import ConfigError, SolverConfig, config_from_dict, to_dict, with_solver_options
-from ahmpc.envs import make_horizon_env
-from ahmpc.evaluation.records import Records
-from ahmpc.evaluation.runner import closed_loop
-from ahmpc.evaluation.test_set import load_test_set
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import MPC, WarmStart, make_mpc
 from ahmpc.mpc.controller import _shift_g, _shift_w
+from ahmpc.rollout.episode_sets import load_test_set
+from ahmpc.rollout.records import Records
+from ahmpc.rollout.runner import closed_loop
 from ahmpc.systems import collision_avoidance
 from ahmpc.systems.base import SystemModel
 

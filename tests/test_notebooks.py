@@ -1,7 +1,7 @@
 """The analysis notebooks run headless against a tiny synthetic pipeline output.
 
 The synthetic data directory is hand-made in the formats the evaluation stages write (episode
-rows by ``ahmpc.evaluation.records.episode_summary``): 2 fixed horizons and the RL policy with
+rows by ``ahmpc.rollout.records.episode_summary``): 2 fixed horizons and the RL policy with
 2 seeds, 2 episodes each, with and without the value function, a few steps, with crafted
 violations and goals. The shared fixture ``evaluation_root`` holds what the real rollout writes.
 """
@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ahmpc.evaluation.records import episode_summary
+from ahmpc.rollout.records import episode_summary
 from ahmpc.stages.notebooks import NOTEBOOKS_DIR, run_notebooks
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -148,7 +148,7 @@ def test_notebooks_read_what_the_runner_writes_and_say_what_is_missing(evaluatio
 
 def test_notebooks_find_the_project_root_from_a_subfolder(tmp_path: Path, monkeypatch) -> None:
     """``jupyter nbconvert --execute notebooks/X.ipynb`` runs in ``notebooks/``: ROOT=None climbs to dvc.yaml."""
-    from ahmpc.evaluation.notebook import project_root
+    from ahmpc.analysis.notebook import project_root
 
     (tmp_path / "dvc.yaml").write_text("stages: {}\n")
     (tmp_path / "notebooks").mkdir()

@@ -14,18 +14,19 @@ import yaml
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon
 from ahmpc.config import SYSTEMS, ConfigError, load_config
-from ahmpc.value_function import QuadraticValueFunction
-from ahmpc.envs import make_horizon_env, make_plant
-from ahmpc.mpc import make_mpc
-from ahmpc.evaluation.rollout import evaluate_policy, run_episode
-from ahmpc.evaluation.test_set import draw_test_set, load_test_set, save_test_set
-from ahmpc.evaluation.test_set import episode_set_path as set_path
+from ahmpc.envs import make_plant
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.logging.rerun import read_entity_counts
-from ahmpc.tools.quick import merge
+from ahmpc.mpc import make_mpc
+from ahmpc.rollout.episode_sets import draw_test_set, load_test_set, save_test_set
+from ahmpc.rollout.episode_sets import episode_set_path as set_path
+from ahmpc.rollout.evaluate import evaluate_policy, run_episode
 from ahmpc.seeding import episode_seeds, seed_sequence
 from ahmpc.stages import collect_fixed_horizon as collect_stage
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
 from ahmpc.stages import make_episode_sets as test_set_stage
+from ahmpc.tools.quick import merge
+from ahmpc.value_function import QuadraticValueFunction
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),

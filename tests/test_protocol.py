@@ -11,13 +11,15 @@ import pandas as pd
 import pytest
 
 from ahmpc.agents.baselines import IterativeDeepening
+from ahmpc.analysis import metrics
 from ahmpc.config import StatisticsConfig
-from ahmpc.envs import make_horizon_env
-from ahmpc.evaluation import metrics, records
-from ahmpc.evaluation.rollout import evaluate_policy
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import make_mpc
+from ahmpc.rollout import records
+from ahmpc.rollout.evaluate import evaluate_policy
+from ahmpc.runtime.provenance import fingerprint
+from ahmpc.runtime.resume import KeptJobs
 from ahmpc.seeding import replicate_seed
-from ahmpc.stages.common import KeptJobs, fingerprint
 from ahmpc.stages.evaluate_baselines import choose_vf_horizon
 from ahmpc.value_function import QuadraticValueFunction
 
@@ -202,7 +204,7 @@ def test_protocol_of_a_study_without_rl_or_baselines_yet(project, tmp_path):
 
 
 def test_results_page_states_the_set_and_the_verdict(project):
-    from ahmpc.evaluation.markdown import fmt, interval_table, protocol_section
+    from ahmpc.analysis.markdown import fmt, interval_table, protocol_section
 
     pr = metrics.protocol(project, "cart_pendulum", STATS)
     text = "\n".join(protocol_section({"cart_pendulum": pr}, STATS.confidence))

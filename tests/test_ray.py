@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 
 from ahmpc.config import SYSTEMS
-from ahmpc.evaluation.test_set import draw_test_set
+from ahmpc.rollout.episode_sets import draw_test_set
+from ahmpc.runtime.pool import run_pool
 from ahmpc.stages import evaluate_fixed_horizons as evaluate_stage
-from ahmpc.stages.common import run_pool
 from ahmpc.tools.compare import compare_frames
 
 ray = pytest.importorskip("ray")
@@ -83,7 +83,8 @@ def test_ray_cluster_gives_the_process_pools_records(cfg, cluster):
 SLEEPERS = textwrap.dedent("""
     import os, sys, time
     from pathlib import Path
-    from ahmpc.stages.common import cli, run_pool
+    from ahmpc.runtime.cli import cli
+    from ahmpc.runtime.pool import run_pool
 
     def job(i, folder):
         Path(folder, f"{i}.pid").write_text(str(os.getpid()))

@@ -11,8 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ahmpc.analysis import markdown, report as rep, statistics
 from ahmpc.config import load_config
-from ahmpc.evaluation import markdown, records, report as rep, statistics
+from ahmpc.rollout import records
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -95,7 +96,7 @@ def project(_synthetic: Path, tmp_path: Path) -> Path:
 def build_project(tmp_path: Path) -> Path:
     """Hand-made records of both systems under ``tmp_path`` (the layout the pipeline writes)."""
     from ahmpc.envs import make_plant
-    from ahmpc.evaluation.test_set import save_test_set
+    from ahmpc.rollout.episode_sets import save_test_set
 
     cfg = load_config(PARAMS)
     (tmp_path / "reports" / "eval").mkdir(parents=True)
@@ -242,7 +243,7 @@ def test_missing_file_names_the_stage(tmp_path: Path):
 
 
 def test_figures_stage_writes_pngs(project: Path):
-    from ahmpc.evaluation.figures import FIGURE_NAMES
+    from ahmpc.analysis.figures import FIGURE_NAMES
     from ahmpc.stages.figures import main
 
     main(["--params", str(PARAMS), "--root", str(project), "--formats", "png", "--dpi", "50"])  # fast
@@ -258,7 +259,7 @@ def test_figures_stage_writes_pngs(project: Path):
 def test_report_and_figures_read_what_the_runner_writes(evaluation_root: Path, tmp_path: Path):
     """The records of the real rollout code (shared fixture) go through report and figures;
     the metrics match numbers recomputed from the episode rows."""
-    from ahmpc.evaluation.figures import FIGURE_NAMES, make_figures
+    from ahmpc.analysis.figures import FIGURE_NAMES, make_figures
 
     root = tmp_path / "root"
     shutil.copytree(evaluation_root, root)

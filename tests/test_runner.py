@@ -1,4 +1,4 @@
-"""The one closed loop (ahmpc.evaluation.runner): budgets, episode starts, terminal cost, frames."""
+"""The one closed loop (ahmpc.rollout.runner): budgets, episode starts, terminal cost, frames."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from ahmpc.agents import FixedHorizon
-from ahmpc.envs import make_horizon_env, make_plant
-from ahmpc.evaluation.runner import RandomHorizon, closed_loop
+from ahmpc.envs import make_plant
+from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import make_mpc
+from ahmpc.rollout.runner import RandomHorizon, closed_loop
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 MAX_STEPS = 5

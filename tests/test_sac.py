@@ -14,10 +14,9 @@ import pytest
 import torch
 
 from ahmpc.agents.sac import BACKENDS, SACHorizon, load_sac, make_sac
-from ahmpc.envs import make_horizon_env
-from ahmpc.envs.horizon import action_to_horizon, horizon_to_action
-from ahmpc.evaluation.rollout import evaluate_policy
-from ahmpc.evaluation.test_set import draw_test_set
+from ahmpc.envs.horizon import action_to_horizon, horizon_to_action, make_horizon_env
+from ahmpc.rollout.episode_sets import draw_test_set
+from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.train import train_horizon_policy
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 

@@ -20,7 +20,7 @@ import yaml
 from ahmpc.agents.sac import (BACKENDS, ModelFileError, SACHorizon, horizon_observation_shape, load_sac, make_sac,
                               resolve_device, save_sac)
 from ahmpc.config import SYSTEMS, ConfigError, config_from_dict
-from ahmpc.envs import make_horizon_env
+from ahmpc.envs.horizon import make_horizon_env
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -205,7 +205,7 @@ def test_bench_sac_times_every_candidate_at_the_study_settings(cfg):
 def test_check_models_names_the_model_of_the_wrong_system(cfg, runs):
     """``check_models`` accepts a model of the system it is checked for and refuses one of the
     other system with the one-line input error: the file and the stage that remakes it."""
-    from ahmpc.stages.common import InputError
+    from ahmpc.runtime.cli import InputError
     from ahmpc.stages.inputs import check_models
 
     cfg = _cfg(cfg, "sbx")

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import ahmpc
-from ahmpc.stages.common import run_pool
+from ahmpc.runtime.pool import run_pool
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -47,7 +47,7 @@ def test_pool_workers_run_one_thread_whatever_the_parent_uses():
 
 AFTER_JAX = """
 import sys
-from ahmpc.stages.common import run_pool
+from ahmpc.runtime.pool import run_pool
 
 
 def job(x):

@@ -14,8 +14,8 @@ import pytest
 import scipy.linalg
 
 from ahmpc.agents import FixedHorizon
-from ahmpc.envs import make_horizon_env
-from ahmpc.evaluation.runner import closed_loop
+from ahmpc.envs.horizon import make_horizon_env
+from ahmpc.rollout.runner import closed_loop
 
 from ahmpc.collect import collect_fixed_horizon, fit_stored, frame_arrays
 from ahmpc.config import ConfigError, ValueFunctionConfig, config_from_dict, load_config, to_dict, with_solver_options
@@ -413,7 +413,7 @@ def test_bad_design_parameters_name_their_key(section: str, key: str, value) -> 
 
 
 def test_design_choices_table_names_the_lowest_variant_per_option(cfg) -> None:
-    from ahmpc.evaluation import markdown
+    from ahmpc.analysis import markdown
 
     cfg = dataclasses.replace(cfg, value_function=dataclasses.replace(cfg.value_function, structure="full",
                                                                       violation="none"))

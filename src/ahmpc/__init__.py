@@ -25,7 +25,7 @@ def pin_threads(force: bool = False) -> None:
     Sets the thread variables (kept if the user set them, unless ``force``) before numpy and
     torch load their thread pools, and pins torch if it is already loaded. Runs on
     ``import ahmpc`` (the first import of every entry point); pool workers and Ray tasks call
-    it with ``force=True`` (``ahmpc.stages.common``), Ray tasks also get the variables in
+    it with ``force=True`` (``ahmpc.runtime.signals``), Ray tasks also get the variables in
     their environment before any import.
     """
     for var in THREAD_VARS:

@@ -1,7 +1,7 @@
 """Fixed-horizon data collection with value-function learning (paper 3.3, SPEC 3).
 
 For one horizon ``N``: ``collect.steps`` closed-loop steps of the MPC with that horizon
-(:func:`ahmpc.evaluation.runner.closed_loop` from seeded resets), then a final fit on all the
+(:func:`ahmpc.rollout.runner.closed_loop` from seeded resets), then a final fit on all the
 data. ``value_function.fit_mode`` says what the MPC's terminal cost is meanwhile:
 
 * ``joint`` (paper): the value function refitted every ``value_function.refit_every`` steps
@@ -23,9 +23,8 @@ from tqdm import tqdm
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import Config
-from ahmpc.envs import make_horizon_env
-from ahmpc.envs.horizon import horizon_cost
-from ahmpc.evaluation.runner import closed_loop
+from ahmpc.envs.horizon import horizon_cost, make_horizon_env
+from ahmpc.rollout.runner import closed_loop
 from ahmpc.seeding import episode_seeds, replicate_seed, seed_sequence
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 

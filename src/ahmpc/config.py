@@ -284,7 +284,7 @@ class SACConfig:
 @dataclass(frozen=True)
 class EpisodeSetConfig:
     """One stored episode set (params sections ``validation``, ``test``, ``evaluation``): its
-    size and the root seed of its own stream (``ahmpc.evaluation.test_set.draw_episode_set``)."""
+    size and the root seed of its own stream (``ahmpc.rollout.episode_sets.draw_episode_set``)."""
 
     episodes: int
     seed: int
@@ -306,7 +306,7 @@ class RecordingsConfig:
 
 @dataclass(frozen=True)
 class StatisticsConfig:
-    """The bootstrap behind every interval of the report (:mod:`ahmpc.evaluation.intervals`)."""
+    """The bootstrap behind every interval of the report (:mod:`ahmpc.analysis.intervals`)."""
 
     seed: int
     reps: int  # bootstrap resamples
@@ -369,7 +369,7 @@ class BaselinesConfig:
 
 @dataclass(frozen=True)
 class WorkersConfig:
-    """Where a stage's jobs run (``ahmpc.stages.common.run_pool``); never changes a result.
+    """Where a stage's jobs run (``ahmpc.runtime.pool.run_pool``); never changes a result.
 
     ``process``: a local pool of ``collect.workers`` / ``sac.workers`` processes. ``ray``: every
     job is a Ray task (one CPU, one thread) on the cluster at ``RAY_ADDRESS``, or on a local

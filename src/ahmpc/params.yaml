@@ -195,7 +195,7 @@ ablations:
 workers:
   backend: process  # process: local pool of collect.workers / sac.workers processes; ray: Ray tasks at RAY_ADDRESS or a local Ray
 
-# The bootstrap of every interval of the report (ahmpc.evaluation.intervals, rliable):
+# The bootstrap of every interval of the report (ahmpc.analysis.intervals, rliable):
 # stratified over (replicate or seed) x episode, percentile intervals
 statistics:
   seed: 20260101

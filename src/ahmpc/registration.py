@@ -1,13 +1,14 @@
 """Gymnasium registration of the four environments, run on ``import ahmpc``.
 
-Entry points are strings (``"ahmpc.envs:..."``), so registering imports neither CasADi nor
-the MPC; ``gym.make`` imports :mod:`ahmpc.envs` on first use. Ids:
+Entry points are strings (``"ahmpc.envs:..."``, ``"ahmpc.envs.horizon:..."``), so registering
+imports neither CasADi nor the MPC; ``gym.make`` imports the module on first use (a plant
+without the MPC). Ids:
 
 * ``ahmpc/CartPendulum-v0``, ``ahmpc/CollisionAvoidance-v0``: the plants;
 * ``ahmpc/CartPendulumHorizon-v0``, ``ahmpc/CollisionAvoidanceHorizon-v0``: the horizon envs.
 
 Keyword arguments of ``gym.make`` go to the factories (:func:`ahmpc.envs.make_plant`,
-:func:`ahmpc.envs.make_horizon_env`): ``cfg``, ``render_mode`` and, for the horizon envs,
+:func:`ahmpc.envs.horizon.make_horizon_env`): ``cfg``, ``render_mode`` and, for the horizon envs,
 ``mpc`` and ``terminal_cost``.
 """
 
@@ -18,8 +19,8 @@ import gymnasium as gym
 ENV_IDS = {
     "ahmpc/CartPendulum-v0": "ahmpc.envs:make_cart_pendulum",
     "ahmpc/CollisionAvoidance-v0": "ahmpc.envs:make_collision_avoidance",
-    "ahmpc/CartPendulumHorizon-v0": "ahmpc.envs:make_cart_pendulum_horizon",
-    "ahmpc/CollisionAvoidanceHorizon-v0": "ahmpc.envs:make_collision_avoidance_horizon",
+    "ahmpc/CartPendulumHorizon-v0": "ahmpc.envs.horizon:make_cart_pendulum_horizon",
+    "ahmpc/CollisionAvoidanceHorizon-v0": "ahmpc.envs.horizon:make_collision_avoidance_horizon",
 }
 
 

@@ -1,7 +1,7 @@
 """Learning the horizon: SAC (``sac.backend``, :mod:`ahmpc.agents.sac`) on the horizon env, value function jointly.
 
 The SAC agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` (built by
-:func:`~ahmpc.envs.make_horizon_env`) whose terminal cost is a learner that adds every transition and refits the MPC's quadratic value function every
+:func:`~ahmpc.envs.horizon.make_horizon_env`) whose terminal cost is a learner that adds every transition and refits the MPC's quadratic value function every
 ``value_function.refit_every`` steps (pushed into the MPC as NLP parameters). A callback
 scores the deterministic policy on the stored test set every ``sac.eval_every`` steps
 (the training curve), with the value function as it is at that moment.
@@ -24,9 +24,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from ahmpc.agents.sac import SACHorizon, make_sac, save_sac
 from ahmpc.config import Config
-from ahmpc.envs import HorizonEnv, make_horizon_env
-from ahmpc.evaluation.records import curve_row
-from ahmpc.evaluation.rollout import evaluate_policy
+from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
+from ahmpc.rollout.evaluate import evaluate_policy
+from ahmpc.rollout.records import curve_row
 from ahmpc.value_function import ValueFunctionLearner
 
 

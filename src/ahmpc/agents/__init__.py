@@ -1,7 +1,7 @@
 """Horizon policies behind one interface: fixed horizons and the learned SAC policy.
 
 A policy maps the horizon env's observation to a horizon ``N``; every policy goes
-through the same closed loop (:func:`ahmpc.evaluation.runner.closed_loop`) on the same test set.
+through the same closed loop (:func:`ahmpc.rollout.runner.closed_loop`) on the same test set.
 The SAC policy (build, save, load, act) lives in :mod:`ahmpc.agents.sac`.
 """
 

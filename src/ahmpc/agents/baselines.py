@@ -179,7 +179,7 @@ class IterativeDeepening:
     :func:`iterative_deepening` and keeps the result in ``last_choice`` for the rollout.
     """
 
-    env: Any  # ahmpc.envs.HorizonEnv (not imported: agents must not depend on envs at import)
+    env: Any  # ahmpc.envs.horizon.HorizonEnv (not imported: agents must not depend on envs at import)
     horizons: Sequence[int]
     alpha: float
     terminal_feedback: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
@@ -206,7 +206,7 @@ def label_best_horizons(env: Any, episodes: Sequence[dict], horizons: Sequence[i
     """States of closed-loop runs labelled with their best horizon (see the module docstring).
 
     Args:
-        env: a :class:`~ahmpc.envs.HorizonEnv` (with the value function the predictor will run with).
+        env: a :class:`~ahmpc.envs.horizon.HorizonEnv` (with the value function the predictor will run with).
         episodes: stored episode specs to run (their own seed stream).
         horizons: the grid; its largest is the reference.
         tol: tolerance on ``max |u0_N - u0_ref| / (u_ub - u_lb)``.

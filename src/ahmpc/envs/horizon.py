@@ -11,9 +11,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ahmpc.config import HorizonCostConfig
+from ahmpc.config import Config, HorizonCostConfig, load_config
+from ahmpc.envs import make_plant
 from ahmpc.envs.plant import PlantEnv
-from ahmpc.mpc import MPC, WarmStart
+from ahmpc.mpc import MPC, WarmStart, make_mpc
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 
@@ -174,3 +175,23 @@ class HorizonEnv(gym.Env):
 
     def render(self):
         return self.plant.render()
+
+
+def make_horizon_env(cfg: Config | None, system: str, mpc: MPC | None = None, terminal_cost: TerminalCost = None,
+                     render_mode: str | None = None) -> HorizonEnv:
+    """Horizon env of ``system``; ``mpc`` may be shared between envs (it is stateless).
+
+    ``terminal_cost`` (``None``, a value function or a learner): see :class:`HorizonEnv`.
+    """
+    cfg = cfg or load_config()
+    plant = make_plant(cfg, system, render_mode)
+    return HorizonEnv(plant, mpc or make_mpc(cfg, system), getattr(cfg.horizon_policy, system), terminal_cost)
+
+
+# entry points of the registered horizon-env ids (ahmpc.registration)
+def make_cart_pendulum_horizon(cfg: Config | None = None, **kwargs) -> HorizonEnv:
+    return make_horizon_env(cfg, "cart_pendulum", **kwargs)
+
+
+def make_collision_avoidance_horizon(cfg: Config | None = None, **kwargs) -> HorizonEnv:
+    return make_horizon_env(cfg, "collision_avoidance", **kwargs)

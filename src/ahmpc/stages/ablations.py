@@ -41,10 +41,13 @@ import pandas as pd
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon, replicate_config
 from ahmpc.config import ABLATION_OPTIONS, ABLATIONS_WITHOUT_VALUE_FUNCTION, Config, to_dict, with_solver_options
-from ahmpc.evaluation.jobs import evaluate_job
-from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import (Timer, atomic_file, cli, in_scratch, load, parser, pin_threads,
-                                 replace_dir_with_files, run_pool)
+from ahmpc.rollout.jobs import evaluate_job
+from ahmpc.rollout.records import Records
+from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.files import atomic_file, in_scratch, replace_dir_with_files
+from ahmpc.runtime.pool import run_pool
+from ahmpc.runtime.signals import pin_threads
+from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import read_episode_set
 
 SYSTEM = "collision_avoidance"

@@ -20,9 +20,14 @@ import pandas as pd
 
 from ahmpc.collect import collect_fixed_horizon, replicate_config
 from ahmpc.config import Config
-from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import (Partial, Timer, atomic_file, cli, fingerprint, in_scratch, load, parser,
-                                 pin_threads, run_pool, write_json, write_provenance)
+from ahmpc.rollout.records import Records
+from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.files import atomic_file, in_scratch, write_json
+from ahmpc.runtime.pool import run_pool
+from ahmpc.runtime.provenance import fingerprint, write_provenance
+from ahmpc.runtime.resume import Partial
+from ahmpc.runtime.signals import pin_threads
+from ahmpc.runtime.timing import Timer
 
 
 def _collect(folder: Path, cfg: Config, system: str, N: int, replicate: int) -> dict:

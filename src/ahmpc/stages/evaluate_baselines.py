@@ -7,14 +7,14 @@
   collection replicate) is scored there, and the cheapest mean total (ties: the shorter
   horizon) is the one evaluated on the test and evaluation sets; the choice and every
   candidate's validation mean go to ``reports/baselines/<system>_choice.json``. Every horizon it
-  tries is charged (:func:`ahmpc.evaluation.runner.charge_every_solve`).
+  tries is charged (:func:`ahmpc.rollout.runner.charge_every_solve`).
 * the *supervised* predictor (Gardezi and Hasan 2018) saved by ``train_supervised_predictor``,
   with the value functions of its reference horizon (one run per replicate).
 
 Rows like every evaluation's (kind ``baselines``; ``vf_N`` names the value function's horizon):
 ``data/eval/<system>/baselines_steps.parquet``, ``reports/eval/<system>_baselines_episodes.csv``,
 recordings of the test-set episodes under ``data/recordings/<system>/baselines``. Resumable per
-job (:class:`ahmpc.stages.common.KeptJobs`).
+job (:class:`ahmpc.runtime.resume.KeptJobs`).
 """
 
 from __future__ import annotations
@@ -23,9 +23,13 @@ from functools import partial
 from pathlib import Path
 
 from ahmpc.config import EPISODE_SETS, Config
-from ahmpc.evaluation.records import ITERATIVE_DEEPENING, SUPERVISED, baseline_labels
-from ahmpc.stages.common import (InputError, KeptJobs, Timer, cli, fingerprint, scratch_job, start,
-                                 write_json)
+from ahmpc.rollout.records import ITERATIVE_DEEPENING, SUPERVISED, baseline_labels
+from ahmpc.runtime.cli import InputError, cli, start
+from ahmpc.runtime.files import write_json
+from ahmpc.runtime.pool import scratch_job
+from ahmpc.runtime.provenance import fingerprint
+from ahmpc.runtime.resume import KeptJobs
+from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import check_value_function, read_episode_sets
 
 
@@ -41,7 +45,7 @@ def _policy(cfg: Config, policy: str, inputs: Path):
 
 def _evaluate(folder: Path, cfg: Config, system: str, policy: str, vf_N: int, replicate: int, episode_set: str,
               episodes: list, record: bool, inputs: Path):
-    from ahmpc.evaluation.jobs import evaluate_job
+    from ahmpc.rollout.jobs import evaluate_job
 
     return evaluate_job(cfg, system, _policy(cfg, policy, inputs), str(inputs / "value_function.json"), True,
                         episodes, baseline_labels(policy, vf_N, replicate, episode_set),

@@ -19,9 +19,13 @@ from pathlib import Path
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import Config
-from ahmpc.evaluation.jobs import evaluate_job
-from ahmpc.evaluation.records import fixed_labels
-from ahmpc.stages.common import Timer, cli, fingerprint, run_evaluation, scratch_job, start
+from ahmpc.rollout.jobs import evaluate_job
+from ahmpc.rollout.records import fixed_labels
+from ahmpc.runtime.cli import cli, start
+from ahmpc.runtime.pool import scratch_job
+from ahmpc.runtime.provenance import fingerprint
+from ahmpc.runtime.resume import run_evaluation
+from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import check_value_function, read_episode_sets
 
 

@@ -15,8 +15,12 @@ from functools import partial
 from pathlib import Path
 
 from ahmpc.config import Config
-from ahmpc.evaluation.records import rl_labels
-from ahmpc.stages.common import Timer, cli, fingerprint, run_evaluation, scratch_job, start
+from ahmpc.rollout.records import rl_labels
+from ahmpc.runtime.cli import cli, start
+from ahmpc.runtime.pool import scratch_job
+from ahmpc.runtime.provenance import fingerprint
+from ahmpc.runtime.resume import run_evaluation
+from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import check_models, check_value_function, read_episode_sets
 
 
@@ -24,7 +28,7 @@ def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, e
               record: bool, inputs: Path):
 
     from ahmpc.agents.sac import SACHorizon, load_sac
-    from ahmpc.evaluation.jobs import evaluate_job
+    from ahmpc.rollout.jobs import evaluate_job
 
     policy = SACHorizon(load_sac(inputs / "model.zip", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
     return evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,

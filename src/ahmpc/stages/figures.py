@@ -13,11 +13,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ahmpc.stages.common import Timer, cli, load, parser
+from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.timing import Timer
 
 
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.evaluation.figures import DPI, FIGURE_NAMES, FORMATS, make_figures, performance_profiles
+    from ahmpc.analysis.figures import DPI, FIGURE_NAMES, FORMATS, make_figures, performance_profiles
 
     p = parser(__doc__)
     p.add_argument("--only", nargs="+", choices=list(FIGURE_NAMES), default=list(FIGURE_NAMES),

@@ -2,8 +2,8 @@
 
 :func:`read_episode_set` (a stored episode set), :func:`check_value_function` (a stored value
 function of the right size), :func:`check_models` (saved SAC models of the right system)
-raise :class:`ahmpc.stages.common.InputError` with one line naming the file and field.
-Kept apart from ``stages.common`` so the stages that read only tables (figures, report)
+raise :class:`ahmpc.runtime.cli.InputError` with one line naming the file and field.
+Kept apart from :mod:`ahmpc.runtime` so the stages that read only tables (figures, report)
 do not depend on the envs and the MPC.
 """
 
@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 
 from ahmpc.config import Config
-from ahmpc.stages.common import InputError
+from ahmpc.runtime.cli import InputError
 
 
 def read_episode_set(cfg: Config, root: Path, system: str, name: str) -> list[dict]:
@@ -21,8 +21,8 @@ def read_episode_set(cfg: Config, root: Path, system: str, name: str) -> list[di
     readable JSON of that system, a non-empty episode list, every episode with the fields a
     freshly drawn one has."""
     from ahmpc.envs import make_plant, spec_to_json
-    from ahmpc.evaluation.records import Records
-    from ahmpc.evaluation.test_set import episode_set_rng, load_episode_set
+    from ahmpc.rollout.episode_sets import episode_set_rng, load_episode_set
+    from ahmpc.rollout.records import Records
 
     path = Records(root).episode_set(system, name)
     remedy = "run `dvc repro make_episode_sets`"
@@ -70,7 +70,7 @@ def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
     """Every ``(system, path)`` is a saved SAC model of ``cfg.sac.backend`` whose observations are
     ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both); the
     first bad model raises. Loading an sbx model here starts JAX in the stage process, which is
-    harmless: :func:`ahmpc.stages.common.run_pool` spawns its workers, it does not fork them.
+    harmless: :func:`ahmpc.runtime.pool.run_pool` spawns its workers, it does not fork them.
     """
     from ahmpc.agents.sac import ModelFileError, load_sac
 
@@ -86,7 +86,7 @@ def read_episode_sets(cfg: Config, root: Path, system: str) -> tuple[dict[str, l
     """Every stored episode set of ``system`` (name -> checked episodes, :func:`read_episode_set`)
     and their files (inputs of a stage's resume fingerprint)."""
     from ahmpc.config import EPISODE_SETS
-    from ahmpc.evaluation.records import Records
+    from ahmpc.rollout.records import Records
 
     sets = {name: read_episode_set(cfg, root, system, name) for name in EPISODE_SETS}
     return sets, [Records(root).episode_set(system, name) for name in EPISODE_SETS]

@@ -5,9 +5,10 @@ drawn before any is written)."""
 from __future__ import annotations
 
 from ahmpc.config import EPISODE_SETS, SYSTEMS
-from ahmpc.evaluation.records import Records
-from ahmpc.evaluation.test_set import draw_episode_set, save_episode_set
-from ahmpc.stages.common import Timer, cli, load, parser
+from ahmpc.rollout.episode_sets import draw_episode_set, save_episode_set
+from ahmpc.rollout.records import Records
+from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.timing import Timer
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -21,7 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from ahmpc.stages.common import Timer, cli
+from ahmpc.runtime.cli import cli
+from ahmpc.runtime.timing import Timer
 
 # The project's notebooks, next to src/ (the default when run from elsewhere than the root).
 NOTEBOOKS_DIR = Path(__file__).resolve().parents[3] / "notebooks"

@@ -11,11 +11,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ahmpc.stages.common import cli, load, parser
+from ahmpc.runtime.cli import cli, load, parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.evaluation.report import write_report
+    from ahmpc.analysis.report import write_report
 
     p = parser(__doc__)
     args = p.parse_args(argv)

@@ -20,8 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from ahmpc.config import Config
-from ahmpc.evaluation.records import Records
-from ahmpc.stages.common import Timer, atomic_file, cli, in_scratch, load, parser, pin_threads, run_pool, write_json
+from ahmpc.rollout.records import Records
+from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.files import atomic_file, in_scratch, write_json
+from ahmpc.runtime.pool import run_pool
+from ahmpc.runtime.signals import pin_threads
+from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import check_value_function
 
 
@@ -37,7 +41,7 @@ def labelling_episodes(cfg: Config, system: str) -> list[dict]:
 
 def _train(folder: Path, cfg: Config, system: str, inputs: Path) -> dict:
     from ahmpc.agents.baselines import fit_supervised_predictor, label_best_horizons
-    from ahmpc.envs import make_horizon_env
+    from ahmpc.envs.horizon import make_horizon_env
     from ahmpc.value_function import QuadraticValueFunction
 
     sup = cfg.baselines.supervised

@@ -1,7 +1,7 @@
 """Benchmark of the variable-horizon MPC in closed loop: ``python -m ahmpc.tools.bench``.
 
 Warm closed-loop episodes of the horizon env (the study's one closed loop,
-:func:`ahmpc.evaluation.runner.closed_loop`) on both systems, the same episodes for every
+:func:`ahmpc.rollout.runner.closed_loop`) on both systems, the same episodes for every
 horizon (reset seeds from ``test.seed`` through :mod:`ahmpc.seeding`, purpose ``bench``),
 for fixed horizons ``N in {5, 10, 20, 30, 50}`` and for a *switching* run in which the horizon is redrawn uniformly in ``[1, N_max]`` every step (what an RL horizon policy does to
 the warm start). Timed is ``env.last_record.solve_time_s`` of every solve, i.e. the whole MPC call
@@ -43,10 +43,10 @@ import numpy as np
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import SYSTEMS, Config, load_config, with_solver_options
-from ahmpc.envs import HorizonEnv, make_horizon_env
-from ahmpc.evaluation.runner import RandomHorizon, closed_loop
+from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
+from ahmpc.rollout.runner import RandomHorizon, closed_loop
+from ahmpc.runtime.provenance import versions
 from ahmpc.seeding import episode_seeds, seed_sequence
-from ahmpc.stages.common import versions
 
 FIXED_HORIZONS = (5, 10, 20, 30, 50)
 DEFAULT_EPISODES = 5

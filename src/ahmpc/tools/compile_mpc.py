@@ -23,7 +23,9 @@ from __future__ import annotations
 import time
 
 from ahmpc.config import Config
-from ahmpc.stages.common import cli, load, parser, pin_threads, run_pool
+from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.pool import run_pool
+from ahmpc.runtime.signals import pin_threads
 
 
 def _compile(cfg: Config, system: str, horizons: list[int]) -> tuple[str, list[int], float]:

@@ -1,8 +1,8 @@
 """Rollouts of any horizon policy on stored episodes -> tidy records.
 
-One row per step and one per episode (columns: :mod:`ahmpc.evaluation.records`); the same
+One row per step and one per episode (columns: :mod:`ahmpc.rollout.records`); the same
 code scores fixed horizons and the RL policy, with and without the value function, on the
-same stored test set. The closed loop itself is :func:`ahmpc.evaluation.runner.closed_loop`.
+same stored test set. The closed loop itself is :func:`ahmpc.rollout.runner.closed_loop`.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import pandas as pd
 
 from ahmpc.agents import HorizonPolicy
 from ahmpc.envs.horizon import HorizonEnv
-from ahmpc.evaluation.records import OPTIONAL_STEP_COLUMNS, STEP_SCALARS, episode_summary, recording_name
-from ahmpc.evaluation.runner import Step, closed_loop
+from ahmpc.rollout.records import OPTIONAL_STEP_COLUMNS, STEP_SCALARS, episode_summary, recording_name
+from ahmpc.rollout.runner import Step, closed_loop
 
 
 def step_row(step: Step) -> dict[str, Any]:
@@ -35,7 +35,7 @@ def run_episode(env: HorizonEnv, policy: HorizonPolicy, episode: dict[str, Any],
     """Roll ``policy`` out on one stored ``episode``.
 
     Returns the tidy step rows, the episode summary, and (if ``keep_predictions``) the
-    per-step frames a rerun recording needs (:func:`ahmpc.evaluation.runner.recording_frame`).
+    per-step frames a rerun recording needs (:func:`ahmpc.rollout.runner.recording_frame`).
     """
     steps = list(closed_loop(env, policy, episodes=[episode], frames=keep_predictions))
     rows = [step_row(s) for s in steps]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ahmpc.evaluation.records import Records
+from ahmpc.rollout.records import Records
 
 
 def project_root(root: str | Path | None) -> Path:

@@ -3,7 +3,7 @@
 * :class:`Records`: the paths of ``data/`` and ``reports/`` under a project root (the folder
   holding ``dvc.yaml``), and :meth:`Records.find` to locate that root from anywhere inside it;
 * the column schema of the evaluation records (step rows ``STEP_*``, episode rows
-  ``EPISODE_*``, labels ``LABELS``) that :mod:`ahmpc.evaluation.rollout` writes;
+  ``EPISODE_*``, labels ``LABELS``) that :mod:`ahmpc.rollout.evaluate` writes;
 * the loaders (:func:`load_episodes`, :func:`load_steps`, :func:`load_curve`,
   :func:`load_ablations`) that report, figures and notebooks read them with: the text-to-bool
   conversion of the flags is done here, once (:func:`as_bool`); a missing file raises a

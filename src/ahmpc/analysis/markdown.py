@@ -1,7 +1,7 @@
 """The generated results page ``reports/results.md`` (Markdown tables and text).
 
-Every number comes from :mod:`ahmpc.evaluation.metrics` / :mod:`ahmpc.evaluation.statistics`
-or from the records (:mod:`ahmpc.evaluation.records`); nothing here computes a statistic.
+Every number comes from :mod:`ahmpc.analysis.metrics` / :mod:`ahmpc.analysis.statistics`
+or from the records (:mod:`ahmpc.rollout.records`); nothing here computes a statistic.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ from typing import Any
 
 import pandas as pd
 
+from ahmpc.analysis.intervals import ablation_comparisons
 from ahmpc.config import ABLATIONS_WITHOUT_VALUE_FUNCTION, SYSTEMS, Config
-from ahmpc.evaluation.intervals import ablation_comparisons
-from ahmpc.evaluation.records import (ITERATIVE_DEEPENING, ORACLE, RL, SUPERVISED, Records, horizon_of, load_ablations,
+from ahmpc.rollout.records import (ITERATIVE_DEEPENING, ORACLE, RL, SUPERVISED, Records, horizon_of, load_ablations,
                                       load_timings, policy_order)
-from ahmpc.evaluation.statistics import (ABLATION_TITLES, CONVERGENCE_TOL, PARTS, abrupt_change, ablation_defaults,
+from ahmpc.analysis.statistics import (ABLATION_TITLES, CONVERGENCE_TOL, PARTS, abrupt_change, ablation_defaults,
                                          ablation_stats, policy_totals,
                                          short_long_split)
 
@@ -283,7 +283,7 @@ def interval(lo: float, hi: float) -> str:
 
 
 def interval_table(pr: Any) -> str:
-    """Per policy of a :class:`ahmpc.evaluation.metrics.Protocol`: runs, mean and IQM of the episode
+    """Per policy of a :class:`ahmpc.analysis.metrics.Protocol`: runs, mean and IQM of the episode
     total with their intervals; the oracle and the baselines included, the best fixed horizon marked."""
     lines = ["| policy | VF | runs | episodes | mean total [CI] | IQM [CI] |", "|---|---|---:|---:|---:|---:|"]
     rows = pr.table.assign(name=pr.table.policy.str.rsplit("/", n=1).str[0],

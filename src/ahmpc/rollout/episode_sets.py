@@ -4,7 +4,7 @@ Three sets per system (``ahmpc.config.EPISODE_SETS``; docs/protocol.md says whic
 what): ``validation``, ``test`` (the paper's 10 episodes) and ``evaluation``. Each is drawn
 from its own stream, ``seed_sequence(<set>.seed, <set>, system)``, so the test set is the
 one drawn before the other two existed, bit for bit. Files live at
-:meth:`ahmpc.evaluation.records.Records.episode_set`; the stage ``make_episode_sets`` writes
+:meth:`ahmpc.rollout.records.Records.episode_set`; the stage ``make_episode_sets`` writes
 them and :func:`ahmpc.stages.inputs.read_episode_set` reads them back, checked.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 
 from ahmpc.config import EPISODE_SETS, SYSTEMS, Config
 from ahmpc.envs import make_plant, spec_to_json
-from ahmpc.evaluation.records import Records
+from ahmpc.rollout.records import Records
 from ahmpc.seeding import seed_sequence
 
 

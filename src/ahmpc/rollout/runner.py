@@ -2,7 +2,7 @@
 
 :func:`closed_loop` is used by fixed-horizon data collection (:mod:`ahmpc.collect`, a step
 budget from seeded resets, a value-function learner as terminal cost), test-set evaluation
-and the SAC training curve (:mod:`ahmpc.evaluation.rollout`, stored episodes, optional
+and the SAC training curve (:mod:`ahmpc.rollout.evaluate`, stored episodes, optional
 recording frames; a policy that solves several horizons per step, such as iterative
 deepening, is charged for all of them: :func:`charge_every_solve`) and the MPC benchmark (:mod:`ahmpc.tools.bench`, seeded episodes). SB3's
 ``learn()`` steps the same env through ``env.step``.

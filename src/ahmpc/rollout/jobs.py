@@ -9,9 +9,8 @@ import pandas as pd
 
 from ahmpc.agents import HorizonPolicy
 from ahmpc.config import Config
-from ahmpc.envs import make_horizon_env
-from ahmpc.envs.horizon import HorizonEnv
-from ahmpc.evaluation.rollout import evaluate_policy
+from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
+from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.value_function import QuadraticValueFunction
 
 

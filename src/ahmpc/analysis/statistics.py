@@ -11,7 +11,7 @@ Conventions, used everywhere:
 * ``convergence_steps``: see :func:`convergence_step`; the stability of the late training
   curve: :func:`curve_jumps`.
 
-Input frames are those of :mod:`ahmpc.evaluation.records` (flags already bool).
+Input frames are those of :mod:`ahmpc.rollout.records` (flags already bool).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ahmpc.evaluation.records import RL, horizon_of, policy_order
+from ahmpc.rollout.records import RL, horizon_of, policy_order
 
 PARTS = ("performance", "computation", "constraint", "total")
 

@@ -1,10 +1,10 @@
 """The numbers of ``reports/metrics.json``, per system, from the evaluation records.
 
-:func:`compute` loads the records (:mod:`ahmpc.evaluation.records`) and applies
-:mod:`ahmpc.evaluation.statistics` (the test set, the table against the paper) and, with the
+:func:`compute` loads the records (:mod:`ahmpc.rollout.records`) and applies
+:mod:`ahmpc.analysis.statistics` (the test set, the table against the paper) and, with the
 ``statistics`` params, :func:`protocol` (the study's own answer with intervals: best fixed
 horizon chosen on the validation set, everything else on the evaluation set, by
-:mod:`ahmpc.evaluation.intervals`); :func:`clean` makes the result plain JSON.
+:mod:`ahmpc.analysis.intervals`); :func:`clean` makes the result plain JSON.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import numpy as np
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, StatisticsConfig
-from ahmpc.evaluation.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, WRITER,
+from ahmpc.rollout.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, WRITER,
                                       Records, horizon_of, load_curve, load_episodes, policy_order)
-from ahmpc.evaluation.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, per_replicate,
+from ahmpc.analysis.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, per_replicate,
                                          policy_stats, ranked_fixed, short_long_split, vf_improvement, vf_lowers_fixed)
 
 def system_metrics(eps: pd.DataFrame, curve: pd.DataFrame, tol: float = CONVERGENCE_TOL,
@@ -103,8 +103,8 @@ def clean(obj: Any) -> Any:
 def with_oracle(eps: pd.DataFrame) -> pd.DataFrame:
     """``eps`` and, per value-function setting, the per-episode oracle's rows: in every episode the
     full rows of the fixed horizon that was cheapest in hindsight (mean over its replicates; ties:
-    the shorter; :func:`ahmpc.evaluation.intervals.oracle_per_episode`), relabelled ``oracle``."""
-    from ahmpc.evaluation import intervals as st
+    the shorter; :func:`ahmpc.analysis.intervals.oracle_per_episode`), relabelled ``oracle``."""
+    from ahmpc.analysis import intervals as st
 
     frames = [eps]
     fixed = eps[eps.kind == "fixed"]
@@ -144,7 +144,7 @@ class Protocol:
 
     ``best_N`` is chosen on the validation set; everything else is measured on ``episode_set``
     (the evaluation set). ``table``: one row per policy (``<policy>/vf|novf``, the oracle
-    rows included) of :func:`ahmpc.evaluation.intervals.interval_estimates`; ``scores`` its
+    rows included) of :func:`ahmpc.analysis.intervals.interval_estimates`; ``scores`` its
     ``(runs, episodes)`` matrices; ``validation_means`` every fixed horizon's mean validation
     total (the choice of ``best_N`` and its margin); ``rl`` the paired comparison of RL against the best fixed
     horizon, ``vf_effect`` per fixed horizon and RL the paired comparison with against without
@@ -173,7 +173,7 @@ def score_matrices_of(eps: pd.DataFrame) -> dict[str, np.ndarray]:
     """Score matrices of an episode table of one set: runs are replicates for fixed horizons and
     baselines (:data:`records.RUN`), seeds for RL; the per-episode oracle of the fixed horizons
     (with and without value function) added as ``oracle/vf``, ``oracle/novf``."""
-    from ahmpc.evaluation import intervals as st
+    from ahmpc.analysis import intervals as st
 
     scores: dict[str, np.ndarray] = {}
     for kind, d in eps.groupby("kind", sort=False):
@@ -196,7 +196,7 @@ def validation_fixed(root: Path, system: str) -> pd.DataFrame:
 
 def best_fixed_on_validation(root: Path, system: str) -> int:
     """The fixed horizon (with value function) of the lowest mean validation total (ties: the shorter)."""
-    from ahmpc.evaluation import intervals as st
+    from ahmpc.analysis import intervals as st
 
     return st.best_fixed_horizon(validation_fixed(root, system), run="replicate")
 
@@ -226,7 +226,7 @@ def protocol_inputs_missing(root: Path, system: str) -> str | None:
 def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = "evaluation") -> Protocol:
     """The :class:`Protocol` of ``system`` from its records of every set (validation: the choice).
     The fixed-horizon records are required; RL and baseline records are used where they exist."""
-    from ahmpc.evaluation import intervals as st
+    from ahmpc.analysis import intervals as st
 
     validation = validation_fixed(root, system)
     best_N = st.best_fixed_horizon(validation, run="replicate")

@@ -30,11 +30,11 @@ import seaborn as sns  # noqa: E402
 from matplotlib.patches import Circle, Patch  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from ahmpc.analysis import statistics  # noqa: E402
+from ahmpc.analysis.markdown import FIGURES, SYSTEM_TITLES  # noqa: E402
+from ahmpc.analysis.metrics import system_metrics  # noqa: E402
 from ahmpc.config import ABLATIONS_WITHOUT_VALUE_FUNCTION, SYSTEMS, Config  # noqa: E402
-from ahmpc.evaluation import records as rec  # noqa: E402
-from ahmpc.evaluation import statistics  # noqa: E402
-from ahmpc.evaluation.markdown import FIGURES, SYSTEM_TITLES  # noqa: E402
-from ahmpc.evaluation.metrics import system_metrics  # noqa: E402
+from ahmpc.rollout import records as rec  # noqa: E402
 
 RL_COLOR = "#d62728"
 PART_COLORS = {"performance": "#4c72b0", "computation": "#dd8452", "constraint": "#8c8c8c"}
@@ -73,7 +73,7 @@ def _highlight_rl_ticks(ax) -> None:
 
 # ---------------------------------------------------------------------------- data
 def load_test_episodes(root: Path, system: str) -> list[dict]:
-    from ahmpc.evaluation.test_set import load_test_set
+    from ahmpc.rollout.episode_sets import load_test_set
 
     path = rec.require(rec.Records(root).test_set(system), "make_episode_sets")
     return load_test_set(path, system)
@@ -500,10 +500,10 @@ def make_figures(cfg: Config, root: Path, names=FIGURE_NAMES, formats=FORMATS, d
 
 def performance_profiles(cfg: Config, root: Path, systems=SYSTEMS) -> list[Path]:
     """``reports/figures/performance_profile_<system>.png``: the fraction of (run, episode) totals of
-    the evaluation set at most tau, per policy (:func:`ahmpc.evaluation.metrics.profile_scores`), with
+    the evaluation set at most tau, per policy (:func:`ahmpc.analysis.metrics.profile_scores`), with
     rliable's bootstrap bands (``statistics`` params)."""
-    from ahmpc.evaluation.intervals import performance_profile_figure
-    from ahmpc.evaluation.metrics import profile_scores, protocol_inputs_missing
+    from ahmpc.analysis.intervals import performance_profile_figure
+    from ahmpc.analysis.metrics import profile_scores, protocol_inputs_missing
 
     st = cfg.statistics
     written = []

@@ -6,15 +6,15 @@ Computed from the saved records only (written by earlier pipeline stages):
   ``reports/eval/<system>_rl_episodes.csv`` (stage ``evaluate_horizon_policy``) and
   ``reports/eval/<system>_baselines_episodes.csv`` (stage ``evaluate_baselines``): one row per
   (set, policy, vf, replicate or seed, episode); the paper's table reads the test set, the
-  protocol (:func:`ahmpc.evaluation.metrics.protocol`) the validation and evaluation sets;
+  protocol (:func:`ahmpc.analysis.metrics.protocol`) the validation and evaluation sets;
 * ``reports/rl/<system>_curve.csv`` (stage ``train_horizon_policy``): test-set cost during
   training;
 * ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``);
 * ``reports/timings/*.json`` (every stage's wall time) and, if present, ``reports/bench/mpc.json``.
 
-Where the parts live: paths, columns and loaders in :mod:`ahmpc.evaluation.records`, the
-statistics in :mod:`ahmpc.evaluation.statistics`, the numbers of ``metrics.json`` in
-:mod:`ahmpc.evaluation.metrics`, the page in :mod:`ahmpc.evaluation.markdown`.
+Where the parts live: paths, columns and loaders in :mod:`ahmpc.rollout.records`, the
+statistics in :mod:`ahmpc.analysis.statistics`, the numbers of ``metrics.json`` in
+:mod:`ahmpc.analysis.metrics`, the page in :mod:`ahmpc.analysis.markdown`.
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ahmpc.analysis.markdown import render_results
+from ahmpc.analysis.metrics import clean, compute
 from ahmpc.config import Config
-from ahmpc.evaluation.markdown import render_results
-from ahmpc.evaluation.metrics import clean, compute
-from ahmpc.evaluation.records import Records
+from ahmpc.rollout.records import Records
 
 
 def write_report(cfg: Config, root: Path) -> tuple[Path, Path]:

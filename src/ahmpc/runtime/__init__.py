@@ -1,0 +1,12 @@
+"""What the stage CLIs share, one concern a module (each imported on its own, so a stage's
+``dvc.yaml`` deps name only the ones it uses):
+
+* :mod:`~ahmpc.runtime.cli`: arguments, config and the one-line user errors (exit status 2);
+* :mod:`~ahmpc.runtime.files`: atomic outputs and the scratch folders a job writes into;
+* :mod:`~ahmpc.runtime.signals`: SIGINT/SIGTERM while jobs run, worker process set-up;
+* :mod:`~ahmpc.runtime.pool`: :func:`~ahmpc.runtime.pool.run_pool`, the jobs of a stage on
+  local processes or Ray tasks;
+* :mod:`~ahmpc.runtime.resume`: finished jobs kept across runs (``<out>.partial``);
+* :mod:`~ahmpc.runtime.provenance`: the fingerprint of config, inputs and code, versions;
+* :mod:`~ahmpc.runtime.timing`: a stage's wall time (``reports/timings/<stage>.json``).
+"""

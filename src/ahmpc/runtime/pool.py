@@ -1,0 +1,137 @@
+"""The jobs of a stage on local processes or Ray tasks (``workers.backend`` in
+``params.yaml``), interruptible: :func:`run_pool`; :func:`scratch_job` wraps a job that
+reads and writes files only through scratch folders."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, Callable, Iterable
+
+import ahmpc
+from ahmpc.runtime.files import in_scratch
+from ahmpc.runtime.signals import Interrupted, Signals, interruptible, pin_threads, stop_children, worker_init
+
+
+def scratch_job(fn: Callable[..., Any], *args: Any) -> tuple[Any, dict[str, bytes]]:
+    """A pool job: one thread, then ``fn(out, *args[:-1], inputs=...)`` in scratch folders
+    (:func:`in_scratch`) with ``args[-1]`` the input files (name -> bytes). Stages pass
+    ``functools.partial(scratch_job, <module-level fn>)`` to the pool (picklable for both backends)."""
+    pin_threads()
+    return in_scratch(fn, *args[:-1], inputs=args[-1])
+
+
+def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, backend: str = "process",
+             on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
+    """``fn(*job)`` for every job, results in job order; ``on_done(i, result)`` runs in the stage
+    process as soon as job ``i`` finishes (a resumable stage stores the job there).
+
+    ``backend="process"``: ``workers`` local processes (one thread each), *spawned*, not forked:
+    a worker starts from a fresh interpreter and imports what ``fn`` needs, so nothing of the
+    stage process reaches it but the job (a fork copies its threads' locks: a stage that had
+    started JAX's thread pools before its pool forked deadlocked in the workers' first JAX
+    compile). ``fn`` must be importable by name (a module-level function or a
+    :func:`functools.partial` of one). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
+    cluster at ``RAY_ADDRESS`` or a local Ray instance of ``workers`` CPUs. On SIGINT/SIGTERM
+    the queued jobs are cancelled, the running ones stopped and :class:`Interrupted` raised
+    within seconds. If a job fails, the queued ones are cancelled, the running ones finish
+    (their results are not lost to a resuming stage) and the job's error is raised.
+    """
+    jobs = list(jobs)
+    on_done = on_done or (lambda i, result: None)
+    if backend == "ray":
+        return _run_ray(fn, jobs, workers, label, on_done)
+    if backend != "process":
+        raise ValueError(f"unknown backend {backend!r}; expected 'process' or 'ray'")
+    t0 = time.perf_counter()
+    if not jobs:
+        return []
+    # jobs always run in worker processes, also with one worker: the stage process only waits
+    # and stores, so a signal reaches it in Python code (raised inside a C extension such as
+    # a CasADi call it would become a SystemError) and stopping the workers stops the work
+    with interruptible() as received:
+        pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), initializer=worker_init,
+                                   initargs=(os.getpid(),), mp_context=multiprocessing.get_context("spawn"))
+        try:
+            futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
+            results: dict[int, Any] = {}
+            pending = set(futures)
+            error: BaseException | None = None
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    if fut.cancelled():
+                        continue
+                    if fut.exception() is not None:
+                        if error is None:  # cancel the queued jobs, let the running ones finish
+                            error = fut.exception()
+                            for other in pending:
+                                other.cancel()
+                        continue
+                    i = futures[fut]
+                    results[i] = fut.result()
+                    on_done(i, results[i])
+                    print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+            if error is not None:
+                pool.shutdown(wait=True)
+                raise error
+        except Interrupted:
+            received.ack()
+            pool.shutdown(wait=False, cancel_futures=True)
+            stop_children()
+            raise
+        pool.shutdown(wait=True)
+    return [results[i] for i in range(len(jobs))]
+
+
+def _ray_task(fn: Callable, job: tuple) -> Any:
+    pin_threads()
+    return fn(*job)
+
+
+def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
+             on_done: Callable[[int, Any], None]) -> list[Any]:
+    """Every job a Ray task; connects to ``RAY_ADDRESS`` or starts a local instance for this call."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        address = os.environ.get("RAY_ADDRESS")
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=True, configure_logging=False)
+    # thread variables in the task's environment before its first import; code is imported by
+    # name on the node (the package must be installed there, docs/cluster.md)
+    env = {"env_vars": {v: "1" for v in ahmpc.THREAD_VARS}}
+    task = ray.remote(num_cpus=1, max_retries=0)(_ray_task).options(runtime_env=env)
+    t0 = time.perf_counter()
+    refs: list = []
+    received = Signals()
+    try:
+        with interruptible() as received:
+            refs = [task.remote(fn, job) for job in jobs]
+            index = {ref: i for i, ref in enumerate(refs)}
+            results: dict[int, Any] = {}
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                try:
+                    results[index[ready[0]]] = ray.get(ready[0])
+                except ray.exceptions.RayTaskError as exc:
+                    for ref in pending:
+                        ray.cancel(ref)
+                    raise exc.as_instanceof_cause() from None
+                on_done(index[ready[0]], results[index[ready[0]]])
+                print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    except KeyboardInterrupt as exc:  # Ray's wait turns our Interrupted into a plain KeyboardInterrupt
+        received.ack()
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        raise Interrupted(getattr(exc, "signum", None) or received.signum or signal.SIGINT) from None
+    finally:
+        if started:
+            ray.shutdown()
+    return [results[i] for i in range(len(jobs))]
+

@@ -1,0 +1,149 @@
+"""Resumable many-job stages: :class:`Partial` (the ``<out>.partial`` folder keeps finished
+jobs while the fingerprint of config, inputs and code is unchanged) and :class:`KeptJobs`
+(the jobs of an evaluate stage, with their step tables, episode tables and recordings)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from ahmpc.runtime.files import atomic_file, read_files, replace_dir, replace_dir_with_files, write_files
+from ahmpc.runtime.pool import run_pool
+
+
+def write_evaluation(records: Any, system: str, kind: str, results: list) -> Any:
+    """Outputs of an evaluate stage from its jobs' ``((steps, episodes), files)``: the step
+    table (parquet), the episode table (CSV) and the recordings folder, each replaced whole."""
+    import pandas as pd
+
+    steps = pd.concat([r[0][0] for r in results], ignore_index=True)
+    eps = pd.concat([r[0][1] for r in results], ignore_index=True)
+    with atomic_file(records.steps(system, kind)) as tmp:
+        steps.to_parquet(tmp)
+    with atomic_file(records.episodes(system, kind)) as tmp:
+        eps.to_csv(tmp, index=False)
+    replace_dir_with_files(records.recordings(system, kind), [files for _, files in results])
+    return eps
+
+
+def _parquet_bytes(frame: Any) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    frame.to_parquet(buf)
+    return buf.getvalue()
+
+
+class KeptJobs:
+    """The jobs of an evaluate stage, resumable, for one kind of policy (``fixed``, ``rl``, ...).
+
+    Each finished job is kept in ``records.evaluation_jobs(system, kind)`` + ``.partial`` (its
+    step and episode tables as parquet, exact, and its recordings) and skipped by a rerun with
+    the same ``stamp`` (:func:`fingerprint`). :meth:`run` may be called more than once (a stage
+    whose later jobs depend on earlier results); :meth:`write` writes every system's outputs
+    from the kept jobs in the order they were run (:func:`write_evaluation`) and removes the
+    partial folders.
+    """
+
+    def __init__(self, records: Any, kind: str, systems: Iterable[str], stamp: str):
+        self.records, self.kind = records, kind
+        self.partials = {system: Partial(records.evaluation_jobs(system, kind), stamp) for system in systems}
+        self.names: dict[str, list[str]] = {system: [] for system in self.partials}
+
+    def run(self, groups: dict[str, list[tuple[str, tuple]]], fn: Callable, workers: int, label: str,
+            backend: str) -> dict[str, Any]:
+        """``fn(*job)`` -> ``((steps, episodes), recording files)`` for every ``(name, job)`` of every
+        system in ``groups`` not kept yet; returns the episode tables of these jobs per system."""
+        import pandas as pd
+
+        todo = [(system, name, job) for system, pairs in groups.items() for name, job in pairs
+                if not self.partials[system].done(name)]
+        kept = sum(len(pairs) for pairs in groups.values()) - len(todo)
+        if kept:
+            print(f"[{label}] resuming: {kept} finished jobs kept in "
+                  f"{', '.join(str(p.path) for p in self.partials.values())}")
+
+        def store(i: int, result: tuple) -> None:
+            system, name, _ = todo[i]
+            (steps, eps), files = result
+            self.partials[system].finish(name, {"steps.parquet": _parquet_bytes(steps),
+                                                "episodes.parquet": _parquet_bytes(eps),
+                                                **{f"recordings/{rel}": data for rel, data in files.items()}})
+
+        run_pool(fn, [job for _, _, job in todo], workers, label, backend, on_done=store)
+        for system, pairs in groups.items():
+            self.names[system] += [name for name, _ in pairs]
+        return {system: pd.concat([pd.read_parquet(self.partials[system].job(name) / "episodes.parquet")
+                                   for name, _ in pairs], ignore_index=True)
+                for system, pairs in groups.items() if pairs}
+
+    def write(self) -> dict[str, Any]:
+        """Every system's step table, episode table and recordings; returns the episode tables."""
+        import pandas as pd
+
+        out = {}
+        for system, partial in self.partials.items():
+            results = []
+            for name in self.names[system]:
+                folder = partial.job(name)
+                files = read_files(folder / "recordings") if (folder / "recordings").is_dir() else {}
+                results.append(((pd.read_parquet(folder / "steps.parquet"),
+                                 pd.read_parquet(folder / "episodes.parquet")), files))
+            out[system] = write_evaluation(self.records, system, self.kind, results)
+            shutil.rmtree(partial.path)
+        return out
+
+
+def run_evaluation(records: Any, kind: str, groups: dict[str, list[tuple[str, tuple]]], fn: Callable,
+                   workers: int, label: str, backend: str, stamp: str) -> dict[str, Any]:
+    """An evaluate stage's independent jobs, resumable (:class:`KeptJobs`): ``groups`` maps a
+    system to its ``(name, job)`` pairs; returns the written episode table per system."""
+    jobs = KeptJobs(records, kind, groups, stamp)
+    jobs.run(groups, fn, workers, label, backend)
+    return jobs.write()
+
+
+class Partial:
+    """``<out>.partial``: the finished jobs of a stage, kept across runs with the same fingerprint.
+
+    A job's outputs land in ``<partial>/<name>`` only once complete (written to
+    ``.<name>.tmp`` and renamed), so :meth:`done` never sees half a job. A different
+    fingerprint (config, inputs or code changed) clears the folder.
+    """
+
+    STAMP = "fingerprint.txt"
+
+    def __init__(self, out: Path, stamp: str):
+        self.out = Path(out)
+        self.path = self.out.with_name(self.out.name + ".partial")
+        stamp_file = self.path / self.STAMP
+        if self.path.exists() and not (stamp_file.is_file() and stamp_file.read_text() == stamp):
+            shutil.rmtree(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        for leftover in self.path.glob(".*.tmp"):
+            shutil.rmtree(leftover, ignore_errors=True)
+        with atomic_file(stamp_file) as tmp:
+            tmp.write_text(stamp)
+
+    def job(self, name: str) -> Path:
+        return self.path / name
+
+    def done(self, name: str) -> bool:
+        return self.job(name).is_dir()
+
+    def finish(self, name: str, files: dict[str, bytes]) -> Path:
+        """Store a finished job's files under ``name`` (complete or not at all)."""
+        tmp = self.path / f".{name.replace('/', '_')}.tmp"  # a name may be nested, e.g. "r1/N10"
+        shutil.rmtree(tmp, ignore_errors=True)
+        write_files(tmp, files)
+        tmp.mkdir(parents=True, exist_ok=True)
+        self.job(name).parent.mkdir(parents=True, exist_ok=True)
+        tmp.rename(self.job(name))
+        return self.job(name)
+
+    def publish(self) -> None:
+        """Move the complete result to ``out`` (the old one is replaced, never half-written)."""
+        (self.path / self.STAMP).unlink()
+        replace_dir(self.path, self.out)
+
