@@ -8,8 +8,8 @@ import pytest
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.agents.headroom import RolloutImprovement, restore, snapshot
-from ahmpc.envs import make_horizon_env
-from ahmpc.evaluation.rollout import run_episode
+from ahmpc.envs.horizon import make_horizon_env
+from ahmpc.rollout.evaluate import run_episode
 from ahmpc.value_function import ValueFunctionLearner
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")  # gymnasium's advisory warnings
