@@ -377,6 +377,64 @@ stages:
           cache: false
           persist: true
 
+  evaluate_headroom:
+    # the value-function matrix (validation), the best (horizon, value function) pair, the rollout bound
+    cmd: python -m ahmpc.stages.evaluate_headroom
+    deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/agents
+      - src/ahmpc/analysis/__init__.py
+      - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/config.py
+      - src/ahmpc/envs
+      - src/ahmpc/errors.py
+      - src/ahmpc/logging
+      - src/ahmpc/mpc
+      - src/ahmpc/registration.py
+      - src/ahmpc/rollout
+      - src/ahmpc/runtime
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/evaluate_headroom.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/systems
+      - src/ahmpc/value_function.py
+      - data/episode_sets
+      - data/fixed/cart_pendulum
+      - data/fixed/collision_avoidance
+      - reports/eval/cart_pendulum_fixed_episodes.csv
+      - reports/eval/collision_avoidance_fixed_episodes.csv
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - horizon_policy
+      - collect.horizons
+      - collect.replicates
+      - headroom
+      - recordings
+    outs:
+      - data/eval/cart_pendulum/headroom_steps.parquet:
+          persist: true
+      - data/eval/collision_avoidance/headroom_steps.parquet:
+          persist: true
+      - data/recordings/cart_pendulum/headroom:
+          persist: true
+      - data/recordings/collision_avoidance/headroom:
+          persist: true
+      - reports/eval/cart_pendulum_headroom_episodes.csv:
+          cache: false
+          persist: true
+      - reports/eval/collision_avoidance_headroom_episodes.csv:
+          cache: false
+          persist: true
+      - reports/headroom:
+          cache: false
+          persist: true
+      - reports/timings/evaluate_headroom.json:
+          cache: false
+          persist: true
+
   notebooks:
     # executes the analysis notebooks headlessly; they read pipeline outputs only
     cmd: python -m ahmpc.stages.notebooks
@@ -508,6 +566,9 @@ stages:
       - reports/rl/collision_avoidance_curve.csv
       - reports/eval/cart_pendulum_baselines_episodes.csv
       - reports/eval/collision_avoidance_baselines_episodes.csv
+      - reports/eval/cart_pendulum_headroom_episodes.csv
+      - reports/eval/collision_avoidance_headroom_episodes.csv
+      - reports/headroom
       - reports/timings/make_episode_sets.json
       - reports/timings/collect_fixed_horizon_cart_pendulum.json
       - reports/timings/collect_fixed_horizon_collision_avoidance.json
@@ -520,6 +581,7 @@ stages:
       - reports/timings/ablations.json
       - reports/timings/train_supervised_predictor.json
       - reports/timings/evaluate_baselines.json
+      - reports/timings/evaluate_headroom.json
       - reports/ablations/collision_avoidance_episodes.csv
       - reports/bench/mpc.json
     params:

@@ -36,3 +36,6 @@ baselines:
     horizons: [5, 20]
     episodes: 1
     max_iter: 200
+headroom:
+  rollout:
+    horizons: [5, 20]

@@ -137,9 +137,16 @@ def test_horizons_follow_a_smaller_horizon_max(raw):
     data["baselines"]["iterative_deepening"]["horizons"] = [5, 10, 20]
     _raises_naming(data, "baselines.supervised.horizons")
     data["baselines"]["supervised"]["horizons"] = [5, 10, 20]
+    _raises_naming(data, "headroom.rollout.horizons")
+    data["headroom"]["rollout"]["horizons"] = [5, 10, 20]
     _raises_naming(data, "baselines.iterative_deepening.vf_horizons")  # 30 and 50 are not collected now
     data["baselines"]["iterative_deepening"]["vf_horizons"] = [10, 20]
     assert config_from_dict(data).mpc.horizon_max == 20
+
+
+def test_rollout_hold_and_sets_are_checked(raw):
+    _raises_naming(_modified(raw, "headroom.rollout.hold", 0), "headroom.rollout.hold")
+    _raises_naming(_modified(raw, "headroom.rollout.sets", ["validation"]), "headroom.rollout.sets")
 
 
 def test_root_must_be_a_mapping():

@@ -84,3 +84,23 @@ def test_a_learning_terminal_cost_is_refused(cfg):
         snapshot(env)
     with pytest.raises(ValueError, match="hold"):
         RolloutImprovement(env, 3, (3,), hold=0)
+
+
+def test_the_value_function_matrix_takes_its_diagonal_from_the_fixed_horizons_and_breaks_ties():
+    from ahmpc.stages.evaluate_headroom import best_pair, vf_matrix
+
+    def rows(N, vf_N, totals):
+        return [{"N_fixed": N, "vf_N": vf_N, "replicate": r, "episode": e, "total": t}
+                for r, per in enumerate(totals) for e, t in enumerate(per)]
+
+    fixed = pd.DataFrame(rows(5, None, [[4, 6], [5, 5]]) + rows(10, None, [[3, 3], [3, 3]])).drop(columns="vf_N")
+    pairs = pd.DataFrame(rows(5, 10, [[2, 4], [3, 3]]) + rows(10, 5, [[3, 3], [3, 3]]))
+    m = vf_matrix(fixed, pairs).set_index(["N", "vf_N"])
+    assert m.loc[(5, 5)].validation_mean_total == 5 and m.loc[(5, 10)].validation_mean_total == 3
+    assert (m.runs == 4).all()
+    # (5, 10) 3.0, (10, 10) 3.0 and (10, 5) 3.0 tie: the shorter N wins
+    assert best_pair(m.reset_index()) == (5, 10)
+    # among pairs of one N, its own value function wins a tie, then the shorter source
+    tie = pd.DataFrame({"N": [10, 10, 10], "vf_N": [5, 10, 20], "validation_mean_total": [1.0, 1.0, 1.0]})
+    assert best_pair(tie) == (10, 10)
+    assert best_pair(tie[tie.vf_N != 10]) == (10, 5)

@@ -106,7 +106,8 @@ HORIZONS = (5, 10)
 def _rows(episode_set: str, n_episodes: int, rng: np.random.Generator) -> list[dict]:
     """Fixed horizons (3 replicates with VF, one run without), RL (5 seeds), the baselines (3
     replicates): costs 10 + episode difficulty, N=10 cheaper by 2, RL cheaper than N=10 by 1,
-    small run noise; the no-VF runs dearer by 3."""
+    small run noise; the no-VF runs dearer by 3. Headroom (3 replicates): the best value-function
+    pair cheaper than N=10 by 0.5, the rollout bound by 1.5."""
     rows = []
     difficulty = rng.gamma(2.0, 5.0, size=n_episodes)
 
@@ -124,6 +125,8 @@ def _rows(episode_set: str, n_episodes: int, rng: np.random.Generator) -> list[d
         add({**records.rl_labels(0, episode_set), "vf": vf}, -1.0 + (0 if vf else 3.0), range(5), "seed")
     for name, base in ((records.ITERATIVE_DEEPENING, 0.5), (records.SUPERVISED, 1.0)):
         add({**records.baseline_labels(name, 10, 0, episode_set), "vf": True}, base, range(3), "replicate")
+    for name, base in ((records.BEST_VF_PAIR, -0.5), (records.ROLLOUT, -1.5)):
+        add({**records.headroom_labels(name, 10, 5, 0, episode_set), "vf": True}, base, range(3), "replicate")
     return rows
 
 
@@ -134,7 +137,7 @@ def project(tmp_path_factory) -> Path:
     rng = np.random.default_rng(7)
     rows = _rows("validation", 20, rng) + _rows("test", 10, rng) + _rows("evaluation", 50, rng)
     frame = pd.DataFrame(rows)
-    for kind in ("fixed", "rl", "baselines"):
+    for kind in ("fixed", "rl", "baselines", "headroom"):
         path = rec.episodes("cart_pendulum", kind)
         path.parent.mkdir(parents=True, exist_ok=True)
         frame[frame.kind == kind].to_csv(path, index=False)
@@ -173,6 +176,15 @@ def test_protocol_numbers_have_known_answers(project):
         b = m["baselines"][name]
         assert b["mean"] == pytest.approx(mean(best) + base, abs=0.01)
         assert b["ci95"][0] < b["mean"] < b["ci95"][1]
+    for name, base in (("best_vf_pair", -0.5), ("rollout", -1.5)):
+        assert m["baselines"][name]["mean"] == pytest.approx(mean(best) + base, abs=0.01)
+        assert m["baselines"][name]["vs_best_fixed"]["verdict"] == "better"
+    # RL (1 cheaper than N=10) against the other references: 0.5 cheaper than the pair, 1.5 than ID
+    assert m["rl_vs_best_vf_pair"]["mean_gain"] == pytest.approx(0.5, abs=0.01)
+    assert m["rl_vs_iterative_deepening"]["mean_gain"] == pytest.approx(1.5, abs=0.01)
+    # of the rollout's headroom of 1.5 over N=10, RL closes 1 / 1.5
+    assert m["rollout_headroom_closed"]["gap_closed"] == pytest.approx(1 / 1.5, abs=0.01)
+    assert m["rollout_headroom_closed"]["headroom"] == pytest.approx(1.5, abs=0.01)
     assert m["gap_closed"]["gap_closed"] is None  # no headroom: the best fixed horizon is the oracle
     assert m["vf_effect"]["N=5"]["mean_gain"] == pytest.approx(3.0, abs=0.01)
     json.dumps(m, allow_nan=False)  # plain JSON
@@ -188,6 +200,8 @@ def test_protocol_of_a_study_without_rl_or_baselines_yet(project, tmp_path):
     root = tmp_path / "partial"
     shutil.copytree(project, root)
     rec = records.Records(root)
+    rec.episodes("cart_pendulum", "headroom").unlink()
+    assert not metrics.protocol(root, "cart_pendulum", STATS).complete
     rec.episodes("cart_pendulum", "baselines").unlink()
     no_baselines = metrics.protocol(root, "cart_pendulum", STATS)
     assert no_baselines.rl.as_dict() == full.rl.as_dict() and not no_baselines.complete
@@ -217,6 +231,11 @@ def test_results_page_states_the_set_and_the_verdict(project):
     best = float(pr.scores["N=10/vf"].mean())
     assert f"less than the best fixed horizon N=10 (0 % of its {fmt(best)})" in text
     assert pr.rl.gain > 0 and f"RL costing {fmt(pr.rl.gain)} less than N=10." in text
+    roll, share = pr.baselines_vs_best["rollout"], pr.rollout_gap
+    assert f"improvement over N=10 (privileged: it simulates the plant) gains {fmt(roll.gain)}" in text
+    from ahmpc.analysis.markdown import pct
+
+    assert f"gains {fmt(roll.gain)} [{fmt(roll.gain_ci[0])}, {fmt(roll.gain_ci[1])}]; RL closes {pct(100 * share.share)}" in text
     table = interval_table(pr)
     assert "| oracle | yes |" in table and "| oracle | no |" in table
     assert "**N=10** (best on validation)" in table

@@ -368,6 +368,31 @@ class BaselinesConfig:
 
 
 @dataclass(frozen=True)
+class RolloutConfig:
+    """Rollout policy improvement over the best fixed horizon (:mod:`ahmpc.agents.headroom`)."""
+
+    horizons: tuple[int, ...]  # candidates at each decision (the best fixed horizon is always one)
+    hold: int  # steps a chosen horizon is kept before the next decision (1: every step)
+    sets: tuple[str, ...]  # episode sets it is scored on
+
+    def validate(self, key: str) -> None:
+        check(len(self.horizons) > 0 and all(b > a for a, b in zip(self.horizons, self.horizons[1:])),
+              f"{key}.horizons", "a non-empty strictly increasing list", list(self.horizons))
+        check(self.hold >= 1, f"{key}.hold", ">= 1", self.hold)
+        check(len(self.sets) > 0 and set(self.sets) <= set(EPISODE_SETS) - {"validation"}, f"{key}.sets",
+              f"a non-empty list of {[s for s in EPISODE_SETS if s != 'validation']}", list(self.sets))
+
+
+@dataclass(frozen=True)
+class HeadroomConfig:
+    """What a horizon policy could gain without learning (stage ``evaluate_headroom``): the best
+    (horizon, value-function source) pair, chosen on validation over ``collect.horizons`` squared,
+    and the rollout bound over the best fixed horizon."""
+
+    rollout: RolloutConfig
+
+
+@dataclass(frozen=True)
 class WorkersConfig:
     """Where a stage's jobs run (``ahmpc.runtime.pool.run_pool``); never changes a result.
 
@@ -441,6 +466,7 @@ class Config:
     workers: WorkersConfig
     statistics: StatisticsConfig
     baselines: BaselinesConfig
+    headroom: HeadroomConfig
 
     def system(self, name: str) -> CartPendulumConfig | CollisionAvoidanceConfig:
         check(name in SYSTEMS, "system", f"one of {SYSTEMS}", name)
@@ -462,7 +488,8 @@ class Config:
         check(all(1 <= N <= self.mpc.horizon_max for N in self.ablations.horizons), "ablations.horizons",
               f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(self.ablations.horizons))
         for key, grid in (("baselines.iterative_deepening.horizons", self.baselines.iterative_deepening.horizons),
-                          ("baselines.supervised.horizons", self.baselines.supervised.horizons)):
+                          ("baselines.supervised.horizons", self.baselines.supervised.horizons),
+                          ("headroom.rollout.horizons", self.headroom.rollout.horizons)):
             check(all(1 <= N <= self.mpc.horizon_max for N in grid), key,
                   f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(grid))
         for key, needed in (("baselines.iterative_deepening.vf_horizons", self.baselines.iterative_deepening.vf_horizons),

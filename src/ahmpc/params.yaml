@@ -216,3 +216,13 @@ baselines:
     seed: 20210505
     hidden: [32, 32]
     max_iter: 2000
+
+# What a horizon policy could gain without learning (stage evaluate_headroom), beside the
+# per-episode oracle: every fixed horizon of collect.horizons with the value function of every
+# collection horizon (validation; the best pair is scored on the test and evaluation sets), and
+# rollout policy improvement over the best fixed horizon N* (privileged: it simulates the plant)
+headroom:
+  rollout:
+    horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
+    hold: 10            # steps a chosen horizon is kept; simulated steps per episode ~ (|horizons| - 1) T^2 / (2 hold)
+    sets: [evaluation]

@@ -78,6 +78,7 @@ class RolloutImprovement:
         horizons: the candidate horizons (``base_N`` among them or not: it is always tried).
         hold: steps a chosen horizon is kept before the next decision (``1``: every step).
         simulated_steps: closed-loop steps simulated so far (for the timings).
+        episode_simulated_steps: the same per episode, in the order they were run.
     """
 
     env: HorizonEnv
@@ -86,6 +87,7 @@ class RolloutImprovement:
     hold: int = 1
     name: str = "rollout"
     simulated_steps: int = 0
+    episode_simulated_steps: list[int] = field(default_factory=list)
     _N: int = field(default=0, init=False, repr=False)
     _left: int = field(default=0, init=False, repr=False)
     _tail: list[float] | None = field(default=None, init=False, repr=False)
@@ -105,12 +107,14 @@ class RolloutImprovement:
             if terminated or truncated:
                 break
         self.simulated_steps += len(costs)
+        self.episode_simulated_steps[-1] += len(costs)
         return costs
 
     def horizon(self, obs: np.ndarray) -> int:
         env = self.env
         if env.plant.t == 0:  # a new episode: no plan yet
             self._left, self._tail = 0, None
+            self.episode_simulated_steps.append(0)
         if self._left > 0:
             self._left -= 1
             return self._N

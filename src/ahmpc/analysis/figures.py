@@ -508,7 +508,7 @@ def performance_profiles(cfg: Config, root: Path, systems=SYSTEMS) -> list[Path]
     st = cfg.statistics
     written = []
     for system in systems:
-        why = protocol_inputs_missing(root, system)
+        why = protocol_inputs_missing(root, system, evaluated=(rec.BASELINES,))  # the profile shows no headroom rows
         if why is not None:  # the results page says so too
             print(f"[figures] no performance profile of {system}: {why}")
             continue

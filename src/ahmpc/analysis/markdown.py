@@ -15,7 +15,7 @@ import pandas as pd
 
 from ahmpc.analysis.intervals import ablation_comparisons
 from ahmpc.config import ABLATIONS_WITHOUT_VALUE_FUNCTION, SYSTEMS, Config
-from ahmpc.rollout.records import (ITERATIVE_DEEPENING, ORACLE, RL, SUPERVISED, Records, horizon_of, load_ablations,
+from ahmpc.rollout.records import (BEST_VF_PAIR, ITERATIVE_DEEPENING, ORACLE, RL, ROLLOUT, SUPERVISED, Records, horizon_of, load_ablations,
                                       load_timings, policy_order)
 from ahmpc.analysis.statistics import (ABLATION_TITLES, CONVERGENCE_TOL, PARTS, abrupt_change, ablation_defaults,
                                          ablation_stats, policy_totals,
@@ -312,10 +312,14 @@ def verdict_rows(protocols: dict[str, Any]) -> list[tuple[str, str, str, str, st
                      f"gain {fmt(c.gain)} {interval(*c.gain_ci)} ({pct(100 * c.relative_gain)}) over N={pr.best_N}; "
                      f"{whole_runs(c)}; "
                      f"P(RL cheaper) {fmt(c.probability_of_improvement)} {interval(*c.probability_of_improvement_ci)}"))
-        for name in (ITERATIVE_DEEPENING, SUPERVISED):
+        for name in (ITERATIVE_DEEPENING, SUPERVISED, BEST_VF_PAIR, ROLLOUT):
             c = pr.baselines_vs_best[name]
-            rows.append((f"(not in the paper) {name} beats the best fixed horizon", "–", SYSTEM_TITLES[system],
+            what = f"{name} (privileged: it simulates the plant)" if name == ROLLOUT else name
+            rows.append((f"(not in the paper) {what} beats the best fixed horizon", "–", SYSTEM_TITLES[system],
                          VERDICT[c.verdict], f"gain {fmt(c.gain)} {interval(*c.gain_ci)}; {whole_runs(c)}"))
+        for name, c in pr.rl_vs.items():
+            rows.append((f"(not in the paper) RL beats {name}", "–", SYSTEM_TITLES[system], VERDICT[c.verdict],
+                         f"gain {fmt(c.gain)} {interval(*c.gain_ci)}; {whole_runs(c)}"))
         def counts(verdicts: dict[str, str]) -> str:
             return ", ".join(f"{v}: {', '.join(p for p, w in verdicts.items() if w == v)}"
                              for v in VERDICT.values() if v in verdicts.values())
@@ -362,13 +366,47 @@ def protocol_section(protocols: dict[str, Any], confidence: float, missing: dict
                 f"Headroom: the per-episode oracle (in each episode the fixed horizon cheapest in hindsight, with "
                 f"value function) costs {fmt(g.headroom)} less than the best fixed horizon N={pr.best_N} "
                 f"({fmt(100 * g.headroom / best_cost)} % of its {fmt(best_cost)}); {gap}, "
-                f"RL costing {fmt(abs(rl_more))} {'more' if rl_more > 0 else 'less'} than N={pr.best_N}.", "",
+                f"RL costing {fmt(abs(rl_more))} {'more' if rl_more > 0 else 'less'} than N={pr.best_N}."
+                + rollout_sentence(pr), "",
                 "Mean validation total of each fixed horizon with value function (the choice of the best): "
                 + ", ".join(f"N={N} {fmt(v)}" for N, v in pr.validation_means.items()) + ".", "",
                 interval_table(pr), "",
                 f"![Performance profiles, {SYSTEM_TITLES[system]}, evaluation set](figures/performance_profile_{system}.png)",
                 ""]
     return out
+
+
+def rollout_sentence(pr: Any) -> str:
+    """The rollout bound's headroom over ``N*`` and the share of it RL closes (empty without records)."""
+    c, g = pr.baselines_vs_best.get(ROLLOUT), pr.rollout_gap
+    if c is None:
+        return ""
+    share = ("" if g is None or not math.isfinite(g.share)
+             else f"; RL closes {pct(100 * g.share)} {interval(100 * g.ci[0], 100 * g.ci[1])} (in %) of it")
+    return (f" Per-step headroom: rollout policy improvement over N={pr.best_N} (privileged: it simulates the "
+            f"plant) gains {fmt(c.gain)} {interval(*c.gain_ci)}{share}.")
+
+
+def vf_matrix_section(root: Path) -> list[str]:
+    """Per system the mean validation total of every fixed horizon with every collection horizon's
+    value function (stage ``evaluate_headroom``) and the pair chosen from it."""
+    rec, out = Records(root), []
+    for system in SYSTEMS:
+        path, choice = rec.headroom_matrix(system), rec.headroom_choice(system)
+        if not (path.is_file() and choice.is_file()):
+            continue
+        m = pd.read_csv(path).pivot(index="N", columns="vf_N", values="validation_mean_total")
+        best = json.loads(choice.read_text())["best_vf_pair"]
+        out += [f"### {SYSTEM_TITLES[system]}: terminal cost against horizon (validation set)", "",
+                f"Mean validation total of fixed horizon N (rows) with the value function collected at N' "
+                f"(columns), over replicates and episodes; the diagonal is each horizon with its own. Chosen: "
+                f"**N={best['N']} with the value function of N'={best['vf_N']}** (`{path.relative_to(rec.root)}`).", "",
+                "| N | " + " | ".join(f"N'={c}" for c in m.columns) + " |",
+                "|---:|" + "---:|" * len(m.columns)]
+        out += [f"| {N} | " + " | ".join(("**" + fmt(v) + "**") if (N, c) == (best["N"], best["vf_N"]) else fmt(v)
+                                         for c, v in row.items()) + " |" for N, row in m.iterrows()]
+        out.append("")
+    return (["## Headroom without learning", ""] + out) if out else []
 
 
 def _hms(seconds: float) -> str:
@@ -411,6 +449,7 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
            f"![{FIGURES[MAIN_FIGURE]}](figures/{MAIN_FIGURE}.png)", "",
            *protocol_section(protocols or {}, cfg.statistics.confidence,
                              {s: m["protocol_not_computed"] for s, m in metrics.items() if "protocol_not_computed" in m}),
+           *vf_matrix_section(root),
            "## Paper findings against this reproduction (test set)", "",
            "The paper's 10 test episodes, as in the paper (no intervals; the section above has them).", "",
            "| paper finding | paper | ours (test set) |", "|---|---|---|"]

@@ -18,8 +18,8 @@ import numpy as np
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, StatisticsConfig
-from ahmpc.rollout.records import (BASELINES, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RUN, SUPERVISED, WRITER,
-                                      Records, horizon_of, load_curve, load_episodes, policy_order)
+from ahmpc.rollout.records import (BASELINES, BEST_VF_PAIR, HEADROOM, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, ROLLOUT, RUN,
+                                   SUPERVISED, WRITER, Records, horizon_of, load_curve, load_episodes, policy_order)
 from ahmpc.analysis.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, per_replicate,
                                          policy_stats, ranked_fixed, short_long_split, vf_improvement, vf_lowers_fixed)
 
@@ -148,7 +148,9 @@ class Protocol:
     ``(runs, episodes)`` matrices; ``validation_means`` every fixed horizon's mean validation
     total (the choice of ``best_N`` and its margin); ``rl`` the paired comparison of RL against the best fixed
     horizon, ``vf_effect`` per fixed horizon and RL the paired comparison with against without
-    value function, ``gap`` the share of the oracle's headroom RL closes. A study whose RL or
+    value function, ``gap`` the share of the oracle's headroom RL closes, ``rl_vs`` RL against the
+    other references (the best value-function pair, iterative deepening), ``rollout_gap`` the share of
+    the rollout bound's headroom over the best fixed horizon that RL closes. A study whose RL or
     baseline stages have not run yet gets the rest: ``rl`` and ``gap`` are ``None`` without RL
     records, ``baselines_vs_best`` holds only the policies that have records (:attr:`complete`).
     """
@@ -162,11 +164,17 @@ class Protocol:
     baselines_vs_best: dict[str, Any]
     vf_effect: dict[str, Any]
     validation_means: dict[int, float]
+    rl_vs: dict[str, Any]
+    rollout_gap: Any
 
     @property
     def complete(self) -> bool:
         """Every policy of the study has records (what the results page and metrics need)."""
-        return self.rl is not None and set(self.baselines_vs_best) == {ORACLE, ITERATIVE_DEEPENING, SUPERVISED}
+        return self.rl is not None and set(self.baselines_vs_best) == set(REFERENCES)
+
+
+REFERENCES = (ORACLE, ITERATIVE_DEEPENING, SUPERVISED, BEST_VF_PAIR, ROLLOUT)  # compared with the best fixed horizon
+EVALUATED = (BASELINES, HEADROOM)  # the kinds of records besides fixed horizons and RL
 
 
 def score_matrices_of(eps: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -209,11 +217,12 @@ def profile_scores(root: Path, system: str, episode_set: str = "evaluation") -> 
     return {f"{name}/vf": scores[f"{name}/vf"] for name in (RL, f"N={best_N}", ORACLE, ITERATIVE_DEEPENING, SUPERVISED)}
 
 
-def protocol_inputs_missing(root: Path, system: str) -> str | None:
+def protocol_inputs_missing(root: Path, system: str, evaluated: tuple[str, ...] = EVALUATED) -> str | None:
     """Why :func:`protocol` cannot run on the records under ``root`` (``None``: it can): a missing
     baselines table, or tables without the validation and evaluation sets' rows."""
     rec = Records(root)
-    for kind, sets in (("fixed", ("validation", "evaluation")), ("rl", ("evaluation",)), (BASELINES, ("evaluation",))):
+    for kind, sets in (("fixed", ("validation", "evaluation")), ("rl", ("evaluation",)),
+                       *((k, ("evaluation",)) for k in evaluated)):
         path = rec.episodes(system, kind)
         if not path.is_file():
             return f"{path} not found (stage `{WRITER[kind].format(system=system)}`)"
@@ -232,7 +241,7 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
     best_N = st.best_fixed_horizon(validation, run="replicate")
     validation_means = {int(N): float(v) for N, v in st.fixed_horizon_means(validation, run="replicate").items()}
     rec = Records(root)
-    kinds = ("fixed", *(k for k in ("rl", BASELINES) if rec.episodes(system, k).is_file()))
+    kinds = ("fixed", *(k for k in ("rl", *EVALUATED) if rec.episodes(system, k).is_file()))
     scores = score_matrices_of(load_episodes(root, system, kinds=kinds, episode_set=episode_set))
     boot = {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence}
     best = scores[f"N={best_N}/vf"]
@@ -241,11 +250,16 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
     rl = st.paired_comparison(scores[f"{RL}/vf"], best, **boot) if has_rl else None
     gap = st.gap_closed(scores[f"{RL}/vf"], best, scores["oracle/vf"], **boot) if has_rl else None
     baselines = {name: st.paired_comparison(scores[f"{name}/vf"], best, **boot)
-                 for name in (ORACLE, ITERATIVE_DEEPENING, SUPERVISED) if f"{name}/vf" in scores}
+                 for name in REFERENCES if f"{name}/vf" in scores}
+    rl_vs = {name: st.paired_comparison(scores[f"{RL}/vf"], scores[f"{name}/vf"], **boot)
+             for name in (BEST_VF_PAIR, ITERATIVE_DEEPENING) if has_rl and f"{name}/vf" in scores}
+    rollout_gap = (st.gap_closed(scores[f"{RL}/vf"], best, scores[f"{ROLLOUT}/vf"], **boot)
+                   if has_rl and f"{ROLLOUT}/vf" in scores else None)
     vf_effect = {p: st.paired_comparison(scores[f"{p}/vf"], scores[f"{p}/novf"], **boot)
                  for p in policy_order(k.rsplit("/", 1)[0] for k in scores)
                  if f"{p}/vf" in scores and f"{p}/novf" in scores and p != ORACLE}
-    return Protocol(episode_set, best_N, scores, table, rl, gap, baselines, vf_effect, validation_means)
+    return Protocol(episode_set, best_N, scores, table, rl, gap, baselines, vf_effect, validation_means, rl_vs,
+                    rollout_gap)
 
 
 def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
@@ -270,9 +284,14 @@ def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
         "fixed_means_validation": pr.validation_means,
         "rl_vs_best_fixed": pr.rl.as_dict(),
         "gap_closed": pr.gap.as_dict(),
+        "rl_vs_best_vf_pair": pr.rl_vs[BEST_VF_PAIR].as_dict(),
+        "rl_vs_iterative_deepening": pr.rl_vs[ITERATIVE_DEEPENING].as_dict(),
+        "rollout_headroom_closed": pr.rollout_gap.as_dict(),
         "baselines": {"oracle_per_episode": estimate(f"{ORACLE}/vf"),
                       "iterative_deepening": estimate(f"{ITERATIVE_DEEPENING}/vf"),
-                      "supervised": estimate(f"{SUPERVISED}/vf")},
+                      "supervised": estimate(f"{SUPERVISED}/vf"),
+                      "best_vf_pair": estimate(f"{BEST_VF_PAIR}/vf"),
+                      "rollout": estimate(f"{ROLLOUT}/vf")},
         "policies": {r.policy: {"mean": r.mean, "ci95": [r.mean_lo, r.mean_hi], "iqm": r.iqm,
                                 "iqm_ci95": [r.iqm_lo, r.iqm_hi], "runs": int(r.runs)} for r in pr.table.itertuples()},
         "vf_effect": {p: c.as_dict() for p, c in pr.vf_effect.items()},

@@ -45,9 +45,12 @@ STEP_FLAGS = ("vf", "violation", "goal_reached", "success", "fallback_used", "pl
 EPISODE_FLAGS = ("vf", "violation", "goal_reached")  # episode "fallback_used" is a count
 KINDS = ("fixed", "rl")  # what the paper's tables and figures read; the baselines are kind BASELINES
 BASELINES = "baselines"
+HEADROOM = "headroom"  # the best (horizon, value function) pair and the rollout bound (stage evaluate_headroom)
 RL = "RL"
 ITERATIVE_DEEPENING, SUPERVISED, ORACLE = "iterative deepening", "supervised", "oracle"  # policy labels
-WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy", BASELINES: "evaluate_baselines"}
+VF_PAIR, BEST_VF_PAIR, ROLLOUT = "vf pair", "best vf pair", "rollout"  # policy labels of kind HEADROOM
+WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy", BASELINES: "evaluate_baselines",
+          HEADROOM: "evaluate_headroom"}
 
 
 def episode_summary(steps: pd.DataFrame) -> dict[str, Any]:
@@ -95,6 +98,14 @@ def baseline_labels(policy: str, vf_N: int, replicate: int, episode_set: str) ->
     """``LABELS`` (without ``vf``, always true) of a baseline's rows, and ``vf_N``: it runs with the
     value function of collection replicate ``replicate`` of fixed horizon ``vf_N``."""
     return {"policy": policy, "kind": BASELINES, "N_fixed": -1, "seed": -1, "replicate": replicate,
+            "set": episode_set, "vf_N": vf_N}
+
+
+def headroom_labels(policy: str, N: int, vf_N: int, replicate: int, episode_set: str) -> dict[str, Any]:
+    """``LABELS`` (without ``vf``, always true) of a headroom row: fixed horizon ``N`` (the base
+    ``N*`` of the rollout) run with the value function of collection replicate ``replicate`` of
+    fixed horizon ``vf_N``."""
+    return {"policy": policy, "kind": HEADROOM, "N_fixed": N, "seed": -1, "replicate": replicate,
             "set": episode_set, "vf_N": vf_N}
 
 
@@ -319,6 +330,12 @@ class Records:
 
     def supervised_summary(self, system: str) -> Path:
         return self.reports / "baselines" / f"{system}_supervised.json"
+
+    def headroom_choice(self, system: str) -> Path:
+        return self.reports / "headroom" / f"{system}_choice.json"
+
+    def headroom_matrix(self, system: str) -> Path:
+        return self.reports / "headroom" / f"{system}_vf_matrix.csv"
 
     def baseline_choice(self, system: str) -> Path:
         """Which value function iterative deepening runs with, chosen on validation (``evaluate_baselines``)."""
