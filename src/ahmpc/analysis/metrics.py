@@ -249,7 +249,8 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
     has_rl = f"{RL}/vf" in scores
     rl = st.paired_comparison(scores[f"{RL}/vf"], best, **boot) if has_rl else None
     gap = st.gap_closed(scores[f"{RL}/vf"], best, scores["oracle/vf"], **boot) if has_rl else None
-    baselines = {name: st.paired_comparison(scores[f"{name}/vf"], best, **boot)
+    # the rollout's run r is over N*'s own run r (the same value function): whole runs drawn together
+    baselines = {name: st.paired_comparison(scores[f"{name}/vf"], best, **boot, paired_runs=name == ROLLOUT)
                  for name in REFERENCES if f"{name}/vf" in scores}
     rl_vs = {name: st.paired_comparison(scores[f"{RL}/vf"], scores[f"{name}/vf"], **boot)
              for name in (BEST_VF_PAIR, ITERATIVE_DEEPENING) if has_rl and f"{name}/vf" in scores}
