@@ -12,11 +12,17 @@ export PATH := $(CURDIR)/.venv/bin:$(PATH)
 .venv/bin/python:
 	python3.11 -m venv .venv || python3 -m venv .venv
 
-install: .venv/bin/python
+# The install runs when pyproject.toml or this Makefile changed since the last one (the stamp
+# .venv/.installed, ignored by git with .venv/), so `make test` and `make quick` start at once.
+install: .venv/.installed
+	@:
+
+.venv/.installed: pyproject.toml Makefile | .venv/bin/python
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "torch==2.13.0"
 	$(PY) -m pip install -q -e ".[dev]"
 	$(PY) -m dvc config core.analytics false
+	@touch $@
 
 # Compile the NLP functions of every horizon into this machine's cache (once; later a check).
 compile: install
