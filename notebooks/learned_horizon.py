@@ -15,7 +15,7 @@
 # # The learned horizon
 #
 # What did the SAC horizon policy learn? At every step it picks the MPC's prediction horizon
-# $N \in [1, N_\text{max}]$ from the observed state (SPEC.md section 4). Here we look at its
+# $N \in [1, N_\text{max}]$ from the observed state (docs/design.md §4). Here we look at its
 # deterministic evaluation on the stored test episodes:
 #
 # 1. how the chosen $N$ depends on the state (cart-pendulum: pole angle $|\beta|$, angular rate

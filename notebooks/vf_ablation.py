@@ -14,7 +14,7 @@
 # %% [markdown]
 # # Value-function ablation
 #
-# Does the learned terminal cost (the quadratic value function, SPEC.md section 3) make the MPC
+# Does the learned terminal cost (the quadratic value function, docs/design.md §3) make the MPC
 # better, and where? Every policy of the evaluation -- each fixed horizon with its own value
 # function and the RL horizon policy of each seed with its jointly learned one -- was run on the
 # **same stored test episodes** once with and once without the value function ("without" means

@@ -1,4 +1,4 @@
-"""Fixed-horizon data collection with value-function learning (paper 3.3, SPEC 3).
+"""Fixed-horizon data collection with value-function learning (paper 3.3, docs/design.md §3).
 
 For one horizon ``N``: ``collect.steps`` closed-loop steps of the MPC with that horizon
 (:func:`ahmpc.rollout.runner.closed_loop` from seeded resets), then a final fit on all the

@@ -61,7 +61,7 @@ VFFeatures = Literal["goal", "reference", "reference_time", "heading"]
 
 @dataclass(frozen=True)
 class CartPendulumConfig:
-    """Cart-pendulum of paper eq. (10) and its episode distribution (SPEC 1.1)."""
+    """Cart-pendulum of paper eq. (10) and its episode distribution (docs/design.md §1.1)."""
 
     m: float  # kg, pole mass
     M: float  # kg, total mass (cart + pole)
@@ -100,7 +100,7 @@ class CartPendulumConfig:
 
 @dataclass(frozen=True)
 class CollisionAvoidanceConfig:
-    """Unicycle among uncertain obstacles (SPEC 1.2)."""
+    """Unicycle among uncertain obstacles (docs/design.md §1.2)."""
 
     dt: float  # s
     max_steps: int

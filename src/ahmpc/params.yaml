@@ -49,27 +49,25 @@ collision_avoidance:
   # value-function input z(x, p), a function of the MPC's terminal state and stage parameter
   # (ahmpc.systems.collision_avoidance.features), with tau the step's reference point, which
   # the stage cost measures against, and g the goal:
-  #   goal           = [px, py, theta, gx, gy] (SPEC 3)
+  #   goal           = [px, py, theta, gx, gy] (the paper's z = [x, p])
   #   reference      = [px - tx, py - ty, theta, gx - tx, gy - ty]
   #   reference_time = reference + [time-to-go of the reference |g - tau| / ref_step * dt (s)]
   #   heading        = [px - tx, py - ty, gx - tx, gy - ty, cos e, sin e], e = heading error to the goal
-  # Scored by the stage `ablations` on the validation episodes (reports/results.md, "Design choices"):
-  # with `goal` as the default, `reference` had the largest paired gain over it, 213.6 [101.7, 348.8]
-  # per (horizon, episode) (docs/vf_design_notes.md, "Choosing the defaults"), so it is the default.
+  # reference by the selection rule on validation: against goal as the default, +213.6 [101.7, 348.8]
+  # per (horizon, episode); the stage ablations scores every variant against it (docs/design_choices.md)
   vf_features: reference
   vf_anchor: reference        # none: a free linear term; reference: the value function's fit has no linear term in the
                               # position relative to the reference point (smallest there, ahmpc.value_function.fit_quadratic);
                               # reference by the selection rule on validation (ablation against none, with lower_bound zero:
-                              # +21.52 [12.92, 31.33], whole replicates [1.12, 48.01]; docs/vf_design_notes.md, seventh pass)
+                              # +21.52 [12.92, 31.33], whole replicates [1.12, 48.01]; docs/design_choices.md)
 
 mpc:
   gamma: 0.97             # discount [gamma]
   horizon_max: 50         # [N_max]
   cart_pendulum:
     solver: fatrop        # fatrop | ipopt
-    # none from study8 on (study6 and study7 ran with ipopt): on study6's validation episodes IPOPT's
-    # fallback rescued none of 1,595 failed steps and no episode total changed, at 3.3x the CPU time
-    # of N = 5-15 (python -m ahmpc.tools.fallback_effect; docs/evidence/fallback_effect_cart_validation.md)
+    # none: on the validation episodes an IPOPT fallback rescued none of 1,595 failed steps and changed
+    # no episode total, at 3.3x the CPU time of N = 5-15 (docs/design_choices.md)
     fallback: none        # fatrop | ipopt | none: a second solver after the primary's failure
     input_change_weight: 0.0   # [D]
     max_iter: 200
@@ -84,7 +82,7 @@ mpc:
     starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
     stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
   collision_avoidance:
-    solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (README "Speed")
+    solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (docs/performance.md)
     fallback: ipopt
     input_change_weight: 0.0
     max_iter: 300
@@ -94,7 +92,7 @@ mpc:
     # warm start, then the detours left and right of the blocking obstacle after a stall (speed 0):
     # on the validation set (stage ablations, no value function) a single start costs 295.3
     # [50.7, 583.4] more per episode and misses 4 of 80 goals; the cold start (starts: 4) never
-    # won on its own 10 episodes (docs/multistart_notes.md)
+    # won on its own 10 episodes (docs/design_choices.md)
     starts: 3
     starts_mode: stall
     stall_tol: 1.0e-3
@@ -108,17 +106,17 @@ value_function:
   solver: CLARABEL      # cvxpy solver for the PSD-constrained least squares
   structure: diagonal   # full: P with every cross term; diagonal: P diagonal (the authors' variant);
                         # diagonal by the selection rule on validation with 3 collection replicates
-                        # (unicycle, base reference + Polyak 0.5: +191.4 [69.2, 356.3]; docs/vf_design_notes.md)
+                        # (unicycle, against full: +191.4 [69.2, 356.3]; docs/design_choices.md)
   fit_mode: joint       # fixed-horizon collection: joint = refit every refit_every steps and used as the
                         # MPC's terminal cost from then on; offline = collected without value function, one fit at the end
   polyak: 0.5           # a refit moves theta this fraction of the way to the new fit (1: replacement; RL and joint collection);
-                        # 0.5 by the selection rule on validation (unicycle ablation, base `reference`: +23.1 [8.5, 39.8]; docs/vf_design_notes.md)
+                        # 0.5 by the selection rule on validation (unicycle ablation against 1.0; docs/design_choices.md)
   violation: none       # target after a violation: none = no continuation; penalty = the horizon env's
                         # constraint cost lambda_C (t_max - t) as terminal value (horizon_policy.<system>.lambda_C)
   lower_bound: zero     # none: the fit is free off the data; zero: V(z) >= 0 for every z, as a cost-to-go of
                         # nonnegative stage costs is ([[P, q/2], [q'/2, c]] PSD; ahmpc.value_function.fit_quadratic);
                         # zero by the selection rule on validation (unicycle ablation against none: +10.33 [1.66, 22.48],
-                        # whole replicates [-22.6, 43.6]; docs/vf_design_notes.md, sixth pass)
+                        # whole replicates [-22.6, 43.6]; docs/design_choices.md)
 
 collect:
   horizons: [5, 10, 15, 20, 25, 30, 35, 40, 45, 50]
@@ -150,7 +148,7 @@ sac:
   policy_layers: [32, 32]
   critic_layers: [256, 256]
   workers: 2
-  backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): issue 12's bar (>= 2x per gradient step) met on the AMD EPYC hosts the study runs on (2.05-2.59x; bench_sac, docs/sac_speed_notes.md); from study9 on. RL results differ by backend
+  backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx's gradient step is 1.8-2.6x faster (bench_sac, docs/performance.md). RL results differ by backend
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
 # The stored episode sets (stage make_episode_sets), each from its own seed stream

@@ -1,6 +1,6 @@
 """Quadratic terminal value function, n-step Bellman targets and fitted value iteration.
 
-SPEC.md section 3 (paper sections 2.2 and 3.2). The value function of the MPC's terminal cost is a
+docs/design.md §3 (paper sections 2.2 and 3.2). The value function of the MPC's terminal cost is a
 full quadratic in ``z = [x, p]``::
 
     V(z) = z' P z + q' z + c,    P symmetric positive semidefinite,
@@ -10,7 +10,7 @@ iteration: n-step Bellman targets are computed with the current fit, a new fit i
 least squares under the constraint ``P >= 0`` (cvxpy), and this is repeated.
 
 Design choices, each a parameter of ``params.yaml`` (``value_function``) and scored by the stage
-``ablations`` (``docs/vf_design_notes.md``):
+``ablations`` (``docs/design_choices.md``):
 
 * ``structure``: ``full`` (every cross term of ``P``) or ``diagonal`` (``P`` diagonal, ``>= 0``:
   the authors' variant), a constraint of :func:`fit_quadratic`;
@@ -23,7 +23,7 @@ Design choices, each a parameter of ``params.yaml`` (``value_function``) and sco
 * ``lower_bound``: ``none`` (``V`` may take any value off the data) or ``zero``: ``V >= 0`` for
   every ``z``, the property of a cost-to-go whose stage costs are nonnegative, written as the
   homogenised matrix ``[[P, q/2], [q'/2, c]] >= 0`` (without it a fit may have ``P = 0`` along a
-  direction with ``q != 0``, unbounded below, and the MPC drives along it: docs/vf_design_notes.md);
+  direction with ``q != 0``, unbounded below, and the MPC drives along it: docs/design_choices.md);
 * ``fit_mode`` (``joint`` / ``offline``) is the data collection's (:mod:`ahmpc.collect`).
 
 Public interface (other modules rely on it):
@@ -642,7 +642,7 @@ def fit_quadratic(
 class ValueFunctionLearner:
     """Fitted value iteration on a growing transition buffer.
 
-    Used by the fixed-horizon data collection and by the RL training (SPEC section 3): closed-loop
+    Used by the fixed-horizon data collection and by the RL training (docs/design.md §3): closed-loop
     transitions are appended with :meth:`add`; every ``cfg.refit_every`` transitions (counted over
     the whole buffer, i.e. when ``len(self)`` is a multiple of ``refit_every``, and only once
     ``len(self) >= cfg.min_samples``) :meth:`fit` runs ``cfg.iterations`` sweeps of

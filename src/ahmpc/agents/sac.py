@@ -2,12 +2,12 @@
 
 ``sac.backend`` (``params.yaml``) picks the implementation of the same algorithm:
 
-* ``sb3``: stable-baselines3's SAC (torch), what the committed records (study6) ran with;
+* ``sb3``: stable-baselines3's SAC (torch);
 * ``sbx``: sbx-rl's SAC (JAX/flax), SB3's algorithm and API with a jitted update (measured
-  by ``python -m ahmpc.tools.bench_sac``, ``docs/sac_speed_notes.md``); the study's backend
-  from ``6f51859`` on.
+  by ``python -m ahmpc.tools.bench_sac``, ``docs/performance.md``); the study's backend, with
+  which the committed records were made (``docs/design_choices.md``).
 
-Both are built by :func:`make_sac` with the paper's settings (SPEC 4) and the same seed
+Both are built by :func:`make_sac` with the paper's settings (docs/design.md §4) and the same seed
 (:func:`sac_seed`), saved by :func:`save_sac` as a byte-reproducible ``model.zip`` and
 loaded by :func:`load_sac`, which checks the backend and the observation size against the
 system the caller expects. :class:`SACHorizon` puts either behind the ``HorizonPolicy``
@@ -118,7 +118,7 @@ def resolve_device(backend: str, device: str) -> str:
 
 def make_sac(cfg, env, seed: int, system: str, backend: str | None = None,
              optimizer_kwargs: dict[str, Any] | None = None):
-    """SAC with the paper's settings (SPEC 4); the rest are SB3's SAC-paper defaults.
+    """SAC with the paper's settings (docs/design.md §4); the rest are SB3's SAC-paper defaults.
 
     ``backend`` overrides ``cfg.sac.backend`` (the benchmark builds both);
     ``optimizer_kwargs`` go to the SB3 policy's Adam (benchmark candidates only).

@@ -14,7 +14,7 @@ from ahmpc.systems import cart_pendulum
 
 
 class CartPendulumEnv(PlantEnv):
-    """Cart-pendulum of paper eq. (10) (SPEC 1.1).
+    """Cart-pendulum of paper eq. (10) (docs/design.md §1.1).
 
     ## Description
     A pole (uniform rod, half length ``l``) on a cart on a finite track; the cart must

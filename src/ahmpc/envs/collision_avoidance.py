@@ -18,7 +18,7 @@ OBS_SCALE = 0.1  # 1/m: positions in the observation are given in units of 10 m
 
 
 class CollisionAvoidanceEnv(PlantEnv):
-    """Unicycle collision avoidance (paper 4.2, SPEC 1.2).
+    """Unicycle collision avoidance (paper 4.2, docs/design.md §1.2).
 
     ## Description
     From the origin (heading 0) the vehicle follows a straight reference at ``ref_step``

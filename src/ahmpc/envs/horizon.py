@@ -1,4 +1,4 @@
-"""The horizon-choosing environment (paper 3.1, SPEC 4): plant + MPC, action = horizon.
+"""The horizon-choosing environment (paper 3.1, docs/design.md §4): plant + MPC, action = horizon.
 
 This closed loop is the one mechanism every result goes through: fixed-horizon data
 collection, SAC training and test-set evaluation all step a :class:`HorizonEnv`.

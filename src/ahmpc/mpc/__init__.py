@@ -1,4 +1,4 @@
-"""Variable-horizon NMPC (SPEC 2): OCP construction, solver cache per N, solve records."""
+"""Variable-horizon NMPC (docs/design.md §2): OCP construction, solver cache per N, solve records."""
 
 from __future__ import annotations
 

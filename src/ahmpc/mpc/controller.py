@@ -1,6 +1,6 @@
 """Variable-horizon NMPC: one cached NLP per horizon, warm starts, failures as values.
 
-Multi-start (``SolverConfig.starts``, ``starts_mode``; docs/multistart_notes.md): after the
+Multi-start (``SolverConfig.starts``, ``starts_mode``; docs/design_choices.md): after the
 warm-started solve, the system's own guesses (``SystemModel.initial_guesses``) and a cold
 start, at every step or only after a failed or stalled solve (:meth:`MPC.stalled`); the
 successful solution with the lowest objective is used, and the record's time counts every start.
@@ -355,7 +355,7 @@ class MPC:
         i.e. its components ``SystemModel.stall_inputs`` (all if empty; the unicycle: its speed)
         are within ``stall_tol`` of 0 relative to the larger magnitude of their bounds (the
         vehicle stands still in front of an obstacle, a local minimum the warm start keeps
-        returning to: issue 11)."""
+        returning to)."""
         idx = list(self.model.stall_inputs) or list(range(self.model.nu))
         scale = np.maximum(np.abs(self.model.u_lb), np.abs(self.model.u_ub))[idx]
         scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)

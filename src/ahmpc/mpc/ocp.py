@@ -155,7 +155,7 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
 
 
 def solver_options(name: str, cfg: SolverConfig, ocp: OCP) -> dict:
-    """nlpsol options per solver, as measured fastest on this problem class (SPEC 2)."""
+    """nlpsol options per solver, as measured fastest on this problem class (docs/design.md §2)."""
     common = {"print_time": False, "record_time": True, "error_on_fail": False}
     if name == "fatrop":
         equality = [bool(lo == hi) for lo, hi in zip(ocp.lbg, ocp.ubg)]

@@ -23,7 +23,7 @@ constant sparse matrix (summing where stages share a variable: ``u_{k-1}`` in th
 term). No AD runs on the horizon's graph, so its generated code is a few loops and index
 arrays, and :func:`library_functions` puts every horizon ``1..N_max`` and both solvers into
 **one library per system**: ``make compile`` on an empty cache took 53 s for both systems on
-this 2-core machine with a study beside it (27 s of CPU; ``docs/speed_notes.md``), against 200
+this 2-core machine with a study beside it (27 s of CPU; ``docs/performance.md``), against 200
 libraries of 10-20 s each.
 
 The solvers load them through ``nlpsol``'s function cache (:func:`solver_cache`), with

@@ -16,7 +16,7 @@ design choices are made there, never on the test or evaluation episodes):
   ``ablations.replicates`` times, replicate ``r`` from the collection seed of
   :func:`ahmpc.collect.replicate_config` (as the stage ``collect_fixed_horizon`` seeds its
   replicates), so the comparisons see how much a choice's effect depends on the collection's
-  random draws (at N = 5 one seed reaches 16 of 20 goals and the next 0: docs/vf_design_notes.md).
+  random draws (at N = 5 one seed reaches 16 of 20 goals and the next 0: docs/design_choices.md).
 
 A variant equal to the default is the same configuration for every option, so it is learned and
 scored once per replicate (:func:`variant_key`) and its rows appear under each option. The solver

@@ -1,4 +1,4 @@
-"""Unicycle among disc obstacles (paper eq. 11, SPEC 1.2).
+"""Unicycle among disc obstacles (paper eq. 11, docs/design.md §1.2).
 
 State ``x = [px, py, theta]`` (m, m, rad); input ``u = [u_s, u_w]`` (m/s, rad/s).
 Stage parameter ``p = [tau_x, tau_y, goal_x, goal_y, (o_x, o_y, o_r) * n_obstacles]``:
@@ -53,7 +53,7 @@ def features(cfg: CollisionAvoidanceConfig, x: ca.SX, p: ca.SX) -> ca.SX:
     A function of the state and the stage parameter only, so that it is the MPC's terminal cost
     input at the last prediction step as well as the label input of the closed loop:
 
-    * ``goal``: ``[px, py, theta, gx, gy]`` (SPEC 3);
+    * ``goal``: ``[px, py, theta, gx, gy]`` (the paper's z = [x, p], docs/design.md §3);
     * ``reference``: ``[px - tx, py - ty, theta, gx - tx, gy - ty]``, relative to the reference
       point ``tau`` the stage cost measures against;
     * ``reference_time``: ``reference`` plus the time-to-go of the reference,
@@ -88,7 +88,7 @@ def anchored_features(cfg: CollisionAvoidanceConfig) -> tuple[int, ...]:
     ``reference``, ``reference_time`` and ``heading`` features, get no linear term, so a
     diagonal ``V`` is smallest in position at the reference point (a fit with a free linear
     term may put that minimum metres away and park the vehicle short of the goal:
-    ``docs/vf_design_notes.md``, "Why N = 5 is a lottery"). The ``goal`` features have no
+    ``docs/design_choices.md``, "Anchor"). The ``goal`` features have no
     reference point, so there it anchors nothing. ``none``: nothing anchored.
     """
     if cfg.vf_anchor == "reference" and cfg.vf_features != "goal":
