@@ -31,8 +31,8 @@ compile: install
 # Wall time of one step of `make study`, appended to reports/timings/make_study.jsonl (one line
 # per step and invocation, so a resumed study keeps the time of its earlier runs). $(1) step,
 # $(2) command; the compile line counts the libraries in the cache before it ran. The CPU model
-# and its SIMD flags are recorded too: floating-point results differ between machines of one
-# kind (docs/evidence/machine_spread_study8.md).
+# and its SIMD flags are recorded too: floating-point results differ between CPU kinds
+# (docs/evidence/machine_spread.md).
 JIT_CACHE = $(or $(AHMPC_JIT_CACHE),$(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ahmpc/jit)
 define timed
 	@mkdir -p reports/timings; libs=$$(ls "$(JIT_CACHE)" 2>/dev/null | grep -c '\.so$$'); \

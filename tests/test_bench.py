@@ -70,7 +70,7 @@ def test_bench_is_deterministic_and_its_seeds_flow_from_the_root_seed(small):
 @pytest.mark.skipif(not Path("/proc/cpuinfo").is_file(), reason="no /proc/cpuinfo")
 def test_machine_info_names_the_cpu_that_moves_the_records():
     """The benchmark JSON says which CPU it ran on (results differ between CPU kinds,
-    docs/evidence/machine_spread_study10.md): the model and the SIMD flags of /proc/cpuinfo."""
+    docs/evidence/machine_spread.md): the model and the SIMD flags of /proc/cpuinfo."""
     from ahmpc.tools.bench import machine_info
 
     text = Path("/proc/cpuinfo").read_text()
