@@ -72,12 +72,8 @@ mpc:
     input_change_weight: 0.0   # [D]
     max_iter: 200
     tol: 1.0e-6
-    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed")
-    # stages: one library per system for every horizon and both solvers (53 s for both, empty cache), solves within
-    # 0.66-1.05x of horizon's CPU time; horizon: one library per horizon and solver (~10-20 s of gcc each, 16.9 min
-    # for all on a fresh machine). Results agree to floating point, not bit for bit (docs/speed_notes.md); stages is
-    # the default from study6 on (studies up to study5 ran with horizon)
-    jit_scheme: stages
+    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed"): one
+    #                       library per system for every horizon and both solvers (53 s for both, empty cache)
     starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
     starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
     stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
@@ -88,7 +84,6 @@ mpc:
     max_iter: 300
     tol: 1.0e-6
     jit: true
-    jit_scheme: stages
     # warm start, then the detours left and right of the blocking obstacle after a stall (speed 0):
     # on the validation set (stage ablations, no value function) a single start costs 295.3
     # [50.7, 583.4] more per episode and misses 4 of 80 goals; the cold start (starts: 4) never

@@ -1,6 +1,6 @@
 """The compile cache (:mod:`ahmpc.mpc.compiled`) under faults: missing compiler, failing
-compiler, full disk, unwritable folder, truncated or unchecked library, and a fallback
-library that cannot be built. Only a tiny function is compiled (well under a second), so
+compiler, full disk, unwritable folder, truncated or unchecked library, and an MPC whose
+library cannot be built (it fails at construction, before any episode). Only a tiny function is compiled (well under a second), so
 this runs in CI; nothing of the real NLP is compiled here."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ahmpc.config import with_solver_options
-from ahmpc.mpc import controller, make_mpc
+from ahmpc.mpc import make_mpc
 from ahmpc.mpc.compiled import (CompileError, checksum_path, functions_library, load_external, verified)
 
 SYSTEM = "cart_pendulum"
@@ -129,36 +129,10 @@ def test_library_is_checked_and_a_bad_one_rebuilt(cache):
         load_external("tiny_f", library, SYSTEM)
 
 
-def test_fallback_library_is_built_at_the_first_use_of_a_horizon(cfg, monkeypatch):
-    """Primary library available, the fallback's not buildable: the error comes when the
-    horizon is first built, naming system, horizon and solver, not at the first failed solve
-    (which, before, was step 13 of a collection episode)."""
-    requested, nlps = [], {}
-
-    def fake_nlp_library(nlp, solver, opts, system, horizon):
-        requested.append((solver, horizon))
-        nlps[solver] = nlp
-        if solver == "ipopt":
-            raise CompileError(f"no gcc for {system} N={horizon} {solver}: make compile, or mpc.{system}.jit: false")
-        return Path(f"{system}_N{horizon}.so")
-
-    monkeypatch.setattr(controller, "nlp_library", fake_nlp_library)
-    # the primary "library" is served by CasADi's VM from the NLP it was asked for
-    monkeypatch.setattr(controller, "nlpsol_from_library",
-                        lambda name, solver, library, opts: ca.nlpsol(name, solver, nlps[solver], opts))
-    jit = with_solver_options(cfg, [SYSTEM], jit=True, jit_scheme="horizon", fallback="ipopt")
-    assert jit.mpc.cart_pendulum.solver == "fatrop"
-    mpc = make_mpc(jit, SYSTEM)
-    with pytest.raises(CompileError, match="N=4 ipopt"):
-        mpc.ocp(4)
-    assert requested == [("fatrop", 4), ("ipopt", 4)]
-
-
-@pytest.mark.parametrize("scheme, where", [("horizon", "horizon N=1"), ("stages", "all horizons")])
-def test_make_mpc_fails_at_once_without_compiler_and_cache(cfg, cache, tmp_path, monkeypatch, scheme, where):
+def test_make_mpc_fails_at_once_without_compiler_and_cache(cfg, cache, tmp_path, monkeypatch):
     """No compiler and an empty cache: the error comes from ``make_mpc``, before any episode."""
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     with pytest.raises(CompileError) as e:
-        make_mpc(with_solver_options(cfg, [SYSTEM], jit=True, jit_scheme=scheme), SYSTEM)
-    _assert_user_error(str(e.value), where, "'gcc' was not found")
+        make_mpc(with_solver_options(cfg, [SYSTEM], jit=True, fallback="ipopt"), SYSTEM)
+    _assert_user_error(str(e.value), "all horizons", "'gcc' was not found")
     make_mpc(cfg, SYSTEM)  # jit: false needs nothing

@@ -1,6 +1,6 @@
-"""Compiled NLP functions (``mpc.<system>.jit``): the same optimum as CasADi's VM in both
-schemes (a library per horizon, or one per system from the per-stage functions), and a disk
-cache that compiles each problem once. Faults of the cache: ``tests/test_compile_cache.py``."""
+"""Compiled NLP functions (``mpc.<system>.jit``): one library per system from the per-stage
+functions, the same optimum as CasADi's VM, and a disk cache that compiles each system once.
+Faults of the cache: ``tests/test_compile_cache.py``."""
 
 from __future__ import annotations
 
@@ -19,50 +19,10 @@ from ahmpc.mpc.stagewise import horizon_functions, stage_pieces
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
 
-def _jit_cfg(cfg, system: str):
-    return with_solver_options(cfg, [system], jit=True, jit_scheme="horizon", fallback="ipopt")  # the fallback tested too
-
-
-@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
-def test_compiled_solver_matches_the_vm_and_is_cached(cfg, system, tmp_path, monkeypatch):
-    monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
-    N = 6
-    vm, jit = make_mpc(cfg, system), make_mpc(_jit_cfg(cfg, system), system)
-    env = make_horizon_env(cfg, system, mpc=vm)
-    env.reset(seed=3)
-    p = env.plant
-    P_stage, u_prev = p.mpc_parameters(N), np.zeros(vm.model.nu)
-    a, _ = vm.solve(N, p.x, u_prev, P_stage)
-    b, _ = jit.solve(N, p.x, u_prev, P_stage)
-    assert a.success and b.success
-    assert b.cost == pytest.approx(a.cost, rel=1e-8, abs=1e-10)
-    np.testing.assert_allclose(b.x_pred, a.x_pred, atol=1e-7)
-    np.testing.assert_allclose(b.u_pred, a.u_pred, atol=1e-7)
-
-    # the fallback solver (IPOPT) of a compiled MPC reaches the same optimum
-    fb = jit.fallback_solver(jit.ocp(N))
-    ocp = jit.ocp(N)
-    theta = np.zeros(ocp.n_theta)
-    sol = fb(x0=jit.initial_guess(ocp, p.x), p=ocp.pack_parameters(p.x, u_prev, P_stage, theta),
-             lam_x0=np.zeros(ocp.nw), lam_g0=np.zeros(ocp.ng))
-    assert fb.stats()["success"] and sol["f"] == pytest.approx(a.cost, rel=1e-5, abs=10 * jit.cfg.tol)
-
-    # one library per solver of this horizon, both built at its first use, each with its checksum
-    libraries = sorted(tmp_path.glob("*.so"))
-    assert [lib.name.startswith(f"{system}_N{N}_ipopt_") for lib in libraries].count(True) == 1
-    assert len(libraries) == 2 and jit.ocp(N).library in libraries
-    assert all(verified(lib) for lib in libraries)
-    mtimes = [lib.stat().st_mtime_ns for lib in libraries]
-    again = make_mpc(_jit_cfg(cfg, system), system)  # a new process would do the same
-    again.prepare([N])
-    assert again.ocp(N).library == jit.ocp(N).library
-    assert sorted(tmp_path.glob("*.so")) == libraries and [lib.stat().st_mtime_ns for lib in libraries] == mtimes
-
-
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
 @pytest.mark.parametrize("N", [1, 2, 7])
 def test_assembled_nlp_functions_are_casadis_own(cfg, system, N):
-    """``jit_scheme: stages``: every function the solvers evaluate, assembled from the
+    """Every function the solvers evaluate, assembled from the
     per-stage derivatives, has the value and the sparsity pattern of the function each solver
     derives itself from ``build_ocp``'s problem (objective, constraints, gradient, constraint
     Jacobian, Hessian of the Lagrangian with fatrop's and IPOPT's outputs), at random points
@@ -92,11 +52,13 @@ def test_assembled_nlp_functions_are_casadis_own(cfg, system, N):
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
 def test_stage_library_serves_every_horizon_and_both_solvers(cfg, system, tmp_path, monkeypatch):
-    """``jit_scheme: stages``: one library per system (compiled in seconds), and the primary
-    and the fallback solver of any horizon reach the VM's optimum with it."""
+    """One library per system (compiled in seconds), and the primary and the fallback solver
+    of any horizon reach the VM's optimum with it; another MPC of the system loads it from the
+    cache (a new process would do the same)."""
     monkeypatch.setenv("AHMPC_JIT_CACHE", str(tmp_path))
     vm = make_mpc(cfg, system)
-    stages = make_mpc(with_solver_options(cfg, [system], jit=True, jit_scheme="stages", fallback="ipopt"), system)
+    jit = with_solver_options(cfg, [system], jit=True, fallback="ipopt")  # the fallback tested too
+    stages = make_mpc(jit, system)
     env = make_horizon_env(cfg, system, mpc=vm)
     env.reset(seed=3)
     p = env.plant
@@ -115,39 +77,39 @@ def test_stage_library_serves_every_horizon_and_both_solvers(cfg, system, tmp_pa
         assert fb.stats()["success"] and sol["f"] == pytest.approx(a.cost, rel=1e-5, abs=10 * stages.cfg.tol)
     libraries = list(tmp_path.glob("*.so"))
     assert len(libraries) == 1 and libraries[0].name.startswith(f"{system}_stages_") and verified(libraries[0])
+    mtime = libraries[0].stat().st_mtime_ns
+    assert make_mpc(jit, system).stage_library() == libraries[0]
+    assert list(tmp_path.glob("*.so")) == libraries and libraries[0].stat().st_mtime_ns == mtime
 
 
 _KEY_SCRIPT = """
 from ahmpc.config import SYSTEMS, load_config, with_solver_options
 from ahmpc.mpc import make_mpc
-from ahmpc.mpc.compiled import verified
-from ahmpc.mpc.compiled import cache_key
-from ahmpc.mpc.ocp import build_ocp
-from ahmpc.mpc.ocp import build_ocp, solver_options
+from ahmpc.mpc.stagewise import library_key
 m = make_mpc(with_solver_options(load_config({params!r}), SYSTEMS, jit=False), {system!r})
-ocp, nlp = build_ocp(m.model, {N}, m.gamma, m.cfg.input_change_weight)
-print(cache_key(nlp, m.cfg.solver, solver_options(m.cfg.solver, m.cfg, ocp)))
+print(repr(library_key(m.model, m.cfg.input_change_weight, m.gamma, m.horizon_max, ("fatrop", "ipopt"))))
 """
 
 
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
-def test_cache_key_is_stable_across_processes_and_tells_problems_apart(cfg, system):
-    """The key is what lets another process load a library: the same NLP gives the same key
-    in a fresh interpreter; another horizon, discount, weight or solver gives another."""
+def test_library_key_is_stable_across_processes_and_tells_problems_apart(cfg, system):
+    """The key is what lets another process load a library: the same system gives the same key
+    in a fresh interpreter; another largest horizon, discount, weight or solver set gives another."""
     import subprocess
     import sys
 
-    from ahmpc.mpc.compiled import cache_key
-    from ahmpc.mpc.ocp import build_ocp, solver_options
+    from ahmpc.mpc.compiled import _digest
+    from ahmpc.mpc.stagewise import library_key
 
     mpc = make_mpc(cfg, system)
 
-    def key(N=7, gamma=mpc.gamma, weight=mpc.cfg.input_change_weight, solver=mpc.cfg.solver):
-        ocp, nlp = build_ocp(mpc.model, N, gamma, weight)
-        return cache_key(nlp, solver, solver_options(solver, mpc.cfg, ocp))
+    def key(horizon_max=mpc.horizon_max, gamma=mpc.gamma, weight=mpc.cfg.input_change_weight,
+            solvers=("fatrop", "ipopt")):
+        return library_key(mpc.model, weight, gamma, horizon_max, solvers)
 
-    fresh = subprocess.run([sys.executable, "-c", _KEY_SCRIPT.format(params=str(PARAMS), system=system, N=7)],
+    fresh = subprocess.run([sys.executable, "-c", _KEY_SCRIPT.format(params=str(PARAMS), system=system)],
                            capture_output=True, text=True, check=True).stdout.strip()
-    assert fresh == key()
-    others = {key(N=8), key(gamma=0.9), key(weight=0.5), key(solver="ipopt")}
-    assert key() not in others and len(others) == 4
+    assert fresh == repr(key())
+    others = {_digest(key(horizon_max=mpc.horizon_max - 1)), _digest(key(gamma=0.9)), _digest(key(weight=0.5)),
+              _digest(key(solvers=("fatrop",)))}
+    assert _digest(key()) not in others and len(others) == 4

@@ -228,7 +228,7 @@ def lq(cfg):
     # Riccati residual of the discounted equation itself
     res = Q + gamma * Ad.T @ P @ Ad - gamma**2 * Ad.T @ P @ Bd @ np.linalg.solve(R + gamma * Bd.T @ P @ Bd, Bd.T @ P @ Ad) - P
     assert np.max(np.abs(res)) < 1e-8 * np.max(np.abs(P))
-    scfg = SolverConfig(solver="ipopt", fallback="none", input_change_weight=0.0, max_iter=100, tol=1e-10, jit=False, jit_scheme="horizon")
+    scfg = SolverConfig(solver="ipopt", fallback="none", input_change_weight=0.0, max_iter=100, tol=1e-10, jit=False)
     mpc = MPC(model, scfg, gamma, horizon_max=12)
     Pz = np.zeros((5, 5))
     Pz[:4, :4] = P

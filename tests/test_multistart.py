@@ -1,4 +1,4 @@
-"""Multi-start MPC (``SolverConfig.starts``, :mod:`ahmpc.mpc.controller`).
+"""Multi-start MPC (``SolverConfig.starts``, :mod:`ahmpc.mpc.multistart`).
 
 * Two known local minima: a point (single integrator) passes a disc obstacle on the straight
   line to an off-centre goal; passing on the goal's side (left) is cheaper than the other
@@ -28,6 +28,7 @@ from ahmpc.config import ConfigError, SolverConfig, config_from_dict, to_dict, w
 from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import MPC, WarmStart, make_mpc
 from ahmpc.mpc.controller import _shift_g, _shift_w
+from ahmpc.mpc.multistart import extra_starts, stalled
 from ahmpc.rollout.episode_sets import load_test_set
 from ahmpc.rollout.records import Records
 from ahmpc.rollout.runner import closed_loop
@@ -68,7 +69,7 @@ def _point_model(guesses: bool = True) -> SystemModel:
 
 def _point_mpc(starts: int, mode: str = "always") -> MPC:
     cfg = SolverConfig(solver="fatrop", fallback="none", input_change_weight=0.0, max_iter=200, tol=1e-8, jit=False,
-                       jit_scheme="horizon", starts=starts, starts_mode=mode)
+                       starts=starts, starts_mode=mode)
     return MPC(_point_model(), cfg, gamma=1.0, horizon_max=N)
 
 
@@ -125,9 +126,9 @@ def test_starts_limits_the_guesses_in_their_order():
     mpc = _point_mpc(2)
     rec = _solve(mpc, _warm_from(mpc, *_guess(-1.0)))
     assert rec.starts_tried == 2 and rec.start == "left"
-    names = [name for name, _ in mpc.extra_starts(mpc.ocp(N), START, P_STAGE, np.zeros(mpc.ocp(N).nw), True)]
+    names = [name for name, _ in extra_starts(mpc.model, mpc.ocp(N), START, P_STAGE, np.zeros(mpc.ocp(N).nw), True)]
     assert names == ["left", "right", "cold"]
-    assert [n for n, _ in mpc.extra_starts(mpc.ocp(N), START, P_STAGE, np.zeros(mpc.ocp(N).nw), False)] == ["left", "right"]
+    assert [n for n, _ in extra_starts(mpc.model, mpc.ocp(N), START, P_STAGE, np.zeros(mpc.ocp(N).nw), False)] == ["left", "right"]
 
 
 class _TimedSolver:
@@ -169,9 +170,9 @@ def test_stall_mode_solves_extra_starts_only_after_a_stall():
     ocp = mpc.ocp(N)
     w = np.zeros(ocp.nw)
     w[ocp.idx_u[0]] = [1.4e-3, -1.4e-3]  # within stall_tol = 1e-3 of |u| <= 1.5
-    assert mpc.stalled(w, ocp)
+    assert stalled(mpc.model, mpc.cfg, w, ocp)
     w[ocp.idx_u[0, 1]] = 1.6e-3
-    assert not mpc.stalled(w, ocp)
+    assert not stalled(mpc.model, mpc.cfg, w, ocp)
 
 
 def test_unicycle_stall_is_standing_still(cfg):
@@ -181,9 +182,9 @@ def test_unicycle_stall_is_standing_still(cfg):
     ocp = mpc.ocp(5)
     w = np.zeros(ocp.nw)
     w[ocp.idx_u[0]] = [0.0, 0.5]
-    assert mpc.stalled(w, ocp)
+    assert stalled(mpc.model, mpc.cfg, w, ocp)
     w[ocp.idx_u[0]] = [0.01 * cfg.collision_avoidance.us_max, 0.0]
-    assert not mpc.stalled(w, ocp)
+    assert not stalled(mpc.model, mpc.cfg, w, ocp)
 
 
 def test_single_start_is_one_solve_from_the_shifted_warm_start(cfg):

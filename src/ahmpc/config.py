@@ -153,9 +153,8 @@ class SolverConfig:
     input_change_weight: float  # [D], scalar times identity
     max_iter: int
     tol: float
-    jit: bool  # compile the NLP functions to C (gcc, cached on disk: ahmpc.mpc.compiled)
-    jit_scheme: Literal["horizon", "stages"]  # one library per horizon and solver, or one per system (ahmpc.mpc.compiled)
-    # multi-start (ahmpc.mpc.controller, docs/multistart_notes.md): initial guesses tried per
+    jit: bool  # compile the NLP functions to C (gcc, one library per system cached on disk: ahmpc.mpc.compiled)
+    # multi-start (ahmpc.mpc.multistart, docs/multistart_notes.md): initial guesses tried per
     # solve, the shifted warm start first (1: warm start only), then the system's guesses, then a
     # cold start; at every step ("always") or only after a failed or stalled solve ("stall")
     starts: int = 1
@@ -405,46 +404,61 @@ class WorkersConfig:
 
 
 @dataclass(frozen=True)
-class AblationsConfig:
-    """Design choices of the unicycle MPC whose effect the stage ``ablations`` measures.
+class Ablation:
+    """One design choice of the unicycle MPC that the stage ``ablations`` varies, the one place
+    an ablation is declared (its variants are the list ``ablations.<option>`` of ``params.yaml``).
 
-    Each list holds the variants of one option (``solvers`` -> ``mpc.collision_avoidance.solver``,
-    ``starts`` -> ``mpc.collision_avoidance.starts``, both compared without a value function,
-    ``vf_features`` / ``vf_anchor`` -> ``collision_avoidance.<option>``, the others ->
-    ``value_function.<option>``); one option is varied at a time from the defaults.
+    The fields of :class:`AblationsConfig`, the variant configurations
+    (``ahmpc.stages.ablations.variant_config``), the defaults and titles of the report's
+    table (``ahmpc.analysis.statistics``) all derive from :data:`ABLATIONS`.
     """
 
-    horizons: tuple[int, ...]  # fixed horizons each variant is scored at
-    steps: int  # closed-loop steps of value-function data per (variant, horizon)
-    replicates: int  # independent collections per (variant, horizon), seeded as collect.replicates
-    episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
-    solvers: tuple[Literal["fatrop", "ipopt"], ...]
-    starts: tuple[int, ...]  # mpc.collision_avoidance.starts (initial guesses per solve)
-    vf_features: tuple[VFFeatures, ...]
-    vf_anchor: tuple[Literal["none", "reference"], ...]
-    structure: tuple[Literal["full", "diagonal"], ...]
-    fit_mode: tuple[Literal["joint", "offline"], ...]
-    polyak: tuple[float, ...]
-    violation: tuple[Literal["none", "penalty"], ...]
-    lower_bound: tuple[Literal["none", "zero"], ...]
-
-    def validate(self, key: str) -> None:
-        for name in ("horizons", *ABLATION_OPTIONS):
-            values = list(getattr(self, name))
-            check(len(values) > 0, f"{key}.{name}", "a non-empty list", values)
-            check(len(set(values)) == len(values), f"{key}.{name}", "without duplicates", values)
-        check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
-        check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
-        check(all(0 < r <= 1 for r in self.polyak), f"{key}.polyak", "rates in (0, 1]", list(self.polyak))
-        check(all(n >= 1 for n in self.starts), f"{key}.starts", "counts >= 1", list(self.starts))
+    option: str  # the list of variants in params.yaml's section ablations
+    label: str  # its name in the records (column ``ablation``)
+    path: str  # the params.yaml key a variant sets (its default: the value there)
+    title: str  # what the report's table and figure call it
+    uses_value_function: bool  # scored with a value function learned for the variant; else
+    #                            without one, so that only the NLP's solution differs
 
 
-# the options of AblationsConfig, in the order of the report's table
-ABLATION_OPTIONS = ("solvers", "starts", "vf_features", "vf_anchor", "structure", "fit_mode", "polyak", "violation",
-                    "lower_bound")
-# the ablations (as the records label them) of MPC options, compared without a value function so
-# that only the NLP's solution differs; the others are value-function designs, compared with one
-ABLATIONS_WITHOUT_VALUE_FUNCTION = ("solver", "starts")
+# the ablations, in the order of the report's table
+ABLATIONS = (
+    Ablation("solvers", "solver", "mpc.collision_avoidance.solver", "NLP solver, without value function", False),
+    Ablation("starts", "starts", "mpc.collision_avoidance.starts", "Initial guesses per solve, without value function",
+             False),
+    Ablation("vf_features", "vf_features", "collision_avoidance.vf_features", "Value-function features z", True),
+    Ablation("vf_anchor", "vf_anchor", "collision_avoidance.vf_anchor",
+             "Linear term of the position relative to the reference", True),
+    Ablation("structure", "structure", "value_function.structure", "Structure of P", True),
+    Ablation("fit_mode", "fit_mode", "value_function.fit_mode", "Fit during collection", True),
+    Ablation("polyak", "polyak", "value_function.polyak", "Polyak rate of the refits", True),
+    Ablation("violation", "violation", "value_function.violation", "Targets after a violation", True),
+    Ablation("lower_bound", "lower_bound", "value_function.lower_bound", "Lower bound of V", True),
+)
+ABLATION_OPTIONS = tuple(a.option for a in ABLATIONS)
+# the ablations (as the records label them) of MPC options, compared without a value function
+ABLATIONS_WITHOUT_VALUE_FUNCTION = tuple(a.label for a in ABLATIONS if not a.uses_value_function)
+
+
+def ablation_named(label: str) -> Ablation:
+    """The ablation named ``label`` in the records."""
+    for a in ABLATIONS:
+        if a.label == label:
+            return a
+    raise ValueError(f"unknown ablation {label!r}; expected one of {[a.label for a in ABLATIONS]}")
+
+
+def value_at(obj: Any, path: str) -> Any:
+    """The value of the dotted params key ``path`` in a config (``value_at(cfg, "mpc.gamma")``)."""
+    for name in path.split("."):
+        obj = getattr(obj, name)
+    return obj
+
+
+def replaced_at(obj: Any, path: str, value: Any) -> Any:
+    """A copy of the config ``obj`` with the dotted params key ``path`` set to ``value``."""
+    head, _, rest = path.partition(".")
+    return dataclasses.replace(obj, **{head: replaced_at(getattr(obj, head), rest, value) if rest else value})
 
 
 @dataclass(frozen=True)
@@ -497,6 +511,45 @@ class Config:
             check(all(N in self.collect.horizons for N in needed), key,
                   f"horizons whose value functions are collected (collect.horizons = {list(self.collect.horizons)})",
                   list(needed))
+
+
+@dataclass(frozen=True)
+class _AblationsSettings:
+    """How the stage ``ablations`` scores the variants (the section's keys besides the options)."""
+
+    horizons: tuple[int, ...]  # fixed horizons each variant is scored at
+    steps: int  # closed-loop steps of value-function data per (variant, horizon)
+    replicates: int  # independent collections per (variant, horizon), seeded as collect.replicates
+    episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
+
+    def validate(self, key: str) -> None:
+        for name in ("horizons", *ABLATION_OPTIONS):
+            values = list(getattr(self, name))
+            check(len(values) > 0, f"{key}.{name}", "a non-empty list", values)
+            check(len(set(values)) == len(values), f"{key}.{name}", "without duplicates", values)
+        check(self.steps >= 1, f"{key}.steps", ">= 1", self.steps)
+        check(self.replicates >= 1, f"{key}.replicates", ">= 1", self.replicates)
+        check(all(0 < r <= 1 for r in self.polyak), f"{key}.polyak", "rates in (0, 1]", list(self.polyak))
+        check(all(n >= 1 for n in self.starts), f"{key}.starts", "counts >= 1", list(self.starts))
+
+
+def _type_at(path: str) -> Any:
+    """The type of the dotted params key ``path`` (``Config``'s own hints, ablations aside: they
+    are being defined)."""
+    tp: Any = Config
+    for i, name in enumerate(path.split(".")):
+        tp = typing.get_type_hints(tp, localns={"AblationsConfig": None} if i == 0 else None)[name]
+    return tp
+
+
+# Design choices of the unicycle MPC whose effect the stage ``ablations`` measures: the settings
+# above and, per ablation of ABLATIONS, the list of its variants (of the type of its params key).
+AblationsConfig = dataclasses.make_dataclass(
+    "AblationsConfig", [(a.option, tuple[_type_at(a.path), ...]) for a in ABLATIONS], bases=(_AblationsSettings,),
+    frozen=True, namespace={"__module__": __name__,
+                            "__doc__": "Design choices of the unicycle MPC whose effect the stage ``ablations`` "
+                                       "measures: the variants of each option of :data:`ABLATIONS`, varied one "
+                                       "at a time from the defaults."})
 
 
 def with_solver_options(cfg: Config, systems: Iterable[str], **changes: Any) -> Config:

@@ -203,6 +203,34 @@ class QuadraticValueFunction:
 # --------------------------------------------------------------------------------------------
 
 
+def _checked_transitions(l: np.ndarray, z_next: np.ndarray, terminated: np.ndarray, episode_end: np.ndarray,
+                         gamma: float, n: int, terminal_value: np.ndarray | None) -> tuple[np.ndarray, ...]:
+    """The arrays of :func:`n_step_targets` as float64 / bool of one length ``T`` (``z_next``
+    ``(T, nz)``, ``terminal_value`` zeros if ``None``), checked with ``gamma`` and ``n``."""
+    l = np.asarray(l, dtype=np.float64).reshape(-1)
+    T = l.shape[0]
+    z_next = np.asarray(z_next, dtype=np.float64)
+    if z_next.ndim == 1:
+        z_next = z_next[:, None]
+    terminated = np.asarray(terminated, dtype=bool).reshape(-1)
+    episode_end = np.asarray(episode_end, dtype=bool).reshape(-1)
+    if z_next.ndim != 2 or z_next.shape[0] != T or terminated.shape != (T,) or episode_end.shape != (T,):
+        raise ValueError(
+            "l, z_next, terminated and episode_end must have the same length, got "
+            f"{T}, {z_next.shape}, {terminated.shape}, {episode_end.shape}"
+        )
+    if not 0.0 < gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if terminal_value is None:
+        terminal_value = np.zeros(T)
+    terminal_value = np.asarray(terminal_value, dtype=np.float64).reshape(-1)
+    if terminal_value.shape != (T,) or not np.all(np.isfinite(terminal_value)):
+        raise ValueError(f"terminal_value must be {T} finite numbers, got shape {terminal_value.shape}")
+    return l, z_next, terminated, episode_end, terminal_value
+
+
 def n_step_targets(
     l: np.ndarray,
     z_next: np.ndarray,
@@ -247,27 +275,9 @@ def n_step_targets(
 
     The cost is ``O(T * n)`` numpy work with a Python loop over the ``n`` window offsets only.
     """
-    l = np.asarray(l, dtype=np.float64).reshape(-1)
+    l, z_next, terminated, episode_end, terminal_value = _checked_transitions(l, z_next, terminated, episode_end,
+                                                                              gamma, n, terminal_value)
     T = l.shape[0]
-    z_next = np.asarray(z_next, dtype=np.float64)
-    if z_next.ndim == 1:
-        z_next = z_next[:, None]
-    terminated = np.asarray(terminated, dtype=bool).reshape(-1)
-    episode_end = np.asarray(episode_end, dtype=bool).reshape(-1)
-    if z_next.ndim != 2 or z_next.shape[0] != T or terminated.shape != (T,) or episode_end.shape != (T,):
-        raise ValueError(
-            "l, z_next, terminated and episode_end must have the same length, got "
-            f"{T}, {z_next.shape}, {terminated.shape}, {episode_end.shape}"
-        )
-    if not 0.0 < gamma <= 1.0:
-        raise ValueError(f"gamma must be in (0, 1], got {gamma}")
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    if terminal_value is None:
-        terminal_value = np.zeros(T)
-    terminal_value = np.asarray(terminal_value, dtype=np.float64).reshape(-1)
-    if terminal_value.shape != (T,) or not np.all(np.isfinite(terminal_value)):
-        raise ValueError(f"terminal_value must be {T} finite numbers, got shape {terminal_value.shape}")
     if T == 0:
         return np.zeros(0)
 
@@ -533,6 +543,17 @@ def fit_quadratic(
         ValueError: on bad shapes or non-finite data.
         RuntimeError: if every solver failed.
     """
+    z, y, anchor = _checked_fit_inputs(z, y, ridge, structure, anchor, lower_bound)
+    n = _normalised(z, y)
+    rows, cols = _triu(z.shape[1], structure)
+    F, g, w_free = _normal_equations(n, rows, cols, ridge)
+    P_n, q_n, c_n = _solve_normalised(n, rows, cols, F, g, w_free, solver, structure, anchor, lower_bound)
+    return _to_raw(n, *_projected(n, P_n, q_n, c_n, structure, lower_bound), anchor, lower_bound)
+
+
+def _checked_fit_inputs(z: np.ndarray, y: np.ndarray, ridge: float, structure: str, anchor: Sequence[int],
+                        lower_bound: str) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """``z`` as ``(N, nz)``, ``y`` as ``(N,)`` and the sorted anchor indices, checked (:func:`fit_quadratic`)."""
     z = np.asarray(z, dtype=np.float64)
     if z.ndim == 1:
         z = z[:, None]
@@ -545,12 +566,28 @@ def fit_quadratic(
         raise ValueError(f"ridge must be >= 0, got {ridge}")
     _check_structure(structure)
     _check_lower_bound(lower_bound)
-    N, nz = z.shape
+    nz = z.shape[1]
     anchor = tuple(sorted({int(i) for i in anchor}))
     if any(not 0 <= i < nz for i in anchor):
         raise ValueError(f"anchor indices must lie in 0..{nz - 1}, got {list(anchor)}")
+    return z, y, anchor
 
-    # 1. Normalisation.
+
+@dataclass(frozen=True)
+class _Normalised:
+    """Step 1 of :func:`fit_quadratic`: ``zn = (z - mu) / s`` (constant columns zeroed) and
+    ``yn = (y - y_mean) / y_scale``."""
+
+    zn: np.ndarray
+    yn: np.ndarray
+    mu: np.ndarray
+    s: np.ndarray
+    constant: np.ndarray  # (nz,) bool: a numerically constant column of z
+    y_mean: float
+    y_scale: float
+
+
+def _normalised(z: np.ndarray, y: np.ndarray) -> _Normalised:
     mu = z.mean(axis=0)
     std = z.std(axis=0)
     constant = std <= _STD_FLOOR * np.maximum(1.0, np.abs(mu))
@@ -561,15 +598,22 @@ def fit_quadratic(
     y_std = float(y.std())
     y_scale = y_std if y_std > _Y_STD_FLOOR * max(1.0, abs(y_mean)) else 1.0
     yn = (y - y_mean) / y_scale
+    return _Normalised(zn, yn, mu, s, constant, y_mean, y_scale)
 
-    # 2. Features w = [triu(P_n), q_n, c_n]; off-diagonal P entries appear twice in z'Pz.
-    rows, cols = _triu(nz, structure)
+
+def _normal_equations(n: _Normalised, rows: np.ndarray, cols: np.ndarray,
+                      ridge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 2 of :func:`fit_quadratic`: ``F``, ``g`` with ``||F w - g||^2 = w'Mw - 2b'w + const``
+    for the features ``w = [triu(P_n), q_n, c_n]``, and the unconstrained minimiser ``w_free``."""
+    N, nz = n.zn.shape
+    constant = n.constant
+    # off-diagonal P entries appear twice in z'Pz
     off = rows != cols
-    quad = zn[:, rows] * zn[:, cols]
+    quad = n.zn[:, rows] * n.zn[:, cols]
     quad[:, off] *= 2.0
-    Phi = np.hstack([quad, zn, np.ones((N, 1))])
+    Phi = np.hstack([quad, n.zn, np.ones((N, 1))])
     A = Phi.T @ Phi / N
-    b = Phi.T @ yn / N
+    b = Phi.T @ n.yn / N
     # Ridge on ||P_n||_F^2 (off-diagonals count twice) and ||q_n||^2; none on the offset.
     r = np.concatenate([np.where(off, 2.0 * ridge, ridge), np.full(nz, ridge), [0.0]])
     # Coefficients touching a constant column have zero features: pin them to zero.
@@ -584,50 +628,67 @@ def fit_quadratic(
     sqrt_lam = np.sqrt(np.where(pos, lam, 0.0))
     F = sqrt_lam[:, None] * U.T
     g = np.where(pos, (U.T @ b) / np.where(pos, sqrt_lam, 1.0), 0.0)
-
-    # 3. Solve. If the unconstrained minimiser already has P_n >= 0 it is the constrained optimum
-    # too (convex problem, feasible unconstrained minimiser): take it, exactly, without cvxpy.
     w_free = U @ np.where(pos, (U.T @ b) / np.where(pos, lam, 1.0), 0.0)  # pseudo-inverse of M
+    return F, g, w_free
+
+
+def _solve_normalised(n: _Normalised, rows: np.ndarray, cols: np.ndarray, F: np.ndarray, g: np.ndarray,
+                      w_free: np.ndarray, solver: str, structure: str, anchor: tuple[int, ...],
+                      lower_bound: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """Step 3 of :func:`fit_quadratic`: ``P_n, q_n, c_n``. If the unconstrained minimiser already
+    has ``P_n >= 0`` it is the constrained optimum too (convex problem, feasible unconstrained
+    minimiser): taken, exactly, without cvxpy."""
+    nz = n.zn.shape[1]
     P_free = np.zeros((nz, nz))
     P_free[rows, cols] = w_free[: rows.size]
     P_free[cols, rows] = w_free[: rows.size]
-    t = y_mean / y_scale  # V >= 0 in raw units is V_n >= -t
+    t = n.y_mean / n.y_scale  # V >= 0 in raw units is V_n >= -t
     q_free, c_free = w_free[rows.size : rows.size + nz], float(w_free[-1])
     free_ok = (np.linalg.eigvalsh(homogenised(P_free, q_free, c_free + t))[0] >= 0.0 if lower_bound == "zero"
                else np.linalg.eigvalsh(P_free)[0] >= 0.0)
     if not anchor and free_ok:
-        P_n, q_n, c_n = P_free, q_free, c_free
-    else:
-        fp = _fit_problem(nz, structure, anchor, lower_bound)
-        fp.F.value = F
-        # ||F w - g|| with w's offset h = c_n + t: F w - g = F w_h - (g + t F[:, -1])
-        fp.g.value = g + t * F[:, -1] if fp.shifted else g
-        if fp.m is not None:
-            fp.m.value = np.where(constant, 0.0, mu / s)
-        P_n, q_n, c_n = _solve(fp, solver)
-        if fp.shifted:
-            c_n -= t
+        return P_free, q_free, c_free
+    fp = _fit_problem(nz, structure, anchor, lower_bound)
+    fp.F.value = F
+    # ||F w - g|| with w's offset h = c_n + t: F w - g = F w_h - (g + t F[:, -1])
+    fp.g.value = g + t * F[:, -1] if fp.shifted else g
+    if fp.m is not None:
+        fp.m.value = np.where(n.constant, 0.0, n.mu / n.s)
+    P_n, q_n, c_n = _solve(fp, solver)
+    if fp.shifted:
+        c_n -= t
+    return P_n, q_n, c_n
 
-    # The solver meets the cone only to its tolerance: project onto it exactly (P_n's cone, or
-    # the homogenised matrix's for lower_bound "zero"). Then the coefficients of a constant
-    # column are zero (deleting a row and column of a PSD matrix keeps it PSD).
+
+def _projected(n: _Normalised, P_n: np.ndarray, q_n: np.ndarray, c_n: float, structure: str,
+               lower_bound: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """The solver meets the cone only to its tolerance: ``P_n, q_n, c_n`` projected onto it
+    exactly (``P_n``'s cone, or the homogenised matrix's for ``lower_bound`` "zero"); then the
+    coefficients of a constant column are zero (deleting a row and column of a PSD matrix keeps
+    it PSD)."""
     if lower_bound == "zero":
-        P_n, q_n, c_n = _nonnegative(P_n, q_n, c_n, t, structure)
+        P_n, q_n, c_n = _nonnegative(P_n, q_n, c_n, n.y_mean / n.y_scale, structure)
     elif structure == "diagonal":
         P_n = np.diag(np.maximum(np.diag(P_n), 0.0))
     else:
         w_eig, V_eig = np.linalg.eigh(0.5 * (P_n + P_n.T))
         P_n = (V_eig * np.maximum(w_eig, 0.0)) @ V_eig.T
-    P_n[constant, :] = 0.0
-    P_n[:, constant] = 0.0
-    q_n = np.where(constant, 0.0, q_n)
+    P_n[n.constant, :] = 0.0
+    P_n[:, n.constant] = 0.0
+    q_n = np.where(n.constant, 0.0, q_n)
+    return P_n, q_n, c_n
 
-    # 4. Back to raw coordinates.
-    d = 1.0 / s
+
+def _to_raw(n: _Normalised, P_n: np.ndarray, q_n: np.ndarray, c_n: float, anchor: tuple[int, ...],
+            lower_bound: str) -> QuadraticValueFunction:
+    """Step 4 of :func:`fit_quadratic`: the fit in raw coordinates (exact), the anchored ``q[i]``
+    set to 0."""
+    mu, y_scale = n.mu, n.y_scale
+    d = 1.0 / n.s
     P = y_scale * (d[:, None] * P_n * d[None, :])
     P = 0.5 * (P + P.T)
     q = y_scale * d * q_n - 2.0 * P @ mu
-    c = float(mu @ P @ mu - y_scale * (q_n * d) @ mu + y_scale * c_n + y_mean)
+    c = float(mu @ P @ mu - y_scale * (q_n * d) @ mu + y_scale * c_n + n.y_mean)
     q[list(anchor)] = 0.0
     if anchor and lower_bound == "zero":
         P, c = _raised_to_nonnegative(P, q, c)

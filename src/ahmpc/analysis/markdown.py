@@ -186,92 +186,95 @@ def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
     return out
 
 
+def _rl_beats(s: str, m: dict, st: pd.DataFrame) -> str:
+    totals = policy_totals(st, True).drop(ORACLE, errors="ignore")
+    rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
+    verdict = "yes" if m["rl_beats_all_fixed"] else "no"
+    return f"{verdict} (RL rank {rank} of {len(totals)}, {fmt(m['rl_cost_mean'])} vs best fixed " \
+           f"N={m['best_fixed_horizon']} {fmt(m['best_fixed_cost'])})"
+
+
+def _rl_gain(s: str, m: dict, st: pd.DataFrame) -> str:
+    return (f"{pct(m['rl_improvement_pct'])} over the best fixed N={m['best_fixed_horizon']}, "
+            f"{pct(m['rl_improvement_over_second_pct'])} over the second-best fixed "
+            f"N={m['second_best_fixed_horizon']}")
+
+
+def _vf_peak(s: str, m: dict, st: pd.DataFrame) -> str:
+    vf = {k: v for k, v in m["vf_improvement_pct"].items() if k != RL and v is not None and math.isfinite(v)}
+    if not vf:
+        return "–"
+    peak = max(vf, key=vf.get)
+    jump = abrupt_change(policy_totals(st, False))
+    where = f"; sharpest change of the cost without VF between N={jump[0]} and N={jump[1]} " \
+            f"({fmt(jump[2])})" if jump else ""
+    safe = [p for p in policy_order(st.xs(False, level="vf").index)
+            if horizon_of(p) is not None and int(st.loc[(p, False), "violations"]) == 0]
+    safe_txt = f"; shortest horizon without violations (no VF): {safe[0]}" if safe else \
+        "; every fixed horizon violates without VF"
+    return f"largest at N={peak} ({pct(vf[peak])}){where}{safe_txt}"
+
+
+def _short_long(s: str, m: dict, st: pd.DataFrame) -> str:
+    shorts, longs = short_long_split([int(k) for k in m["fixed_costs"]])
+    if not longs:
+        return "–"
+    return (f"N≤{max(shorts)}: {pct(m['vf_improvement_short_mean_pct'])} vs N≥{min(longs)}: "
+            f"{pct(m['vf_improvement_long_mean_pct'])} (mean VF improvement)")
+
+
+def _rl_vf(s: str, m: dict, st: pd.DataFrame) -> str:
+    totals = policy_totals(st, False).drop(ORACLE, errors="ignore")
+    rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
+    return f"VF improvement of RL {pct(m['vf_improvement_pct'].get(RL))}; RL without VF ranks {rank} of " \
+           f"{len(totals)} policies without VF"
+
+
+def _converged(s: str, m: dict, st: pd.DataFrame) -> str:
+    c = m["convergence_steps"]
+    return ("not converged (last evaluations differ by more than "
+            f"{100 * m['convergence_tolerance']:.0f} %)") if c is None else f"{c:,} steps"
+
+
+def _unicycle_findings(m: dict, st: pd.DataFrame) -> list[tuple[str, str, str]]:
+    """The two findings about collision avoidance alone: its best fixed horizon, N=5 stuck."""
+    cells = []
+    for vf in (True, False):
+        key = ("N=5", vf)
+        if key in st.index:
+            r = st.loc[key]
+            n = int(r["episodes"])
+            cells.append(f"{'with' if vf else 'without'} VF: goal {int(r['goals'])}/{n}, stuck (time-out) "
+                         f"{int(r['timeouts'])}/{n}, collisions {int(r['violations'])}/{n}")
+    return [("Best fixed horizon for collision avoidance", "N=10",
+             f"N={m['best_fixed_horizon']} (cost {fmt(m['best_fixed_cost'])}; second N="
+             f"{m['second_best_fixed_horizon']}, {fmt(m['second_best_fixed_cost'])})"),
+            ("N=5 gets stuck in front of large obstacles (collision avoidance); the value function "
+             "mitigates it", "stays still in front of obstacles, VF helps somewhat",
+             "; ".join(cells) if cells else "N=5 not evaluated")]
+
+
 def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[tuple[str, str, str]]:
     """(paper finding, paper, ours) for every finding of SPEC section 5; 'ours' from the data."""
-    rows: list[tuple[str, str, str]] = []
     names = [s for s in SYSTEMS if s in metrics]
 
     def per_system(fn) -> str:
         return "; ".join(f"{SYSTEM_TITLES[s]}: {fn(s, metrics[s], stats[s])}" for s in names)
 
-    def beats(s, m, st) -> str:
-        totals = policy_totals(st, True).drop(ORACLE, errors="ignore")
-        rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
-        verdict = "yes" if m["rl_beats_all_fixed"] else "no"
-        return f"{verdict} (RL rank {rank} of {len(totals)}, {fmt(m['rl_cost_mean'])} vs best fixed " \
-               f"N={m['best_fixed_horizon']} {fmt(m['best_fixed_cost'])})"
-
-    rows.append(("RL beats every fixed horizon (with value function)", "yes, both systems", per_system(beats)))
-
-    def gain(s, m, st) -> str:
-        return (f"{pct(m['rl_improvement_pct'])} over the best fixed N={m['best_fixed_horizon']}, "
-                f"{pct(m['rl_improvement_over_second_pct'])} over the second-best fixed "
-                f"N={m['second_best_fixed_horizon']}")
-
-    rows.append(("RL improvement over the second-best policy (= the best fixed horizon when RL wins)",
-                 "about 4 % (cart-pendulum), 8 % (collision avoidance)", per_system(gain)))
-
+    rows = [("RL beats every fixed horizon (with value function)", "yes, both systems", per_system(_rl_beats)),
+            ("RL improvement over the second-best policy (= the best fixed horizon when RL wins)",
+             "about 4 % (cart-pendulum), 8 % (collision avoidance)", per_system(_rl_gain))]
     if "collision_avoidance" in metrics:
-        m, st = metrics["collision_avoidance"], stats["collision_avoidance"]
-        rows.append(("Best fixed horizon for collision avoidance", "N=10",
-                     f"N={m['best_fixed_horizon']} (cost {fmt(m['best_fixed_cost'])}; second N="
-                     f"{m['second_best_fixed_horizon']}, {fmt(m['second_best_fixed_cost'])})"))
-        cells = []
-        for vf in (True, False):
-            key = ("N=5", vf)
-            if key in st.index:
-                r = st.loc[key]
-                n = int(r["episodes"])
-                cells.append(f"{'with' if vf else 'without'} VF: goal {int(r['goals'])}/{n}, stuck (time-out) "
-                             f"{int(r['timeouts'])}/{n}, collisions {int(r['violations'])}/{n}")
-        rows.append(("N=5 gets stuck in front of large obstacles (collision avoidance); the value function "
-                     "mitigates it", "stays still in front of obstacles, VF helps somewhat",
-                     "; ".join(cells) if cells else "N=5 not evaluated"))
-
-    def vf_peak(s, m, st) -> str:
-        vf = {k: v for k, v in m["vf_improvement_pct"].items() if k != RL and v is not None and math.isfinite(v)}
-        if not vf:
-            return "–"
-        peak = max(vf, key=vf.get)
-        jump = abrupt_change(policy_totals(st, False))
-        where = f"; sharpest change of the cost without VF between N={jump[0]} and N={jump[1]} " \
-                f"({fmt(jump[2])})" if jump else ""
-        safe = [p for p in policy_order(st.xs(False, level="vf").index)
-                if horizon_of(p) is not None and int(st.loc[(p, False), "violations"]) == 0]
-        safe_txt = f"; shortest horizon without violations (no VF): {safe[0]}" if safe else \
-            "; every fixed horizon violates without VF"
-        return f"largest at N={peak} ({pct(vf[peak])}){where}{safe_txt}"
-
-    rows.append(("The value function helps most near the horizon where performance changes abruptly",
-                 "cart-pendulum: horizons near the minimum that stabilises; collision avoidance: the shortest",
-                 per_system(vf_peak)))
-
-    def short_long(s, m, st) -> str:
-        shorts, longs = short_long_split([int(k) for k in m["fixed_costs"]])
-        if not longs:
-            return "–"
-        return (f"N≤{max(shorts)}: {pct(m['vf_improvement_short_mean_pct'])} vs N≥{min(longs)}: "
-                f"{pct(m['vf_improvement_long_mean_pct'])} (mean VF improvement)")
-
-    rows.append(("Long horizons benefit least from the value function", "yes, both systems", per_system(short_long)))
-
-    def rl_vf(s, m, st) -> str:
-        totals = policy_totals(st, False).drop(ORACLE, errors="ignore")
-        rank = list(totals.sort_values().index).index(RL) + 1 if RL in totals.index else None
-        return f"VF improvement of RL {pct(m['vf_improvement_pct'].get(RL))}; RL without VF ranks {rank} of " \
-               f"{len(totals)} policies without VF"
-
-    rows.append(("RL benefits little from the value function, and is the best policy even without it",
-                 "yes", per_system(rl_vf)))
-
-    def conv(s, m, st) -> str:
-        c = m["convergence_steps"]
-        return ("not converged (last evaluations differ by more than "
-                f"{100 * m['convergence_tolerance']:.0f} %)") if c is None else f"{c:,} steps"
-
-    rows.append(("RL converges within about 15k steps", "about 15k steps, both systems", per_system(conv)))
-    rows.append(("(not in the paper) the late training curve is smooth", "–",
-                 per_system(lambda s, m, st: late_jumps(m["curve_late_jumps"]))))
+        rows += _unicycle_findings(metrics["collision_avoidance"], stats["collision_avoidance"])
+    rows += [("The value function helps most near the horizon where performance changes abruptly",
+              "cart-pendulum: horizons near the minimum that stabilises; collision avoidance: the shortest",
+              per_system(_vf_peak)),
+             ("Long horizons benefit least from the value function", "yes, both systems", per_system(_short_long)),
+             ("RL benefits little from the value function, and is the best policy even without it",
+              "yes", per_system(_rl_vf)),
+             ("RL converges within about 15k steps", "about 15k steps, both systems", per_system(_converged)),
+             ("(not in the paper) the late training curve is smooth", "–",
+              per_system(lambda s, m, st: late_jumps(m["curve_late_jumps"])))]
     return rows
 
 

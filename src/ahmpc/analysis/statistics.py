@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ahmpc.config import ABLATIONS, value_at
 from ahmpc.rollout.records import RL, horizon_of, policy_order
 
 PARTS = ("performance", "computation", "constraint", "total")
@@ -195,27 +196,12 @@ def short_long_split(horizons: list[int]) -> tuple[list[int], list[int]]:
 
 
 # ablation label (stage ``ablations``) -> what it varies and the params.yaml key of its default
-ABLATION_TITLES = {
-    "solver": ("NLP solver, without value function", "mpc.collision_avoidance.solver"),
-    "starts": ("Initial guesses per solve, without value function", "mpc.collision_avoidance.starts"),
-    "vf_features": ("Value-function features z", "collision_avoidance.vf_features"),
-    "vf_anchor": ("Linear term of the position relative to the reference", "collision_avoidance.vf_anchor"),
-    "structure": ("Structure of P", "value_function.structure"),
-    "fit_mode": ("Fit during collection", "value_function.fit_mode"),
-    "polyak": ("Polyak rate of the refits", "value_function.polyak"),
-    "violation": ("Targets after a violation", "value_function.violation"),
-    "lower_bound": ("Lower bound of V", "value_function.lower_bound"),
-}
+ABLATION_TITLES = {a.label: (a.title, a.path) for a in ABLATIONS}
 
 
 def ablation_defaults(cfg: Any) -> dict[str, str]:
     """Per ablation label, the variant ``params.yaml`` uses (as the ``variant`` column spells it)."""
-    vf = cfg.value_function
-    return {"solver": cfg.mpc.collision_avoidance.solver, "starts": str(cfg.mpc.collision_avoidance.starts),
-            "vf_features": cfg.collision_avoidance.vf_features,
-            "vf_anchor": cfg.collision_avoidance.vf_anchor,
-            "structure": vf.structure, "fit_mode": vf.fit_mode, "polyak": str(vf.polyak), "violation": vf.violation,
-            "lower_bound": vf.lower_bound}
+    return {a.label: str(value_at(cfg, a.path)) for a in ABLATIONS}
 
 
 def ablation_stats(df: pd.DataFrame) -> pd.DataFrame:

@@ -2,27 +2,23 @@
 
 CasADi evaluates the NLP's functions (objective, constraints and their derivatives, above
 all the exact Hessian of the Lagrangian) in its virtual machine; compiled C evaluates them
-faster (``make bench`` against ``make bench-vm``). Two schemes (``mpc.<system>.jit_scheme``):
-
-* ``horizon``: the NLP functions a solver evaluates, generated from the whole NLP of one
-  horizon (``nlpsol.generate_dependencies``): one library per horizon and solver, the
-  fastest solves, 10-20 s of gcc each (:func:`nlp_library`).
-* ``stages``: every horizon's NLP functions assembled from the per-stage derivatives of
-  :mod:`ahmpc.mpc.stagewise`, one library per system that serves every horizon and both
-  solvers, under a minute for both systems on an empty cache (:func:`functions_library`).
+faster (``make bench`` against ``make bench-vm``). Every horizon's NLP functions are
+assembled from the per-stage derivatives of :mod:`ahmpc.mpc.stagewise`: one library per
+system serves every horizon and both solvers, under a minute for both systems on an empty
+cache (:func:`functions_library`).
 
 Cache key: the SHA-256 of what determines the generated code: the functions themselves
-(``Function.serialize()``: model, horizon, discount, weights), the solver plugin and its
-options where they choose the generated functions, the CasADi version and the compiler
-flags. A changed model, horizon or option never loads a stale library.
+(``Function.serialize()``: model, discount, weights) or the parts they are built from
+(:func:`ahmpc.mpc.stagewise.library_key`), the CasADi version and the compiler flags. A
+changed model, horizon or option never loads a stale library.
 
 Integrity: each library ``<name>_<key>.so`` has its SHA-256 beside it (``.so.sha256``),
 checked before every load (``dlopen`` of a truncated library kills the process with
 SIGBUS); a library that is missing its checksum or does not match it is rebuilt. Builds
 write into a temporary folder of the cache and rename, so concurrent processes are safe.
 
-Every failure raises :class:`CompileError`, a one-line message that names the system, the
-horizon (if any) and the remedies (``make compile`` where a compiler exists, or
+Every failure raises :class:`CompileError`, a one-line message that names the system and
+the remedies (``make compile`` where a compiler exists, or
 ``mpc.<system>.jit: false`` in params.yaml).
 
 Cache directory: ``$AHMPC_JIT_CACHE`` or ``$XDG_CACHE_HOME/ahmpc/jit`` (``~/.cache/...``).
@@ -68,20 +64,13 @@ def _digest(parts: Iterable[str]) -> str:
     return digest.hexdigest()[:20]
 
 
-def cache_key(nlp: dict, solver: str, opts: dict) -> str:
-    """Hex digest identifying the generated code of ``nlpsol(solver, nlp, opts)``."""
-    problem = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
-    return _digest((problem, solver, repr(sorted(opts.items()))))
-
-
 def functions_key(functions: list[ca.Function]) -> str:
     """Hex digest identifying the generated code of ``functions``."""
     return _digest(f.serialize() for f in functions)
 
 
-def _what(system: str, horizon: int | None, detail: str = "") -> str:
-    where = f"horizon N={horizon}" if horizon is not None else "all horizons"
-    return f"the compiled NLP library of {system} ({where}{', ' + detail if detail else ''})"
+def _what(system: str) -> str:
+    return f"the compiled NLP library of {system} (all horizons)"
 
 
 def _remedy(system: str) -> str:
@@ -104,8 +93,7 @@ def verified(library: Path) -> bool:
         return False
 
 
-def cached_library(name: str, key: str, generate: Callable[[Path], None], system: str,
-                   horizon: int | None = None, detail: str = "") -> Path:
+def cached_library(name: str, key: str, generate: Callable[[Path], None], system: str) -> Path:
     """``<cache>/<name>_<key>.so``: verified, or built with ``generate`` (writes the C file it is given).
 
     Raises:
@@ -115,7 +103,7 @@ def cached_library(name: str, key: str, generate: Callable[[Path], None], system
     target = directory / f"{name}_{key}.so"
     if verified(target):
         return target
-    what = _what(system, horizon, detail)
+    what = _what(system)
     if target.exists():
         warnings.warn(f"{target} has no checksum or does not match it: rebuilding {what}", stacklevel=3)
     if shutil.which(COMPILER) is None:
@@ -132,16 +120,6 @@ def cached_library(name: str, key: str, generate: Callable[[Path], None], system
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return target
-
-
-def cannot_build() -> bool:
-    """No compiler on PATH, or a cache folder that cannot be created or written."""
-    if shutil.which(COMPILER) is None:
-        return True
-    directory = cache_dir()
-    while not directory.exists() and directory != directory.parent:
-        directory = directory.parent  # the first existing ancestor is where mkdir would write
-    return not os.access(directory, os.W_OK | os.X_OK)
 
 
 def _no_space(directory: Path) -> bool:
@@ -194,18 +172,9 @@ def _build(tmp: Path, target: Path, generate: Callable[[Path], None], what: str,
                            f"writable folder, or {_remedy(system)}") from None
 
 
-def nlp_library(nlp: dict, solver: str, opts: dict, system: str, horizon: int) -> Path:
-    """Scheme ``horizon``: the library of the NLP functions ``nlpsol(solver, nlp, opts)`` evaluates."""
-    def generate(source: Path) -> None:
-        ca.nlpsol(f"nlp_{system}_N{horizon}", solver, nlp, opts).generate_dependencies(source.name)
-
-    name = f"{system}_N{horizon}" + ("" if solver == "fatrop" else f"_{solver}")
-    return cached_library(name, cache_key(nlp, solver, opts), generate, system, horizon, solver)
-
-
 def functions_library(functions: list[ca.Function] | Callable[[], list[ca.Function]], system: str, name: str,
                       key_parts: Iterable[str] | None = None) -> Path:
-    """Scheme ``stages``: one library with ``functions`` (loaded one by one with ``ca.external``).
+    """One library with ``functions`` (loaded one by one with ``ca.external``).
 
     ``functions`` may be a callable that builds them, called only when the library must be
     built; then ``key_parts`` (what determines their code) give the cache key."""
@@ -231,8 +200,3 @@ def load_external(name: str, library: Path, system: str) -> ca.Function:
         raise CompileError(f"{library} changed after it was verified (concurrent cleanup?): rerun, or "
                            f"{_remedy(system)}")
     return ca.external(name, str(library))
-
-
-def nlpsol_from_library(name: str, solver: str, library: Path, opts: dict) -> ca.Function:
-    """An ``nlpsol`` whose NLP functions come from ``library`` (``expand`` does not apply)."""
-    return ca.nlpsol(name, solver, str(library), {k: v for k, v in opts.items() if k != "expand"})

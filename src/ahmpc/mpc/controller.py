@@ -1,13 +1,8 @@
 """Variable-horizon NMPC: one cached NLP per horizon, warm starts, failures as values.
 
-Multi-start (``SolverConfig.starts``, ``starts_mode``; docs/design_choices.md): after the
-warm-started solve, the system's own guesses (``SystemModel.initial_guesses``) and a cold
-start, at every step or only after a failed or stalled solve (:meth:`MPC.stalled`); the
-successful solution with the lowest objective is used, and the record's time counts every start.
-
-The solvers evaluate the NLP on CasADi's VM (``jit: false``) or from compiled libraries
-(:mod:`ahmpc.mpc.compiled`): one per horizon and solver (``jit_scheme: horizon``) or one
-per system built from the stage functions of :mod:`ahmpc.mpc.stagewise` (``stages``).
+Multi-start: :mod:`ahmpc.mpc.multistart`. The solvers evaluate the NLP on CasADi's VM
+(``jit: false``) or with the NLP functions of the system's compiled library
+(:mod:`ahmpc.mpc.compiled`), assembled from the stage functions of :mod:`ahmpc.mpc.stagewise`.
 """
 
 from __future__ import annotations
@@ -15,14 +10,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from ahmpc.config import SolverConfig
-from ahmpc.mpc import compiled, stagewise
+from ahmpc.mpc import stagewise
 from ahmpc.mpc.buffered import BufferedSolver
-from ahmpc.mpc.compiled import functions_library, load_external, nlp_library, nlpsol_from_library
+from ahmpc.mpc.compiled import functions_library, load_external
+from ahmpc.mpc.multistart import extra_starts, stalled
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
 from ahmpc.systems.base import SystemModel
 
@@ -123,6 +120,25 @@ def _shift_g(old: np.ndarray, o: OCP, n: OCP, shift: int) -> np.ndarray:
     return new
 
 
+def _warm_guess(old: OCP, ocp: OCP, warm: WarmStart, shift: int, x0: np.ndarray,
+                cold: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The primal guess and multipliers of ``ocp`` from the previous solution ``warm`` (of
+    ``old``), advanced ``shift`` steps; the first predicted state is the measured ``x0``."""
+    w0 = _shift_w(warm.w, old, ocp, shift, cold)
+    w0[ocp.idx_x[0]] = x0
+    return w0, _shift_g(warm.lam_g, old, ocp, shift), _shift_w(warm.lam_x, old, ocp, shift, np.zeros(ocp.nw))
+
+
+def _record(model: SystemModel, ocp: OCP, w: np.ndarray, cost: float, t_start: float, **fields: Any) -> SolveRecord:
+    """The record of a solve whose variables are ``w``: the predicted trajectory, its first input
+    clipped into the box, the time since ``t_start``."""
+    x_pred = w[ocp.idx_x]
+    u_pred = w[ocp.idx_u]
+    u0 = np.clip(u_pred[0], model.u_lb, model.u_ub)
+    return SolveRecord(N=ocp.N, u0=u0, x_pred=x_pred, u_pred=u_pred, cost=cost,
+                       solve_time_s=time.perf_counter() - t_start, **fields)
+
+
 class MPC:
     """NMPC of paper eq. (1) for horizons ``1..horizon_max``.
 
@@ -143,17 +159,12 @@ class MPC:
         self.gamma = gamma
         self.horizon_max = horizon_max
         self._ocps: dict[int, OCP] = {}
-        self._stage_library: Path | None = None  # jit_scheme "stages": the system's library (every horizon)
+        self._stage_library: Path | None = None  # with jit: the system's library (every horizon)
         self._externals: dict[str, ca.Function] = {}  # its loaded functions, by symbol
 
     # ------------------------------------------------------------------ building
     def ocp(self, N: int) -> OCP:
-        """The (cached) NLP of horizon ``N``.
-
-        With ``jit`` the libraries of both solvers of ``N`` are built or verified here, so a
-        missing compiler or a bad cache entry fails at the first use of ``N``, not at the
-        first failed solve that needs the fallback.
-        """
+        """The (cached) NLP of horizon ``N`` with its primary solver."""
         if not isinstance(N, (int, np.integer)) or not 1 <= N <= self.horizon_max:
             raise ValueError(f"horizon N must be an integer in [1, {self.horizon_max}], got {N!r}")
         N = int(N)
@@ -161,42 +172,24 @@ class MPC:
             ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
             ocp.nlp = nlp  # kept to build the fallback solver on its first use
             ocp.solvers["primary"] = self._buffered(self._nlpsol(ocp, self.cfg.solver, f"mpc_{N}", "primary"), ocp)
-            if self.cfg.jit and self.cfg.jit_scheme == "horizon" and len(self._solvers()) > 1:
-                self._library(ocp, self.cfg.fallback, self._fallback_options(ocp))
             self._ocps[N] = ocp
         return self._ocps[N]
 
     def prepare(self, horizons) -> None:
         """Build (or load) both solvers of every horizon in ``horizons`` now: what a stage
-        calls at its start, so that no library is compiled, and no compile error raised,
-        in the middle of an episode."""
+        calls at its start, so that no solver is built in the middle of an episode."""
         for N in horizons:
             self.fallback_solver(self.ocp(N))
 
     def check_libraries(self) -> None:
-        """At construction (``make_mpc``): fail now, not mid-episode, if a library will be needed
-        that cannot be built. Scheme ``stages``: loads (or builds) the system's library. Scheme
-        ``horizon``: when the compiler is missing or the cache not writable, every library of
-        both solvers of every horizon must be in the cache and verified (with a compiler each
-        horizon's libraries are built at its first use, as before)."""
-        if not self.cfg.jit:
-            return
-        if self.cfg.jit_scheme == "stages":
+        """At construction (``make_mpc``), with ``jit``: load (or build) the system's library now,
+        so that a missing compiler or a bad cache fails before any episode, not mid-episode."""
+        if self.cfg.jit:
             self.stage_library()
-            return
-        if not compiled.cannot_build():
-            return
-        solvers = list(zip(self._solvers(), ("primary", "fallback")))
-        for N in range(1, self.horizon_max + 1):
-            ocp, nlp = build_ocp(self.model, N, self.gamma, self.cfg.input_change_weight)
-            ocp.nlp = nlp
-            for solver, role in solvers:
-                self._library(ocp, solver, self._options(ocp, solver, role))  # verified, or a CompileError naming N and the reason
 
     def _options(self, ocp: OCP, solver: str, role: str) -> dict:
-        return solver_options(solver, self.cfg, ocp) if role == "primary" else self._fallback_options(ocp)
-
-    def _fallback_options(self, ocp: OCP) -> dict:
+        if role == "primary":
+            return solver_options(solver, self.cfg, ocp)
         opts = solver_options(self.cfg.fallback, self.cfg, ocp)
         if self.cfg.fallback == "ipopt":
             # the retry starts cold and may take longer: a warm start is what just failed
@@ -204,48 +197,32 @@ class MPC:
                              "max_iter": 3 * self.cfg.max_iter}
         return opts
 
-    def _library(self, ocp: OCP, solver: str, opts: dict) -> Path:
-        """Scheme ``horizon``: the library of ``solver`` for ``ocp`` (built or verified)."""
-        # the functions a solver generates differ between solvers (fatrop's gradient has
-        # other outputs than IPOPT's), so each solver gets its own library
-        return nlp_library(ocp.nlp, solver, opts, self.model.name, ocp.N)
-
     def _solvers(self) -> tuple[str, ...]:
         """The solvers that need NLP functions: the primary, then the fallback if it is another."""
         return (self.cfg.solver,) + ((self.cfg.fallback,) if self.cfg.fallback not in ("none", self.cfg.solver) else ())
 
     def stage_library(self) -> Path:
-        """Scheme ``stages``: the system's library with the NLP functions of every horizon
-        ``1..horizon_max`` and both solvers (built once, then verified)."""
+        """The system's library with the NLP functions of every horizon ``1..horizon_max`` and
+        both solvers (built once, then verified)."""
         if self._stage_library is None:
             args = (self.model, self.cfg.input_change_weight, self.gamma, self.horizon_max, self._solvers())
             self._stage_library = functions_library(lambda: stagewise.library_functions(*args), self.model.name,
                                                     "stages", key_parts=stagewise.library_key(*args))
         return self._stage_library
 
-    def _stage_cache(self, solver: str, N: int) -> dict[str, ca.Function]:
-        library = self.stage_library()
-        for symbol in stagewise.symbols(solver, N):
-            if symbol not in self._externals:
-                self._externals[symbol] = load_external(symbol, library, self.model.name)
-        return stagewise.solver_cache(self._externals, solver, N)
-
     def _nlpsol(self, ocp: OCP, solver: str, name: str, role: str) -> ca.Function:
+        """``build_ocp``'s problem as the oracle; with ``jit`` what the solver evaluates comes
+        compiled from the system's library (``nlpsol``'s function cache)."""
         opts = self._options(ocp, solver, role)
         if not self.cfg.jit:
             return ca.nlpsol(name, solver, ocp.nlp, opts)
-        if self.cfg.jit_scheme == "horizon":
-            if role == "primary" or solver != self.cfg.solver:
-                library = self._library(ocp, solver, opts)
-            else:  # a fallback of the same solver shares the primary's library (solver options aside, the same code)
-                library = ocp.library
-            if role == "primary":
-                ocp.library = library
-            return nlpsol_from_library(name, solver, library, opts)
-        # build_ocp's problem as the oracle; what the solver evaluates comes compiled from the cache
-        return ca.nlpsol(name, solver, ocp.nlp, {**opts, "cache": self._stage_cache(solver, ocp.N)})
+        library = self.stage_library()
+        for symbol in stagewise.symbols(solver, ocp.N):
+            if symbol not in self._externals:
+                self._externals[symbol] = load_external(symbol, library, self.model.name)
+        return ca.nlpsol(name, solver, ocp.nlp, {**opts, "cache": stagewise.solver_cache(self._externals, solver, ocp.N)})
 
-    def fallback_solver(self, ocp: OCP) -> ca.Function | None:
+    def fallback_solver(self, ocp: OCP) -> BufferedSolver | None:
         """The retry solver of ``ocp``, built on first use (most horizons never need it)."""
         if self.cfg.fallback == "none":
             return None
@@ -262,22 +239,15 @@ class MPC:
         """Cold start: every predicted state at ``x0``, inputs at 0 clipped into their box."""
         w = np.zeros(ocp.nw)
         w[ocp.idx_x] = x0
-        u_mid = np.clip(0.0, self.model.u_lb, self.model.u_ub)
-        w[ocp.idx_u] = u_mid
+        w[ocp.idx_u] = np.clip(0.0, self.model.u_lb, self.model.u_ub)
         return w
 
     # ------------------------------------------------------------------- solving
-    def solve(
-        self,
-        N: int,
-        x0: np.ndarray,
-        u_prev: np.ndarray,
-        P_stage: np.ndarray,
-        theta: np.ndarray | None = None,
-        warm: WarmStart | None = None,
-        shift: int = 1,
-    ) -> tuple[SolveRecord, WarmStart]:
-        """Solve the OCP of horizon ``N`` from ``x0``.
+    def solve(self, N: int, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray | None = None,
+              warm: WarmStart | None = None, shift: int = 1) -> tuple[SolveRecord, WarmStart]:
+        """Solve the OCP of horizon ``N`` from ``x0``: the primary solver from the warm start, the
+        fallback (cold multipliers) if it failed, the extra starts of a multi-start; if every
+        attempt failed, the previous plan shifted one step (or the cold guess) is applied.
 
         Args:
             N: horizon.
@@ -300,10 +270,7 @@ class MPC:
         p = ocp.pack_parameters(x0, np.asarray(u_prev, dtype=float), P_stage, np.asarray(theta, dtype=float))
         cold = self.initial_guess(ocp, x0)
         if warm is not None:
-            w0 = _shift_w(warm.w, self._ocps[warm.N], ocp, shift, cold)
-            w0[ocp.idx_x[0]] = x0
-            lam_g0 = _shift_g(warm.lam_g, self._ocps[warm.N], ocp, shift)
-            lam_x0 = _shift_w(warm.lam_x, self._ocps[warm.N], ocp, shift, np.zeros(ocp.nw))
+            w0, lam_g0, lam_x0 = _warm_guess(self._ocps[warm.N], ocp, warm, shift, x0, cold)
         else:
             w0, lam_g0, lam_x0 = cold, np.zeros(ocp.ng), np.zeros(ocp.nw)
 
@@ -326,8 +293,8 @@ class MPC:
                 best.solver, best.fallback_used = (self.cfg.solver, False) if role == "primary" else (self.cfg.fallback, True)
                 break
         starts_tried = 1
-        if self.cfg.starts > 1 and (self.cfg.starts_mode == "always" or best is None or self.stalled(best.w, ocp)):
-            for name, w_init in self.extra_starts(ocp, x0, P_stage, cold, warm is not None)[: self.cfg.starts - 1]:
+        if self.cfg.starts > 1 and (self.cfg.starts_mode == "always" or best is None or stalled(self.model, self.cfg, best.w, ocp)):
+            for name, w_init in extra_starts(self.model, ocp, x0, P_stage, cold, warm is not None)[: self.cfg.starts - 1]:
                 candidate = _solve_once(ocp.solvers["primary"], w_init, p, np.zeros(ocp.nw), np.zeros(ocp.ng))
                 starts_tried += 1
                 iterations += candidate.iterations
@@ -336,60 +303,15 @@ class MPC:
                     best = candidate
             if best is not None:
                 status, solver_time = best.status, best.solver_time
+        common = dict(status=status, iterations=iterations, solver_time_s=solver_time, starts_tried=starts_tried)
         if best is not None:
-            new_warm = WarmStart(N, best.w, best.lam_g, best.lam_x)
-            record = self._record(ocp, best.w, best.f, True, status, iterations, t_start, solver_time,
-                                  best.solver, best.fallback_used, False, starts_tried, best.start)
-            return record, new_warm
-        # Every attempt failed: apply the previous plan shifted one step (or the cold guess).
-        w = w0
-        new_warm = WarmStart(N, w, lam_g0, lam_x0)
-        cost = float(ocp.objective(w, p))
-        record = self._record(ocp, w, cost, False, status, iterations, t_start, solver_time, "none",
-                              len(attempts) > 1, warm is not None, starts_tried, "none")
-        return record, new_warm
-
-    # ------------------------------------------------------------- multi-start
-    def stalled(self, w: np.ndarray, ocp: OCP) -> bool:
-        """The stall test of ``starts_mode: stall``: the solution's first input makes no progress,
-        i.e. its components ``SystemModel.stall_inputs`` (all if empty; the unicycle: its speed)
-        are within ``stall_tol`` of 0 relative to the larger magnitude of their bounds (the
-        vehicle stands still in front of an obstacle, a local minimum the warm start keeps
-        returning to)."""
-        idx = list(self.model.stall_inputs) or list(range(self.model.nu))
-        scale = np.maximum(np.abs(self.model.u_lb), np.abs(self.model.u_ub))[idx]
-        scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
-        return bool(np.all(np.abs(w[ocp.idx_u[0]][idx]) <= self.cfg.stall_tol * scale))
-
-    def extra_starts(self, ocp: OCP, x0: np.ndarray, P_stage: np.ndarray, cold: np.ndarray,
-                     warm_started: bool) -> list[tuple[str, np.ndarray]]:
-        """The initial guesses tried after the warm start, in order: the system's own
-        (``SystemModel.initial_guesses``, e.g. the unicycle's detours left and right of the
-        blocking obstacle), then the cold start (left out when the first solve was cold)."""
-        guesses = []
-        if self.model.initial_guesses is not None:
-            for name, X, U in self.model.initial_guesses(x0, P_stage, ocp.N):
-                w = cold.copy()
-                w[ocp.idx_x] = X
-                w[ocp.idx_x[0]] = x0
-                w[ocp.idx_u] = np.clip(U, self.model.u_lb, self.model.u_ub)
-                guesses.append((name, w))
-        if warm_started:
-            guesses.append(("cold", cold))
-        return guesses
-
-    def _record(self, ocp: OCP, w: np.ndarray, cost: float, success: bool, status: str, iterations: int,
-                t_start: float, solver_time: float, solver: str, fallback_used: bool, plan_reused: bool,
-                starts_tried: int, start: str) -> SolveRecord:
-        x_pred = w[ocp.idx_x]
-        u_pred = w[ocp.idx_u]
-        u0 = np.clip(u_pred[0], self.model.u_lb, self.model.u_ub)
-        return SolveRecord(
-            N=ocp.N, u0=u0, x_pred=x_pred, u_pred=u_pred, cost=cost, success=success, status=status,
-            iterations=iterations, solve_time_s=time.perf_counter() - t_start, solver_time_s=solver_time,
-            solver=solver, fallback_used=fallback_used, plan_reused=plan_reused,
-            starts_tried=starts_tried, start=start,
-        )
+            record = _record(self.model, ocp, best.w, best.f, t_start, success=True, solver=best.solver,
+                             fallback_used=best.fallback_used, plan_reused=False, start=best.start, **common)
+            return record, WarmStart(N, best.w, best.lam_g, best.lam_x)
+        cost = float(ocp.objective(w0, p))
+        record = _record(self.model, ocp, w0, cost, t_start, success=False, solver="none",
+                         fallback_used=len(attempts) > 1, plan_reused=warm is not None, start="none", **common)
+        return record, WarmStart(N, w0, lam_g0, lam_x0)
 
     def cost_of(self, N: int, w: np.ndarray, x0, u_prev, P_stage, theta=None) -> float:
         """Objective of a given variable vector (for checks)."""

@@ -15,7 +15,6 @@ the value function; no solver is rebuilt when it changes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -47,10 +46,34 @@ class OCP:
     solvers: dict = field(default_factory=dict)  # role -> BufferedSolver ("primary", "fallback")
     objective: ca.Function | None = None  # J(w, p), for cost checks
     nlp: dict | None = None  # symbolic problem, for solvers built later
-    library: Path | None = None  # jit_scheme horizon: the primary solver's library (a fallback of the same solver shares it)
 
     def pack_parameters(self, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return np.concatenate([x0, u_prev, P_stage[: self.N + 1].ravel(), theta])
+
+
+class _Stack:
+    """The NLP's variables or constraints in the order they are added, with their bounds; each
+    addition returns its index range."""
+
+    def __init__(self) -> None:
+        self.items: list[ca.SX] = []
+        self.lb: list[np.ndarray] = []
+        self.ub: list[np.ndarray] = []
+        self.n = 0
+
+    def add(self, expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+        n = expr.shape[0]
+        self.items.append(expr)
+        self.lb.append(lb)
+        self.ub.append(ub)
+        idx = np.arange(self.n, self.n + n)
+        self.n += n
+        return idx
+
+    def var(self, name: str, n: int, lb: np.ndarray, ub: np.ndarray) -> tuple[ca.SX, np.ndarray]:
+        """A new symbol ``name`` of ``n`` variables."""
+        v = ca.SX.sym(name, n)
+        return v, self.add(v, lb, ub)
 
 
 def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: float) -> tuple[OCP, dict]:
@@ -65,35 +88,12 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
     n_theta = n_params(nz)
     theta = ca.SX.sym("theta", n_theta)
 
-    w, lbw, ubw = [], [], []
-    g, lbg, ubg = [], [], []
+    w, g = _Stack(), _Stack()  # variables, constraints
     idx_x = np.zeros((N + 1, nx), dtype=int)
     idx_u = np.zeros((N, nu), dtype=int)
     idx_s = -np.ones((N + 1, ns), dtype=int)
     idx_gap = np.zeros((N, nx), dtype=int)
     idx_path = -np.ones((N + 1, nh + ns), dtype=int)
-    nw = 0
-    ng = 0
-
-    def add_var(name: str, n: int, lb: np.ndarray, ub: np.ndarray) -> tuple[ca.SX, np.ndarray]:
-        nonlocal nw
-        v = ca.SX.sym(name, n)
-        w.append(v)
-        lbw.append(lb)
-        ubw.append(ub)
-        idx = np.arange(nw, nw + n)
-        nw += n
-        return v, idx
-
-    def add_con(expr: ca.SX, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
-        nonlocal ng
-        n = expr.shape[0]
-        g.append(expr)
-        lbg.append(lb)
-        ubg.append(ub)
-        idx = np.arange(ng, ng + n)
-        ng += n
-        return idx
 
     # Variables stage by stage: [x_k, u_k, s_k]; constraints stage by stage: the gap
     # x_{k+1} - F(x_k, u_k), then the path constraints of step k (the initial-state
@@ -103,13 +103,13 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
     for k in range(N + 1):
         # x_0 is fixed by an equality constraint, so its bounds are left free (a measured
         # state on the boundary must not make the NLP infeasible).
-        xk, idx_x[k] = add_var(f"x_{k}", nx, -inf if k == 0 else model.x_lb, inf if k == 0 else model.x_ub)
+        xk, idx_x[k] = w.var(f"x_{k}", nx, -inf if k == 0 else model.x_lb, inf if k == 0 else model.x_ub)
         xs.append(xk)
         if k < N:
-            uk, idx_u[k] = add_var(f"u_{k}", nu, model.u_lb, model.u_ub)
+            uk, idx_u[k] = w.var(f"u_{k}", nu, model.u_lb, model.u_ub)
             us.append(uk)
         if k and ns:
-            sk, idx_s[k] = add_var(f"s_{k}", ns, np.zeros(ns), np.full(ns, np.inf))
+            sk, idx_s[k] = w.var(f"s_{k}", ns, np.zeros(ns), np.full(ns, np.inf))
             ss.append(sk)
         else:
             ss.append(None)
@@ -122,10 +122,10 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
             u = us[k]
             du = u - u_last
             J += gamma**k * (model.stage_cost(x, u, Pk[:, k]) + input_change_weight * ca.dot(du, du))
-            idx_gap[k] = add_con(xs[k + 1] - F(x, u), np.zeros(nx), np.zeros(nx))
+            idx_gap[k] = g.add(xs[k + 1] - F(x, u), np.zeros(nx), np.zeros(nx))
             u_last = u
         if k == 0:
-            idx_init = add_con(x - xbar, np.zeros(nx), np.zeros(nx))
+            idx_init = g.add(x - xbar, np.zeros(nx), np.zeros(nx))
             continue
         path = []
         if nh:
@@ -134,21 +134,21 @@ def build_ocp(model: SystemModel, N: int, gamma: float, input_change_weight: flo
             path.append(model.soft(x, Pk[:, k]) + ss[k])
             J += gamma**k * model.slack_weight * ca.sum1(ss[k])
         if path:
-            idx_path[k] = add_con(ca.vertcat(*path), np.zeros(nh + ns), np.full(nh + ns, np.inf))
+            idx_path[k] = g.add(ca.vertcat(*path), np.zeros(nh + ns), np.full(nh + ns, np.inf))
     z = model.z(x, Pk[:, N])
     P = ca.reshape(theta[: nz * nz], nz, nz).T  # theta holds P row-major
     q = theta[nz * nz: nz * nz + nz]
     c = theta[-1]
     J += gamma**N * (ca.dot(z, ca.mtimes(P, z)) + ca.dot(q, z) + c)
 
-    wv = ca.vertcat(*w)
+    wv = ca.vertcat(*w.items)
     pv = ca.vertcat(xbar, u_prev, ca.vec(Pk), theta)
-    nlp = {"x": wv, "p": pv, "f": J, "g": ca.vertcat(*g)}
+    nlp = {"x": wv, "p": pv, "f": J, "g": ca.vertcat(*g.items)}
     ocp = OCP(
-        N=N, model=model, nw=nw, ng=ng, n_theta=n_theta,
+        N=N, model=model, nw=w.n, ng=g.n, n_theta=n_theta,
         idx_x=idx_x, idx_u=idx_u, idx_s=idx_s, idx_gap=idx_gap, idx_init=idx_init, idx_path=idx_path,
-        lbw=np.concatenate(lbw), ubw=np.concatenate(ubw),
-        lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
+        lbw=np.concatenate(w.lb), ubw=np.concatenate(w.ub),
+        lbg=np.concatenate(g.lb), ubg=np.concatenate(g.ub),
     )
     ocp.objective = ca.Function(f"J_{N}", [wv, pv], [J])
     return ocp, nlp

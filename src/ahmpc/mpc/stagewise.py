@@ -1,8 +1,8 @@
 """The NLP functions of :mod:`ahmpc.mpc.ocp` assembled from per-stage derivatives: one compile serves every horizon.
 
 ``build_ocp`` writes the NLP of a horizon ``N`` as one SX expression; compiling what the
-solver derives from it (``jit_scheme: horizon``) costs one C library per horizon and solver,
-10-20 s of gcc each, because the generated code grows with ``N``. Here the functions a solver
+solver derives from it would cost one C library per horizon and solver, 10-20 s of gcc each,
+because the generated code grows with ``N``. Here the functions a solver
 evaluates (objective, constraints, gradient, constraint Jacobian, Hessian of the Lagrangian)
 are assembled from three small **pieces**, the same for every ``N``:
 
@@ -29,8 +29,7 @@ libraries of 10-20 s each.
 The solvers load them through ``nlpsol``'s function cache (:func:`solver_cache`), with
 ``build_ocp``'s SX problem as the oracle for anything else. Same values as CasADi's own
 derivatives of ``build_ocp`` to rounding and the same sparsity patterns (both triangles for
-fatrop, the upper one for IPOPT): ``tests/test_compiled.py``. Closed-loop trajectories differ
-from the per-horizon libraries' at floating-point level (the sums are taken in another order).
+fatrop, the upper one for IPOPT): ``tests/test_compiled.py``.
 """
 
 from __future__ import annotations
@@ -114,7 +113,12 @@ def _scatter(rows: np.ndarray, cols: np.ndarray, target: ca.Sparsity, weights: n
 def horizon_functions(ocp: OCP, pieces: tuple[Piece, Piece, Piece], gamma: float) -> dict[str, ca.Function]:
     """The NLP functions of ``ocp``'s horizon by cache name (``nlp_grad_f_fatrop`` etc. where
     they differ between solvers), with the signatures and sparsity patterns the solvers derive
-    themselves from ``build_ocp``'s problem."""
+    themselves from ``build_ocp``'s problem.
+
+    One function of about 90 lines on purpose: it builds one MX graph, and every part of it
+    (the pieces' calls, the constraint order, the gradient, the Jacobian, both Hessian
+    triangles) reads the same symbols and scatter lists; split, each part would take and return
+    most of them. Its source is part of the library's cache key (:func:`library_key`)."""
     first, middle, last = pieces
     model, N, nw, ng = ocp.model, ocp.N, ocp.nw, ocp.ng
     nx, nu, npk = model.nx, model.nu, model.np_stage
@@ -222,7 +226,7 @@ def library_functions(model: SystemModel, input_change_weight: float, gamma: flo
     (one library; the pieces are generated once, shared by all)."""
     unknown = set(solvers) - set(SOLVERS)
     if unknown:
-        raise ValueError(f"jit_scheme stages assembles the NLP functions of {', '.join(SOLVERS)}, not {sorted(unknown)}")
+        raise ValueError(f"the stage library assembles the NLP functions of {', '.join(SOLVERS)}, not {sorted(unknown)}")
     pieces = stage_pieces(model, input_change_weight)
     keys = [*SHARED, *(f"{name}_{s}" for name in PER_SOLVER for s in solvers)]  # of horizon_functions
     out = []

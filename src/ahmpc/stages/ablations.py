@@ -1,6 +1,6 @@
 """Stage ``ablations``: the design choices of the unicycle MPC, scored on stored episodes.
 
-Every option of ``ablations`` in ``params.yaml`` (:data:`ahmpc.config.ABLATION_OPTIONS`) is
+Every option of ``ablations`` in ``params.yaml`` (:data:`ahmpc.config.ABLATIONS`) is
 varied alone from the defaults of ``params.yaml``, at every fixed horizon of
 ``ablations.horizons``, on the episode set ``ablations.episode_set`` (the validation episodes:
 design choices are made there, never on the test or evaluation episodes):
@@ -33,14 +33,13 @@ job has finished; the episode set is checked first).
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon, replicate_config
-from ahmpc.config import ABLATION_OPTIONS, ABLATIONS_WITHOUT_VALUE_FUNCTION, Config, to_dict, with_solver_options
+from ahmpc.config import ABLATIONS, Config, ablation_named, replaced_at, to_dict, value_at
 from ahmpc.rollout.jobs import evaluate_job
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import cli, load, parser
@@ -51,26 +50,21 @@ from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import read_episode_set
 
 SYSTEM = "collision_avoidance"
-# option of AblationsConfig -> the name of its ablation in the records (the solver's kept from before)
-LABELS = {"solvers": "solver"}
 
 
-def variant_config(cfg: Config, ablation: str, variant: str | float) -> Config:
-    """``cfg`` with one design choice of the unicycle MPC (an ablation label) set to ``variant``."""
-    if ablation == "solver":
-        return with_solver_options(cfg, [SYSTEM], solver=variant)
-    if ablation == "starts":
-        return with_solver_options(cfg, [SYSTEM], starts=int(variant))
-    if ablation in ("vf_features", "vf_anchor"):
-        return replace(cfg, collision_avoidance=replace(cfg.collision_avoidance, **{ablation: variant}))
-    if ablation in ("structure", "fit_mode", "polyak", "violation", "lower_bound"):
-        return replace(cfg, value_function=replace(cfg.value_function, **{ablation: variant}))
-    raise ValueError(f"unknown ablation {ablation!r}")
+def variant_config(cfg: Config, label: str, variant: str | float) -> Config:
+    """``cfg`` with one design choice of the unicycle MPC (an ablation label) set to ``variant``
+    (a number given as text, e.g. ``"3"`` starts, is read as the number its key holds)."""
+    path = ablation_named(label).path
+    default = value_at(cfg, path)
+    if isinstance(default, (int, float)) and not isinstance(default, bool):
+        variant = type(default)(variant)
+    return replaced_at(cfg, path, variant)
 
 
-def uses_value_function(ablation: str) -> bool:
+def uses_value_function(label: str) -> bool:
     """The MPC options (solver, starts) are compared without a value function, every other option with one."""
-    return ablation not in ABLATIONS_WITHOUT_VALUE_FUNCTION
+    return ablation_named(label).uses_value_function
 
 
 def variant_key(cfg: Config, ablation: str, variant: str | float) -> str:
@@ -82,7 +76,7 @@ def variant_key(cfg: Config, ablation: str, variant: str | float) -> str:
 
 def variants(cfg: Config) -> list[tuple[str, str | float]]:
     """Every (ablation, variant) of ``cfg.ablations``, in the order of the report's table."""
-    return [(LABELS.get(option, option), v) for option in ABLATION_OPTIONS for v in getattr(cfg.ablations, option)]
+    return [(a.label, v) for a in ABLATIONS for v in getattr(cfg.ablations, a.option)]
 
 
 def replicates_of(cfg: Config, ablation: str) -> list[int]:

@@ -56,7 +56,7 @@ class SystemModel:
             from the measured state and the stage parameters of the solve; ``None``: none (the
             controller then tries only the warm and the cold start).
         stall_inputs: the input components whose being ~0 in the first input means "no progress"
-            (the stall test of ``starts_mode: stall``, :meth:`ahmpc.mpc.MPC.stalled`); empty: all.
+            (the stall test of ``starts_mode: stall``, :func:`ahmpc.mpc.multistart.stalled`); empty: all.
             The unicycle's is its speed: standing still while turning in place is a stall.
         vf_anchor: indices of ``z`` whose linear coefficient the value-function fit fixes at 0
             (:func:`ahmpc.value_function.fit_quadratic`, ``anchor``), so that ``V`` is smallest
