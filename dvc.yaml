@@ -273,7 +273,9 @@ stages:
     cmd: python -m ahmpc.stages.train_supervised_predictor
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/baselines.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -324,7 +326,9 @@ stages:
     cmd: python -m ahmpc.stages.evaluate_baselines
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/baselines.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -485,6 +489,7 @@ stages:
       - src/ahmpc/analysis/intervals.py
       - src/ahmpc/analysis/markdown.py
       - src/ahmpc/analysis/metrics.py
+      - src/ahmpc/analysis/rliable_import.py
       - src/ahmpc/analysis/statistics.py
       - src/ahmpc/config.py
       - src/ahmpc/envs/__init__.py
@@ -548,6 +553,7 @@ stages:
       - src/ahmpc/analysis/markdown.py
       - src/ahmpc/analysis/metrics.py
       - src/ahmpc/analysis/report.py
+      - src/ahmpc/analysis/rliable_import.py
       - src/ahmpc/analysis/statistics.py
       - src/ahmpc/config.py
       - src/ahmpc/errors.py

@@ -361,3 +361,34 @@ def test_paired_replicates_cancel_a_seed_effect_both_sides_share():
                                  reps=REPS).set_index("ablation")
     assert bool(by.loc["polyak", "paired_replicates"]) and by.loc["polyak", "verdict_whole_runs"] == "better"
     assert not bool(by.loc["structure", "paired_replicates"])
+
+
+# ------------------------------------------------------------------- the import patch of rliable
+def test_arch_still_needs_the_patch_under_the_pinned_pandas():
+    """Without :mod:`ahmpc.analysis.rliable_import`, ``arch`` (rliable's dependency) does not
+    import under the pinned pandas; once a release fixes that, this fails and the patch can go."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", "import arch"], capture_output=True, text=True)
+    assert out.returncode != 0 and "TypeError" in out.stderr and "deprecate_kwarg" in out.stderr, out.stderr[-2000:]
+
+
+def test_the_patch_takes_the_pre3_call_and_is_undone():
+    import warnings
+
+    import pandas.util._decorators as decorators
+
+    from ahmpc.analysis.rliable_import import accepting_pre3_calls, import_library
+
+    @accepting_pre3_calls(decorators.deprecate_kwarg)("old", "new")  # the call arch 7.2.0 makes
+    def f(new=0):
+        return new
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert f(old=3) == 3 and f(new=4) == 4
+    assert [w.category for w in caught] == [FutureWarning]  # once, for the old keyword
+    before = decorators.deprecate_kwarg
+    assert import_library() is st.rly and st.rly.__name__ == "rliable.library"
+    assert decorators.deprecate_kwarg is before  # restored after the import

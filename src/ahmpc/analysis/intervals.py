@@ -55,34 +55,9 @@ import numpy as np
 import pandas as pd
 from rliable import metrics as rlm
 
+from ahmpc.analysis.rliable_import import import_library
 
-def _import_rliable_library():
-    """``rliable.library`` under pandas 3: a shim for its dependency ``arch`` 7.2.0.
-
-    rliable 1.2.0 (the latest) requires ``arch < 8``; arch 7.2.0 (the latest below 8) fails
-    on import with pandas >= 3 because it calls ``pandas.util._decorators.deprecate_kwarg``
-    with the pre-3 signature (no warning class). arch 8, which fixes that, removed the
-    ``random_state`` keyword rliable passes, so rliable does not run on it. For the import
-    only, the decorator is wrapped to accept the old call; it is restored afterwards.
-    """
-    import pandas.util._decorators as decorators
-
-    original = decorators.deprecate_kwarg
-
-    def deprecate_kwarg(*args, **kwargs):
-        if args and isinstance(args[0], str):  # pre-pandas-3 call: (old_arg_name, new_arg_name, ...)
-            args = (FutureWarning, *args)
-        return original(*args, **kwargs)
-
-    decorators.deprecate_kwarg = deprecate_kwarg
-    try:
-        from rliable import library
-    finally:
-        decorators.deprecate_kwarg = original
-    return library
-
-
-rly = _import_rliable_library()
+rly = import_library()  # rliable.library (ahmpc.analysis.rliable_import: arch under pandas 3)
 
 CONFIDENCE = 0.95  # the study's interval level; every function takes it as an argument too
 
