@@ -386,9 +386,12 @@ stages:
     cmd: python -m ahmpc.stages.evaluate_headroom
     deps:
       - src/ahmpc/__init__.py
-      - src/ahmpc/agents
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/headroom.py
+      - src/ahmpc/agents/sac.py
       - src/ahmpc/analysis/__init__.py
       - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/analysis/rliable_import.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py

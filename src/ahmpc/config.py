@@ -154,7 +154,7 @@ class SolverConfig:
     max_iter: int
     tol: float
     jit: bool  # compile the NLP functions to C (gcc, one library per system cached on disk: ahmpc.mpc.compiled)
-    # multi-start (ahmpc.mpc.multistart, docs/multistart_notes.md): initial guesses tried per
+    # multi-start (ahmpc.mpc.multistart, docs/design_choices.md): initial guesses tried per
     # solve, the shifted warm start first (1: warm start only), then the system's guesses, then a
     # cold start; at every step ("always") or only after a failed or stalled solve ("stall")
     starts: int = 1

@@ -74,7 +74,7 @@ mpc:
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed"): one
     #                       library per system for every horizon and both solvers (53 s for both, empty cache)
-    starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/multistart_notes.md)
+    starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/design_choices.md)
     starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
     stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
   collision_avoidance:

@@ -4,7 +4,7 @@ With ``mpc.<system>.jit: true`` the MPC loads compiled NLP functions from a per-
 cache (:mod:`ahmpc.mpc.compiled`): one library per system (every horizon's NLP functions,
 assembled from the per-stage derivatives of :mod:`ahmpc.mpc.stagewise`) serves every
 horizon and both solvers; one job per system (53 s for both on an empty cache,
-docs/speed_notes.md).
+docs/performance.md).
 
 Progress per job and the total wall time are printed; on a filled cache it only verifies
 the checksums (seconds). It is run by ``make study`` before ``dvc repro`` and is not a DVC
