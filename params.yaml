@@ -72,7 +72,7 @@ mpc:
     input_change_weight: 0.0   # [D]
     max_iter: 200
     tol: 1.0e-6
-    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; README "Speed"): one
+    jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; docs/performance.md): one
     #                       library per system for every horizon and both solvers (53 s for both, empty cache)
     starts: 1             # initial guesses per solve: warm start, then the system's guesses, then cold (docs/design_choices.md)
     starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)

@@ -149,8 +149,9 @@ def design_choices(cfg: Config, episodes: pd.DataFrame) -> list[str]:
            f"minus the variant's total on the same horizon and episode, rliable bootstrap over the "
            f"(horizon, episode) pairs, N = {', '.join(map(str, a.horizons))} x the {a.episode_set} episodes{runs}, "
            f"{level}) has its interval above 0; among several, "
-           "the largest gain. Otherwise the default stays (the paper's or SPEC's choice). The solver is "
-           "scored without value function and chosen on cost and solve time together (README, \"Speed\").", ""]
+           "the largest gain. Otherwise the default stays (the paper's or the design's choice, docs/design.md). The "
+           "solver is scored without value function and chosen on cost and solve time together "
+           "(docs/performance.md).", ""]
     defaults = ablation_defaults(cfg)
     abl = ablation_stats(episodes)
     cmp = ablation_comparisons(episodes, defaults, seed=st_cfg.seed, reps=st_cfg.reps, confidence=st_cfg.confidence)
@@ -255,7 +256,7 @@ def _unicycle_findings(m: dict, st: pd.DataFrame) -> list[tuple[str, str, str]]:
 
 
 def findings(metrics: dict[str, dict], stats: dict[str, pd.DataFrame]) -> list[tuple[str, str, str]]:
-    """(paper finding, paper, ours) for every finding of SPEC section 5; 'ours' from the data."""
+    """(paper finding, paper, ours) for every paper finding of docs/design.md section 5; 'ours' from the data."""
     names = [s for s in SYSTEMS if s in metrics]
 
     def per_system(fn) -> str:
