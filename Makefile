@@ -7,7 +7,7 @@ QUICK_DIR ?= $(or $(TMPDIR),/tmp)/ahmpc-quick-$(notdir $(CURDIR))-$(shell printf
 # dvc stage commands call `python`: the project's venv
 export PATH := $(CURDIR)/.venv/bin:$(PATH)
 
-.PHONY: install compile study test bench bench-vm quick clean-quick
+.PHONY: install compile study test bench bench-vm quick clean-quick recordings
 
 .venv/bin/python:
 	python3.11 -m venv .venv || python3 -m venv .venv
@@ -45,8 +45,11 @@ define timed
 endef
 
 # Install and reproduce every result of the study (paper scale); `make study STAGES=ablations`
-# reproduces up to a stage. The params are checked before dvc runs anything.
+# reproduces up to a stage. The params are checked before dvc runs anything. AHMPC_RERUN_STUDY=1
+# lets the stages run where dvc.lock records outputs this clone does not have (a fresh clone:
+# data/ is not in git); a bare `dvc repro` there stops with one line instead (ahmpc.runtime.cli).
 STAGES ?=
+study: export AHMPC_RERUN_STUDY := 1
 study:
 	$(call timed,install,$(MAKE) --no-print-directory install)
 	$(call timed,compile,$(MAKE) --no-print-directory compile)
@@ -67,3 +70,9 @@ bench-vm: install
 # Every stage with tiny budgets, in a scratch copy; committed results are untouched.
 quick: install
 	$(PY) -m ahmpc.tools.quick --dir "$(QUICK_DIR)"
+
+# The test episodes of every policy again from the committed models (models/), without training:
+# the rerun recordings under data/recordings/ and the step tables the notebooks read, checked
+# against the committed episode rows (ahmpc.tools.recordings).
+recordings: install
+	$(PY) -m ahmpc.tools.recordings

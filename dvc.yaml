@@ -51,6 +51,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
+      - src/ahmpc/artifacts.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -76,6 +77,9 @@ stages:
     outs:
       - data/fixed/${item.system}:
           persist: true
+      - models/${item.system}/fixed:
+          cache: false
+          persist: true
       - reports/fixed/${item.system}_collection.csv:
           cache: false
           persist: true
@@ -91,6 +95,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
+      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -108,7 +113,7 @@ stages:
       - data/episode_sets/validation/${item.system}.json
       - data/episode_sets/test/${item.system}.json
       - data/episode_sets/evaluation/${item.system}.json
-      - data/fixed/${item.system}
+      - models/${item.system}/fixed
     params:
       - ${item.system}
       - mpc
@@ -134,6 +139,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
+      - src/ahmpc/artifacts.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -180,6 +186,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
+      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -212,6 +219,12 @@ stages:
           persist: true
       - data/rl/collision_avoidance:
           persist: true
+      - models/cart_pendulum/rl:
+          cache: false
+          persist: true
+      - models/collision_avoidance/rl:
+          cache: false
+          persist: true
       - reports/rl:
           cache: false
           persist: true
@@ -225,6 +238,7 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
+      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -240,8 +254,8 @@ stages:
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
-      - data/rl/cart_pendulum
-      - data/rl/collision_avoidance
+      - models/cart_pendulum/rl
+      - models/collision_avoidance/rl
     params:
       - cart_pendulum
       - collision_avoidance
@@ -274,6 +288,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
+      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -296,8 +311,8 @@ stages:
       - src/ahmpc/stages/train_supervised_predictor.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
-      - data/fixed/cart_pendulum
-      - data/fixed/collision_avoidance
+      - models/cart_pendulum/fixed
+      - models/collision_avoidance/fixed
     params:
       - cart_pendulum
       - collision_avoidance
@@ -308,6 +323,12 @@ stages:
       - data/baselines/cart_pendulum:
           persist: true
       - data/baselines/collision_avoidance:
+          persist: true
+      - models/cart_pendulum/supervised.safetensors:
+          cache: false
+          persist: true
+      - models/collision_avoidance/supervised.safetensors:
+          cache: false
           persist: true
       - reports/baselines/cart_pendulum_supervised.json:
           cache: false
@@ -325,6 +346,7 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents
+      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -340,10 +362,10 @@ stages:
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
-      - data/fixed/cart_pendulum
-      - data/fixed/collision_avoidance
-      - data/baselines/cart_pendulum
-      - data/baselines/collision_avoidance
+      - models/cart_pendulum/fixed
+      - models/collision_avoidance/fixed
+      - models/cart_pendulum/supervised.safetensors
+      - models/collision_avoidance/supervised.safetensors
     params:
       - cart_pendulum
       - collision_avoidance
@@ -385,6 +407,7 @@ stages:
       - src/ahmpc/agents
       - src/ahmpc/analysis/__init__.py
       - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -400,8 +423,8 @@ stages:
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
-      - data/fixed/cart_pendulum
-      - data/fixed/collision_avoidance
+      - models/cart_pendulum/fixed
+      - models/collision_avoidance/fixed
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv
     params:
@@ -461,10 +484,10 @@ stages:
       - data/eval/cart_pendulum/rl_steps.parquet
       - data/eval/collision_avoidance/fixed_steps.parquet
       - data/eval/collision_avoidance/rl_steps.parquet
-      - data/fixed/cart_pendulum
-      - data/fixed/collision_avoidance
-      - data/rl/cart_pendulum
-      - data/rl/collision_avoidance
+      - models/cart_pendulum/fixed
+      - models/collision_avoidance/fixed
+      - models/cart_pendulum/rl
+      - models/collision_avoidance/rl
     params:
       - cart_pendulum.reference_period
       - mpc.horizon_max

@@ -31,7 +31,7 @@
 # long horizons.
 #
 # This notebook only reads pipeline outputs (`reports/eval/*_episodes.csv`,
-# `data/eval/<system>/*_steps.parquet`, `data/{fixed,rl}/<system>/*/value_function.json`), found
+# `data/eval/<system>/*_steps.parquet`, `models/<system>/{fixed,rl}/*/value_function.json`), found
 # from the project root (the `ROOT` parameter, else the folder above the working directory holding
 # `dvc.yaml`). The Inputs list below says which are missing and which stage writes them.
 
@@ -100,8 +100,8 @@ def maybe_symlog(ax, values, axis: str = "y") -> None:
 
 needed = [(p, records.WRITER[kind].format(system=system)) for system in SYSTEMS for kind in records.KINDS
           for p in (rec.episodes(system, kind), rec.steps(system, kind))]
-needed += [(rec.fixed_dir(system), f"collect_fixed_horizon@{system}") for system in SYSTEMS]
-needed += [(rec.rl_dir(system), "train_horizon_policy") for system in SYSTEMS]
+needed += [(rec.model_fixed_dir(system), f"collect_fixed_horizon@{system}") for system in SYSTEMS]
+needed += [(rec.model_rl_dir(system), "train_horizon_policy") for system in SYSTEMS]
 text, missing = inputs_report(root, needed)
 display(Markdown("**Inputs**\n\n" + text))
 
@@ -417,9 +417,9 @@ else:
 # %%
 vf_rows = []
 for system in SYSTEMS:
-    for path in sorted(rec.fixed_dir(system).glob("r0/N*/value_function.json")):  # replicate 0 of each horizon
+    for path in sorted(rec.model_fixed_dir(system).glob("r0/N*/value_function.json")):  # replicate 0 of each horizon
         vf_rows.append({"system": system, "label": f"N={int(path.parent.name[1:])}", "path": path})
-    for path in sorted(rec.rl_dir(system).glob("seed*/value_function.json")):
+    for path in sorted(rec.model_rl_dir(system).glob("seed*/value_function.json")):
         vf_rows.append({"system": system, "label": f"RL s{int(path.parent.name[4:])}", "path": path})
 eig_rows = []
 for r in vf_rows:

@@ -81,9 +81,9 @@ def evaluation_root(cfg, tmp_path_factory) -> Path:
             v.save(path)
             return v
 
-        runs = {"fixed": [(FixedHorizon(N), records.fixed_labels(N), vf(rec.fixed_value_function(system, N)))
+        runs = {"fixed": [(FixedHorizon(N), records.fixed_labels(N), vf(rec.model_fixed_value_function(system, N)))
                           for N in (3, 6)],
-                "rl": [(ObservedHorizon(s), records.rl_labels(s), vf(rec.rl_seed_dir(system, s) / "value_function.json"))
+                "rl": [(ObservedHorizon(s), records.rl_labels(s), vf(rec.model_rl_value_function(system, s)))
                        for s in (0, 1)]}
         curve = []
         for kind, policies in runs.items():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 import cvxpy as cp
 import numpy as np
@@ -9,9 +11,10 @@ import pandas as pd
 import pytest
 import scipy.linalg as sla
 
-from ahmpc.agents.baselines import (HorizonChoice, IterativeDeepening, SupervisedHorizon, SupervisedHorizonModel,
-                                    decrease_margin, fit_supervised_predictor, iterative_deepening,
-                                    label_best_horizons)
+from ahmpc.agents.baselines import (PREDICTOR_KIND, PREDICTOR_VERSION, HorizonChoice, IterativeDeepening,
+                                    SupervisedHorizon, SupervisedHorizonModel, decrease_margin,
+                                    fit_supervised_predictor, iterative_deepening, label_best_horizons)
+from ahmpc.artifacts import ArtifactError, read_tensors, write_tensors
 from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import MPC, make_mpc
 from ahmpc.systems.base import SystemModel
@@ -238,11 +241,44 @@ def test_predictor_is_seeded_and_survives_save_load(predictor, tmp_path):
     X = _synthetic(50, 2)[[f"obs_{j}" for j in range(4)]].to_numpy()
     again = fit_supervised_predictor(_synthetic(1500, 0), seed=0, max_iter=600, horizons=GRID)
     np.testing.assert_array_equal(again.pipeline.predict(X), predictor.pipeline.predict(X))
-    path = tmp_path / "model" / "predictor.joblib"
+    path = tmp_path / "model" / "predictor.safetensors"
     predictor.save(path)
     loaded = SupervisedHorizonModel.load(path)
     assert loaded.features == predictor.features and loaded.horizons == GRID
+    np.testing.assert_array_equal(loaded.pipeline.predict(X), predictor.pipeline.predict(X))  # raw, to the bit
     np.testing.assert_array_equal(loaded.predict(X), predictor.predict(X))
+    assert again.save(tmp_path / "again.safetensors").read_bytes() == path.read_bytes()  # same model, same bytes
+    assert loaded.save(tmp_path / "reloaded.safetensors").read_bytes() == path.read_bytes()
+
+
+def test_foreign_or_pickled_predictor_is_refused_without_running_it(predictor, tmp_path):
+    """The joblib (pickle) file of the same model, garbage and a SAC file are refused in one line
+    naming the file, and the pickle's planted code does not run."""
+    import joblib
+
+    marker = tmp_path / "ran.txt"
+
+    class Planted:
+        def __reduce__(self):
+            return (Path.write_text, (marker, "code from the archive ran"))
+
+    pickled = tmp_path / "supervised.safetensors"
+    joblib.dump({"pipeline": predictor.pipeline, "planted": Planted()}, pickled)
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"\xff" * 64)
+    other = tmp_path / "vf.safetensors"
+    write_tensors(other, {"a": np.zeros(3)}, {"kind": "SAC policy", "version": 1})
+    for bad, why in ((pickled, "not safetensors"), (garbage, "not safetensors"), (other, "a 'SAC policy' file")):
+        with pytest.raises(ArtifactError) as err:
+            SupervisedHorizonModel.load(bad)
+        assert str(err.value).startswith(f"{bad}: ") and why in str(err.value) and "\n" not in str(err.value)
+    assert not marker.exists()
+    wrong = tmp_path / "wrong_shapes.safetensors"
+    predictor.save(wrong)
+    tensors, header = read_tensors(wrong, PREDICTOR_KIND, PREDICTOR_VERSION)
+    write_tensors(wrong, {**tensors, "layer0/weight": tensors["layer0/weight"][:-1]}, header)
+    with pytest.raises(ArtifactError, match=f"{wrong}: inconsistent supervised predictor"):
+        SupervisedHorizonModel.load(wrong)
 
 
 def test_predictor_bad_input():
@@ -250,5 +286,5 @@ def test_predictor_bad_input():
         fit_supervised_predictor(pd.DataFrame({"obs_0": [1.0, 2.0]}), seed=0)
     with pytest.raises(ValueError, match="feature"):
         fit_supervised_predictor(pd.DataFrame({"N_best": [5, 10]}), seed=0)
-    with pytest.raises(FileNotFoundError, match="nowhere.joblib"):
-        SupervisedHorizonModel.load("nowhere.joblib")
+    with pytest.raises(ArtifactError, match="nowhere.safetensors: no such supervised horizon predictor file"):
+        SupervisedHorizonModel.load("nowhere.safetensors")

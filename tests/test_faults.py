@@ -109,7 +109,7 @@ def project(tmp_path_factory) -> Path:
         nz = make_model(cfg, system).nz
         for N in cfg.collect.horizons:
             for r in range(cfg.collect.replicates):
-                QuadraticValueFunction.zero(nz).save(records.fixed_value_function(system, N, r))
+                QuadraticValueFunction.zero(nz).save(records.model_fixed_value_function(system, N, r))
         for kind in ("fixed", "rl"):
             for path in (records.steps(system, kind), records.episodes(system, kind),
                          records.recordings(system, kind) / "old_ep00.rrd"):
@@ -214,7 +214,7 @@ def test_bad_test_set_is_named_and_nothing_is_touched(capsys, root, how, names):
 
 @pytest.mark.parametrize("how", ["wrong_size", "missing", "garbage"])
 def test_bad_value_function_is_named(capsys, root, how):
-    path = Records(root).fixed_value_function("cart_pendulum", 5)
+    path = Records(root).model_fixed_value_function("cart_pendulum", 5)
     if how == "wrong_size":  # a z of another dimension than the MPC's terminal cost takes
         QuadraticValueFunction.zero(make_model(tiny_cfg(), "cart_pendulum").nz + 1).save(path)
     elif how == "missing":
@@ -245,13 +245,13 @@ class _Shaped(gym.Env):
 def _save_model(path: Path, system: str) -> None:
     from stable_baselines3 import SAC
 
+    from ahmpc.agents.sac import save_sac
     from ahmpc.envs import make_plant
 
     plant = make_plant(tiny_cfg(), system)
     model = SAC("MlpPolicy", _Shaped(plant.observation_space.shape[0] + plant.model.nu), seed=0, device="cpu",
                 policy_kwargs={"net_arch": [4]}, buffer_size=10)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(path)
+    save_sac(model, path, actor_only=True)
 
 
 def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
@@ -259,8 +259,8 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
     cfg = tiny_cfg()
     for s in cfg.sac.seeds:
         QuadraticValueFunction.zero(make_model(cfg, "cart_pendulum").nz).save(
-            records.rl_seed_dir("cart_pendulum", s) / "value_function.json")
-    wrong = records.rl_seed_dir("cart_pendulum", 0) / "model.zip"
+            records.model_rl_value_function("cart_pendulum", s))
+    wrong = records.model_rl_actor("cart_pendulum", 0)
     _save_model(wrong, "collision_avoidance")
     # sac.backend sb3 whatever the study's: the models here are SB3's (the other backend's model is
     # test_sac_backends' test_model_of_the_other_backend_is_a_clear_error)
@@ -272,8 +272,8 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
     # seed 0 right, seed 1 without a model: nothing of seed 0's evaluation is written either
     _save_model(wrong, "cart_pendulum")
     before = snapshot(root)
-    missing = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
-    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "no such model file")
+    missing = records.model_rl_actor("cart_pendulum", 1)
+    one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "no such SAC policy file")
     assert snapshot(root) == before
 
 

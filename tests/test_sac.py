@@ -1,5 +1,5 @@
 """SAC horizon policy (SPEC 4): a short training run end to end, reproducibility (both
-backends, to the byte of ``model.zip``), and SAC learning the horizon on a synthetic problem
+backends, to the byte of the saved model), and SAC learning the horizon on a synthetic problem
 whose cost depends on N only. Backend details: ``tests/test_sac_backends.py``."""
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 import torch
 
-from ahmpc.agents.sac import BACKENDS, SACHorizon, load_sac, make_sac
+from ahmpc.agents.sac import BACKENDS, SAC_KIND, SAC_VERSION, SACHorizon, load_sac, make_sac
+from ahmpc.artifacts import read_tensors
 from ahmpc.envs.horizon import action_to_horizon, horizon_to_action, make_horizon_env
 from ahmpc.rollout.episode_sets import draw_test_set
 from ahmpc.rollout.evaluate import evaluate_policy
@@ -65,7 +66,7 @@ def two_runs(tiny, tmp_path_factory):
 
 def test_training_runs_end_to_end(tiny, two_runs):
     (d, summary), episodes = two_runs[0][0], two_runs[1]
-    for name in ("model.zip", "value_function.json", "curve.csv"):
+    for name in ("model.safetensors", "value_function.json", "curve.csv"):
         assert (d / name).is_file(), name
     assert summary["steps"] == TOTAL_STEPS and summary["vf_fits"] == 3  # at 50, 100, 150 transitions
     curve = pd.read_csv(d / "curve.csv")
@@ -76,9 +77,11 @@ def test_training_runs_end_to_end(tiny, two_runs):
     assert summary["final_test_total"] == pytest.approx(curve.total.iloc[-1])
     vf = QuadraticValueFunction.load(d / "value_function.json")
     assert np.any(vf.theta != 0)  # jointly learned, not the initial zero function
-    model = load_sac(d / "model.zip", "sb3", tiny, "cart_pendulum")
-    assert model.num_timesteps == TOTAL_STEPS
-    assert curve.gradient_steps.iloc[-1] == model._n_updates == TOTAL_STEPS - tiny.sac.learning_starts  # one per step after learning_starts
+    model = load_sac(d / "model.safetensors", "sb3", tiny, "cart_pendulum")
+    counters = read_tensors(d / "model.safetensors", SAC_KIND, SAC_VERSION)[1]["counters"]
+    assert counters["num_timesteps"] == TOTAL_STEPS
+    # one gradient step per step after learning_starts
+    assert curve.gradient_steps.iloc[-1] == counters["n_updates"] == TOTAL_STEPS - tiny.sac.learning_starts
     env = make_horizon_env(tiny, "cart_pendulum")
     obs, _ = env.reset(seed=0)
     N = SACHorizon(model, H_MAX).horizon(obs)
@@ -96,14 +99,12 @@ def test_training_is_reproducible(two_runs):
     assert sa["final_test_total"] == sb["final_test_total"]
     assert json.loads((da / "value_function.json").read_text()) == json.loads((db / "value_function.json").read_text())
     # the saved model is byte-identical (no wall-clock metadata), so its DVC hash is stable
-    assert (da / "model.zip").read_bytes() == (db / "model.zip").read_bytes()
-    ma, mb = load_sac(da / "model.zip", "sb3"), load_sac(db / "model.zip", "sb3")
-    pa, pb = ma.policy.actor.state_dict(), mb.policy.actor.state_dict()
+    assert (da / "model.safetensors").read_bytes() == (db / "model.safetensors").read_bytes()
+    ma, mb = load_sac(da / "model.safetensors", "sb3"), load_sac(db / "model.safetensors", "sb3")
+    pa, pb = ma.actor.state_dict(), mb.actor.state_dict()
     assert pa.keys() == pb.keys()
     for k in pa:
         assert torch.equal(pa[k], pb[k]), k
-    for (k, a), b in zip(ma.policy.critic.state_dict().items(), mb.policy.critic.state_dict().values()):
-        assert torch.equal(a, b), k
 
 
 def test_sbx_training_is_reproducible(tiny, two_runs, tmp_path):
@@ -119,9 +120,10 @@ def test_sbx_training_is_reproducible(tiny, two_runs, tmp_path):
     pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
     assert ca.gradient_steps.iloc[-1] == TOTAL_STEPS - c.sac.learning_starts
     assert (dirs[0] / "value_function.json").read_text() == (dirs[1] / "value_function.json").read_text()
-    assert (dirs[0] / "model.zip").read_bytes() == (dirs[1] / "model.zip").read_bytes()
-    model = load_sac(dirs[0] / "model.zip", "sbx", c, "cart_pendulum")  # checks it was saved by sbx
-    assert model.num_timesteps == TOTAL_STEPS and model._n_updates == ca.gradient_steps.iloc[-1]
+    assert (dirs[0] / "model.safetensors").read_bytes() == (dirs[1] / "model.safetensors").read_bytes()
+    load_sac(dirs[0] / "model.safetensors", "sbx", c, "cart_pendulum")  # checks it was saved by sbx
+    counters = read_tensors(dirs[0] / "model.safetensors", SAC_KIND, SAC_VERSION)[1]["counters"]
+    assert counters == {"num_timesteps": TOTAL_STEPS, "n_updates": int(ca.gradient_steps.iloc[-1])}
 
 
 def test_value_function_fit_does_not_depend_on_earlier_fits(cfg):

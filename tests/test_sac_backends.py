@@ -1,6 +1,8 @@
 """SAC backends (``sac.backend: sb3 | sbx``, :mod:`ahmpc.agents.sac`): the same seed gives
-the same model, ``model.zip`` is byte-reproducible, loading checks backend and system with
-one-line errors naming the file, the config validates the new keys, and the SAC benchmark
+the same model, the saved file (safetensors, :mod:`ahmpc.artifacts`) is byte-reproducible, a
+reloaded actor acts as the saved model and a restored training state equals the saved one,
+loading checks backend and system with one-line errors naming the file and never runs code
+from it, the config validates the new keys, and the SAC benchmark
 (:mod:`ahmpc.tools.bench_sac`) reports what it measured."""
 
 from __future__ import annotations
@@ -8,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import io
+import pickle
 import zipfile
 from pathlib import Path
 
@@ -18,7 +21,7 @@ import torch
 import yaml
 
 from ahmpc.agents.sac import (BACKENDS, ModelFileError, SACHorizon, horizon_observation_shape, load_sac, make_sac,
-                              resolve_device, save_sac)
+                              resolve_device, restore_sac, save_actor, save_sac)
 from ahmpc.config import SYSTEMS, ConfigError, config_from_dict
 from ahmpc.envs.horizon import make_horizon_env
 
@@ -70,7 +73,7 @@ def runs(cfg, tmp_path_factory):
         d = tmp_path_factory.mktemp(f"runs_{backend}")
         paths = {}
         for name, seed in (("a", 0), ("b", 0), ("other_seed", 1)):
-            paths[name] = save_sac(_trained(cfg, backend, seed), d / f"{name}.zip")
+            paths[name] = save_sac(_trained(cfg, backend, seed), d / f"{name}.safetensors")
         out[backend] = paths
     return out
 
@@ -80,14 +83,12 @@ def test_identical_runs_save_identical_bytes(runs, backend):
     p = runs[backend]
     assert p["a"].read_bytes() == p["b"].read_bytes()
     assert p["a"].read_bytes() != p["other_seed"].read_bytes()  # the seed does reach the model
-    with zipfile.ZipFile(p["a"]) as z:
-        assert {i.date_time for i in z.infolist()} == {(1980, 1, 1, 0, 0, 0)}
-        assert "system_info.txt" not in z.namelist()
     assert not list(p["a"].parent.glob("*.tmp"))  # written beside, then renamed
 
 
 def test_plain_sb3_save_differs_between_identical_runs(cfg):
-    """What ``save_sac`` fixes: SB3's own ``save`` of two identical runs gives different bytes."""
+    """Why ``save_sac`` does not use SB3's own ``save``: it gives different bytes for two identical
+    runs (wall-clock times in a pickle)."""
     blobs = []
     for _ in range(2):
         buf = io.BytesIO()
@@ -99,15 +100,35 @@ def test_plain_sb3_save_differs_between_identical_runs(cfg):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_loaded_model_acts_like_the_saved_one(cfg, runs, backend, tmp_path):
     model = _trained(cfg, backend, 0)
-    path = save_sac(model, tmp_path / "model.zip")
-    assert path.read_bytes() == runs[backend]["a"].read_bytes()  # also across processes' state
-    loaded = load_sac(path, backend, cfg, "cart_pendulum")
-    assert loaded.num_timesteps == STEPS and loaded._n_updates == STEPS - 50
+    path = save_sac(model, tmp_path / "model.safetensors")
+    assert path.read_bytes() == runs[backend]["a"].read_bytes()  # also after other models were made
+    actor = save_sac(model, tmp_path / "actor.safetensors", actor_only=True)
+    assert actor.stat().st_size < path.stat().st_size / 50  # the actor alone: kilobytes
+    assert save_actor(path, tmp_path / "extracted.safetensors").read_bytes() == actor.read_bytes()
     obs = np.random.default_rng(5).standard_normal((20, horizon_observation_shape(cfg, "cart_pendulum")[0]))
     obs = obs.astype(np.float32)
-    for o in obs:
-        assert SACHorizon(loaded, 50).horizon(o) == SACHorizon(model, 50).horizon(o)
-    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    want = model.predict(obs, deterministic=True)[0]
+    for file in (path, actor):
+        loaded = load_sac(file, backend, cfg, "cart_pendulum")
+        for o in obs:
+            assert SACHorizon(loaded, 50).horizon(o) == SACHorizon(model, 50).horizon(o)
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], want)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_restored_training_state_equals_the_saved_one(cfg, runs, backend, tmp_path):
+    """Critics, targets, entropy coefficient, optimiser state and counters of a saved run put into
+    a fresh model of another seed: saved again, the bytes are the original's."""
+    c = _cfg(cfg, backend)
+    fresh = make_sac(c, RandomRewardEnv(horizon_observation_shape(c, "cart_pendulum")[0]), 7, "cart_pendulum")
+    before = save_sac(fresh, tmp_path / "fresh.safetensors").read_bytes()
+    restore_sac(fresh, runs[backend]["a"])
+    assert fresh.num_timesteps == STEPS and fresh._n_updates == STEPS - 50
+    again = save_sac(fresh, tmp_path / "restored.safetensors").read_bytes()
+    assert again == runs[backend]["a"].read_bytes() and again != before
+    actor_only = save_sac(fresh, tmp_path / "actor.safetensors", actor_only=True)
+    with pytest.raises(ModelFileError, match="holds the actor only"):
+        restore_sac(fresh, actor_only)
 
 
 def test_horizon_observation_shape_matches_the_env(cfg):
@@ -119,7 +140,7 @@ def test_horizon_observation_shape_matches_the_env(cfg):
 
 
 def test_model_of_the_other_system_is_a_clear_error(cfg, tmp_path):
-    path = save_sac(_trained(cfg, "sb3", 0, system="collision_avoidance"), tmp_path / "model.zip")
+    path = save_sac(_trained(cfg, "sb3", 0, system="collision_avoidance"), tmp_path / "model.safetensors")
     load_sac(path, "sb3", cfg, "collision_avoidance")  # its own system loads
     with pytest.raises(ModelFileError) as e:
         load_sac(path, "sb3", cfg, "cart_pendulum")
@@ -134,13 +155,39 @@ def test_model_of_the_other_backend_is_a_clear_error(runs):
             load_sac(path, other)
 
 
-def test_missing_or_foreign_file_is_a_clear_error(tmp_path):
-    with pytest.raises(ModelFileError, match=f"{tmp_path / 'nope.zip'}: no such model file"):
-        load_sac(tmp_path / "nope.zip", "sb3")
-    bad = tmp_path / "model.zip"
-    bad.write_bytes(b"PK\x03\x04 truncated")
-    with pytest.raises(ModelFileError, match=f"{bad}: not a SAC model.zip"):
-        load_sac(bad, "sb3")
+class _Planted:
+    """Unpickling this writes a file: the proof that a loader ran code from the archive."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.write_text, (self.marker, "code from the archive ran"))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_missing_foreign_or_pickled_file_is_refused_without_running_it(cfg, backend, tmp_path):
+    """A missing file, garbage, and model archives that hold pickles (SB3's own ``model.zip``, a
+    bare pickle, a torch checkpoint) are refused in one line naming the file; no code runs."""
+    with pytest.raises(ModelFileError, match=f"{tmp_path / 'nope.safetensors'}: no such SAC policy file"):
+        load_sac(tmp_path / "nope.safetensors", backend)
+    marker = tmp_path / "ran.txt"
+    sb3_zip = tmp_path / "sb3.zip"
+    _trained(cfg, "sb3", 0).save(sb3_zip)
+    with zipfile.ZipFile(sb3_zip, "a") as z:  # SB3's format with a planted pickle in it
+        z.writestr("planted.pkl", pickle.dumps(_Planted(marker)))
+    bare = tmp_path / "bare.pkl"
+    bare.write_bytes(pickle.dumps(_Planted(marker)))
+    torch_file = tmp_path / "checkpoint.pt"
+    torch.save({"planted": _Planted(marker)}, torch_file)
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json at all")
+    for bad in (sb3_zip, bare, torch_file, garbage):
+        with pytest.raises(ModelFileError) as err:
+            load_sac(bad, backend, cfg, "cart_pendulum")
+        msg = str(err.value)
+        assert msg.startswith(f"{bad}: not a SAC policy file") and "\n" not in msg
+    assert not marker.exists()
 
 
 def _params() -> dict:

@@ -70,7 +70,7 @@ class TestSetCurve(BaseCallback):
 
 def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dict], out_dir: Path,
                          total_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
-    """Train one SAC run; writes ``model.zip``, ``value_function.json``, ``curve.csv``."""
+    """Train one SAC run; writes ``model.safetensors``, ``value_function.json``, ``curve.csv``."""
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
     env = make_horizon_env(cfg, system)
@@ -81,7 +81,7 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dic
     curve.evaluate()  # the policy and value function that are saved below
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    save_sac(model, out_dir / "model.zip")
+    save_sac(model, out_dir / "model.safetensors")
     learner.vf.save(out_dir / "value_function.json")
     pd.DataFrame(curve.rows).to_csv(out_dir / "curve.csv", index=False)
     return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits,

@@ -43,8 +43,9 @@ validation, test or evaluation sets).
 
 **The regressor**: scikit-learn's ``MLPRegressor`` (two hidden layers of 32 by default)
 behind a ``StandardScaler``, fitted to the label with the seed given; predictions are
-snapped to the nearest horizon of the grid. Saved with joblib, loaded only by the same
-scikit-learn version.
+snapped to the nearest horizon of the grid. Saved as arrays and a JSON header
+(safetensors, :mod:`ahmpc.artifacts`): loading rebuilds the scikit-learn objects around them
+and executes nothing from the file.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ import numpy as np
 import pandas as pd
 
 from ahmpc.agents import FixedHorizon, HorizonPolicy
+from ahmpc.artifacts import ArtifactError, read_tensors, write_tensors
 from ahmpc.mpc import MPC, SolveRecord, WarmStart
 from ahmpc.value_function import QuadraticValueFunction
 
@@ -201,6 +203,7 @@ class IterativeDeepening:
 
 
 # ------------------------------------------------------------------ supervised horizon predictor
+PREDICTOR_KIND, PREDICTOR_VERSION = "supervised horizon predictor", 1  # header of a saved predictor
 def label_best_horizons(env: Any, episodes: Sequence[dict], horizons: Sequence[int], tol: float,
                         behaviour: HorizonPolicy | None = None, max_steps: int | None = None) -> pd.DataFrame:
     """States of closed-loop runs labelled with their best horizon (see the module docstring).
@@ -265,29 +268,51 @@ class SupervisedHorizonModel:
         grid = np.asarray(self.horizons)
         return grid[np.argmin(np.abs(raw[:, None] - grid[None, :]), axis=1)]
 
-    def save(self, path: str | Path) -> None:
-        """joblib file with the pipeline, the features, the grid and the scikit-learn version."""
-        import joblib
+    def save(self, path: str | Path) -> Path:
+        """A safetensors file (:mod:`ahmpc.artifacts`): the scaler's and the network's arrays, and
+        in its header the features, the grid, the activations and the scikit-learn version.
+        Identical models give identical bytes."""
         import sklearn
 
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        joblib.dump({"pipeline": self.pipeline, "features": list(self.features), "horizons": list(self.horizons),
-                     "sklearn": sklearn.__version__}, path)
+        scaler, mlp = self.pipeline.named_steps["standardscaler"], self.pipeline.named_steps["mlpregressor"]
+        tensors = {"scaler/mean": scaler.mean_, "scaler/scale": scaler.scale_, "scaler/var": scaler.var_}
+        for i, (W, b) in enumerate(zip(mlp.coefs_, mlp.intercepts_)):
+            tensors[f"layer{i}/weight"], tensors[f"layer{i}/bias"] = W, b
+        header = {"kind": PREDICTOR_KIND, "version": PREDICTOR_VERSION, "features": list(self.features),
+                  "horizons": [int(N) for N in self.horizons], "layers": len(mlp.coefs_),
+                  "hidden_layer_sizes": [int(n) for n in np.atleast_1d(mlp.hidden_layer_sizes)],
+                  "activation": mlp.activation, "out_activation": mlp.out_activation_,
+                  "n_samples_seen": int(scaler.n_samples_seen_), "sklearn": sklearn.__version__}
+        return write_tensors(path, tensors, header)
 
     @classmethod
     def load(cls, path: str | Path) -> SupervisedHorizonModel:
-        """Read a file written by :meth:`save` (same scikit-learn version only)."""
-        import joblib
-        import sklearn
+        """Read a file written by :meth:`save`: scikit-learn's scaler and regressor rebuilt around the
+        saved arrays (predictions as the fitted ones'), nothing in the file executed. A missing,
+        foreign or inconsistent file is an :class:`~ahmpc.artifacts.ArtifactError` naming it."""
+        from sklearn.neural_network import MLPRegressor
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
 
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"supervised horizon predictor not found: {path}")
-        data = joblib.load(path)
-        if data.get("sklearn") != sklearn.__version__:
-            raise ValueError(f"{path} was saved with scikit-learn {data.get('sklearn')}, this is {sklearn.__version__}")
-        return cls(data["pipeline"], tuple(data["features"]), tuple(int(N) for N in data["horizons"]))
+        tensors, h = read_tensors(path, PREDICTOR_KIND, PREDICTOR_VERSION)
+        try:
+            layers = [(tensors[f"layer{i}/weight"], tensors[f"layer{i}/bias"]) for i in range(int(h["layers"]))]
+            scaler = StandardScaler()
+            scaler.mean_, scaler.scale_, scaler.var_ = tensors["scaler/mean"], tensors["scaler/scale"], tensors["scaler/var"]
+            scaler.n_features_in_, scaler.n_samples_seen_ = len(h["features"]), h["n_samples_seen"]
+            mlp = MLPRegressor(hidden_layer_sizes=tuple(h["hidden_layer_sizes"]), activation=h["activation"])
+            mlp.coefs_, mlp.intercepts_ = [W for W, _ in layers], [b for _, b in layers]
+            mlp.n_layers_, mlp.n_outputs_, mlp.out_activation_ = len(layers) + 1, layers[-1][0].shape[1], h["out_activation"]
+            mlp.n_features_in_ = len(h["features"])
+            widths = [scaler.mean_.shape[0], *(W.shape[0] for W, _ in layers[1:]), mlp.n_outputs_]
+            if (any(W.shape != (a, b) or bias.shape != (b,) for (W, bias), a, b in zip(layers, widths, widths[1:]))
+                    or widths[0] != len(h["features"]) or mlp.n_outputs_ != 1):
+                raise ValueError(f"array shapes {[W.shape for W, _ in layers]} do not chain from "
+                                 f"{len(h['features'])} features to one output")
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            raise ArtifactError(f"{path}: inconsistent supervised predictor ({type(exc).__name__}: {exc})") from None
+        return cls(make_pipeline(scaler, mlp), tuple(h["features"]), tuple(int(N) for N in h["horizons"]))
 
 
 def fit_supervised_predictor(frame: pd.DataFrame, seed: int, hidden: Sequence[int] = (32, 32),

@@ -8,10 +8,14 @@
   which the committed records were made (``docs/design_choices.md``).
 
 Both are built by :func:`make_sac` with the paper's settings (docs/design.md §4) and the same seed
-(:func:`sac_seed`), saved by :func:`save_sac` as a byte-reproducible ``model.zip`` and
-loaded by :func:`load_sac`, which checks the backend and the observation size against the
-system the caller expects. :class:`SACHorizon` puts either behind the ``HorizonPolicy``
-interface (:mod:`ahmpc.agents`).
+(:func:`sac_seed`). :func:`save_sac` writes a byte-reproducible safetensors file
+(:mod:`ahmpc.artifacts`: arrays and a JSON header, nothing pickled): the actor's weights, the
+spaces and the layer widths, and unless ``actor_only`` the training state (critics, targets,
+entropy coefficient, optimiser state, counters). :func:`load_sac` rebuilds the backend's policy
+around the actor's weights, executing nothing from the file, and checks the backend and the
+observation size against the system the caller expects; :func:`restore_sac` puts a training
+state back into a model made by :func:`make_sac`. :class:`SACHorizon` puts either behind the
+``HorizonPolicy`` interface (:mod:`ahmpc.agents`).
 
 Differences of sbx's SAC from SB3's at the same arguments (none can be set away in sbx
 0.28): the networks are initialised by flax's defaults (LeCun-normal weights, zero biases)
@@ -29,20 +33,14 @@ ReLU, log-std clipped to [-20, 2], soft target update every step with ``tau``, `
 
 from __future__ import annotations
 
-import contextlib
-import copyreg
-import io
-import json
 import os
-import re
-import zipfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, get_args, get_type_hints
 
 import numpy as np
 
+from ahmpc.artifacts import ArtifactError, flatten, read_tensors, unflatten, write_tensors
 from ahmpc.config import SACConfig
 from ahmpc.errors import UserError
 from ahmpc.envs.horizon import action_to_horizon
@@ -50,21 +48,12 @@ from ahmpc.seeding import seed_sequence
 
 BACKENDS = get_args(get_type_hints(SACConfig)["backend"])  # ("sb3", "sbx"), as params.yaml allows
 DEVICES = get_args(get_type_hints(SACConfig)["device"])  # ("auto", "cpu", "cuda")
-# saved attributes that differ between identical runs (wall-clock times) and that loading
-# does not need: SB3 sets ``start_time`` again when learning starts, and the episode-info
-# buffers (Monitor's returns, lengths and elapsed times) only feed the training log
-_VARYING_ATTRIBUTES = ("start_time", "ep_info_buffer", "ep_success_buffer")
-# a fixed timestamp for every zip entry (the zip format's earliest date)
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
-# SB3 writes a readable str() of every attribute of a pickled object next to the pickle
-# (loading reads only the pickle); these strings print memory addresses and flax's
-# process-wide module ids, which are masked
-_PROCESS_STATE = [(re.compile(r" at 0x[0-9a-fA-F]+"), " at 0x..."), (re.compile(r"FlaxId\(\d+\)"), "FlaxId(...)")]
+SAC_KIND, SAC_VERSION = "SAC policy", 1  # the header of a saved model (ahmpc.artifacts)
 _SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 class ModelFileError(UserError, ValueError):
-    """A ``model.zip`` that cannot serve the caller: the message names the file."""
+    """A saved SAC model that cannot serve the caller: the message names the file."""
 
 
 def sac_seed(seed: int, system: str) -> int:
@@ -139,89 +128,136 @@ def make_sac(cfg, env, seed: int, system: str, backend: str | None = None,
     )
 
 
-@contextlib.contextmanager
-def _reproducible_pickles(model) -> Iterator[None]:
-    """While saving: no process-dependent state in the pickled objects.
+def _box(tensors: dict[str, np.ndarray], name: str, dtype: str):
+    from gymnasium import spaces
 
-    * sbx pickles its flax modules whole, and each carries a ``FlaxId`` from a process-wide
-      counter (how many modules the process made before); they are written renumbered
-      ``-1, -2, ...`` in order of first appearance (distinct within the file, and never equal
-      to the positive ids of the loading process).
-    * sbx's policy draws one observation from the observation space to size its networks,
-      which seeds the space's RNG from the OS; the RNG (unused after that) is not saved.
+    return spaces.Box(low=tensors[f"{name}/low"], high=tensors[f"{name}/high"], dtype=np.dtype(dtype))
+
+
+def _policy_kwargs(model) -> dict[str, Any]:
+    """What rebuilds ``model``'s policy networks: their layer widths (everything else is the default)."""
+    p = model.policy
+    if hasattr(p, "net_arch_pi"):  # sbx
+        pi, qf = p.net_arch_pi, p.net_arch_qf
+    else:  # sb3 (a list: the same widths for both)
+        arch = p.net_arch
+        pi, qf = (arch["pi"], arch["qf"]) if isinstance(arch, dict) else (arch, arch)
+    return {"net_arch": {"pi": [int(n) for n in pi], "qf": [int(n) for n in qf]}}
+
+
+def _backend_of(model) -> str:
+    return "sbx" if type(model).__module__.startswith("sbx") else "sb3"
+
+
+def _training_state(model, backend: str) -> dict[str, Any]:
+    """Every learned array of ``model`` beyond the actor: critics, targets, entropy coefficient,
+    the optimisers' moments and the random keys (sbx)."""
+    if backend == "sbx":
+        from flax.serialization import to_state_dict
+
+        return {"actor_state": to_state_dict(model.policy.actor_state), "qf_state": to_state_dict(model.policy.qf_state),
+                "ent_coef_state": to_state_dict(model.ent_coef_state),
+                "keys": {"model": model.key, "policy": model.policy.key, "noise": model.policy.noise_key}}
+    state = {"policy": model.policy.state_dict(), "actor_optimizer": model.actor.optimizer.state_dict(),
+             "critic_optimizer": model.critic.optimizer.state_dict(), "log_ent_coef": model.log_ent_coef}
+    if model.ent_coef_optimizer is not None:
+        state["ent_coef_optimizer"] = model.ent_coef_optimizer.state_dict()
+    return state
+
+
+def _actor_params(model, backend: str) -> dict[str, Any]:
+    if backend == "sbx":
+        from flax.serialization import to_state_dict
+
+        return to_state_dict(model.policy.actor_state.params)
+    return model.policy.actor.state_dict()
+
+
+def save_sac(model, path: str | Path, actor_only: bool = False) -> Path:
+    """Save ``model`` (either backend) as the safetensors file ``path`` (:mod:`ahmpc.artifacts`).
+
+    The file holds the actor's weights, the observation and action spaces and the layer
+    widths: what :func:`load_sac` needs to act. Unless ``actor_only``, also the training
+    state (:func:`restore_sac`): critics and their targets, the entropy coefficient, the
+    optimisers' state and the step counters. Identical models give identical bytes (arrays and
+    numbers only: no wall-clock time, machine description or process state is written), and
+    the file appears atomically.
     """
-    spaces = [model.observation_space, getattr(model.policy, "observation_space", None)]
-    spaces = [sp for sp in spaces if sp is not None and hasattr(sp, "_np_random")]
-    rngs = [sp._np_random for sp in spaces]
-    flax_id = None
+    backend = _backend_of(model)
+    tensors: dict[str, np.ndarray] = {}
+    actor = flatten(_actor_params(model, backend), "actor", tensors)
+    for name, space in (("observation_space", model.observation_space), ("action_space", model.action_space)):
+        tensors[f"{name}/low"], tensors[f"{name}/high"] = np.asarray(space.low), np.asarray(space.high)
+    header = {"kind": SAC_KIND, "version": SAC_VERSION, "backend": backend, "policy_kwargs": _policy_kwargs(model),
+              "observation_dtype": str(model.observation_space.dtype), "action_dtype": str(model.action_space.dtype),
+              "actor": actor, "contents": "actor" if actor_only else "training state"}
+    if not actor_only:
+        header["training_state"] = flatten(_training_state(model, backend), "state", tensors)
+        header["counters"] = {"num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates)}
+    return write_tensors(path, tensors, header)
+
+
+def save_actor(model_file: str | Path, path: str | Path) -> Path:
+    """The actor part of a saved training state (``model_file``) as its own file ``path``: the
+    same bytes as ``save_sac(model, path, actor_only=True)`` of the model saved there."""
+    model_file = Path(model_file)
     try:
-        from flax.ids import FlaxId
+        tensors, header = read_tensors(model_file, SAC_KIND, SAC_VERSION)
+    except ArtifactError as exc:
+        raise ModelFileError(str(exc)) from None
+    keep = ("actor/", "observation_space/", "action_space/")
+    header = {k: v for k, v in header.items() if k not in ("training_state", "counters")}
+    return write_tensors(path, {k: v for k, v in tensors.items() if k.startswith(keep)}, {**header, "contents": "actor"})
 
-        flax_id, renumbered = FlaxId, {}
-        copyreg.pickle(FlaxId, lambda i: (FlaxId, (renumbered.setdefault(i.id, -1 - len(renumbered)),)))
-    except ImportError:  # no flax: an SB3-only install
-        pass
+
+def _read_sac(path: Path, backend: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     try:
-        for sp in spaces:
-            sp._np_random = None
-        yield
-    finally:
-        for sp, rng in zip(spaces, rngs):
-            sp._np_random = rng
-        if flax_id is not None:
-            copyreg.dispatch_table.pop(flax_id, None)
+        tensors, header = read_tensors(path, SAC_KIND, SAC_VERSION)
+    except ArtifactError as exc:
+        raise ModelFileError(str(exc)) from None
+    saved = header.get("backend")
+    if saved != backend:
+        raise ModelFileError(f"{path}: saved by the {saved} backend, but sac.backend is {backend}; "
+                             f"set sac.backend: {saved} or retrain")
+    return tensors, header
 
 
-def _mask_readable(data: bytes) -> bytes:
-    """The ``data`` entry with the readable strings' process state masked (:data:`_PROCESS_STATE`)."""
-    items = json.loads(data)
-    for item in items.values():
-        if isinstance(item, dict) and ":serialized:" in item:
-            for k, v in item.items():
-                if k not in (":serialized:", ":type:") and isinstance(v, str):
-                    for pattern, repl in _PROCESS_STATE:
-                        v = pattern.sub(repl, v)
-                    item[k] = v
-    return json.dumps(items, indent=4).encode()  # SB3's own layout
-
-
-def save_sac(model, path: str | Path) -> Path:
-    """Save ``model`` as ``path`` (a zip), byte-identical for identical models.
-
-    SB3's ``save`` writes wall-clock times (``start_time``, the episode-info buffers) and
-    stamps every zip entry with the current time; here the times are left out, every entry
-    gets one fixed date, the machine description (``system_info.txt``: OS, kernel build,
-    GPU) is dropped and neither the pickles nor their readable strings carry process state
-    (:func:`_reproducible_pickles`, :func:`_mask_readable`),
-    so the file (and its DVC hash) changes only when the model does. The file appears
-    atomically (written beside it, then renamed).
-    """
-    path = Path(path)
-    buf = io.BytesIO()
-    with _reproducible_pickles(model):
-        model.save(buf, exclude=list(_VARYING_ATTRIBUTES))
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(buf) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED) as dst:
-        for name in sorted(src.namelist()):
-            if name == "system_info.txt":
-                continue
-            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
-            info.external_attr = 0o644 << 16
-            blob = src.read(name)
-            dst.writestr(info, _mask_readable(blob) if name == "data" else blob)
-    os.replace(tmp, path)
-    return path
-
-
-def _saved_backend(path: Path) -> str:
-    """Which library wrote ``path`` (from the policy class recorded in its ``data`` entry)."""
+def _build_policy(path: Path, backend: str, tensors: dict[str, np.ndarray], header: dict[str, Any]):
+    """The policy networks (critics included, untrained) of a saved model, on the CPU, with its actor's weights."""
+    obs_space = _box(tensors, "observation_space", header["observation_dtype"])
+    act_space = _box(tensors, "action_space", header["action_dtype"])
+    kwargs = header["policy_kwargs"]
     try:
-        with zipfile.ZipFile(path) as z:
-            data = json.loads(z.read("data"))
-    except (OSError, zipfile.BadZipFile, KeyError, ValueError) as exc:
-        raise ModelFileError(f"{path}: not a SAC model.zip ({type(exc).__name__}: {exc})") from None
-    policy = str(data.get("policy_class", {}).get(":type:", "")) + str(data.get("policy_class", {}).get("__module__", ""))
-    return "sbx" if "sbx." in policy else "sb3"
+        if backend == "sbx":
+            import jax
+            from flax.serialization import from_state_dict
+            from sbx.sac.policies import SACPolicy
+
+            resolve_device("sbx", "cpu")
+            policy = SACPolicy(obs_space, act_space, lambda _: 0.0, **kwargs)
+            policy.build(jax.random.PRNGKey(0), lambda _: 0.0, 0.0)
+            params = from_state_dict(policy.actor_state.params, unflatten(header["actor"], tensors, jax.numpy.asarray))
+            _same_shapes(policy.actor_state.params, params)
+            policy.actor_state = policy.actor_state.replace(params=params)
+        else:
+            import torch
+            from stable_baselines3.sac.policies import SACPolicy
+
+            policy = SACPolicy(obs_space, act_space, lambda _: 0.0, **kwargs)
+            policy.actor.load_state_dict(unflatten(header["actor"], tensors, torch.from_numpy), strict=True)
+            policy.set_training_mode(False)
+    except (KeyError, ValueError, RuntimeError, TypeError) as exc:
+        raise ModelFileError(f"{path}: actor weights do not fit the saved network sizes {kwargs} "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+    return policy
+
+
+def _same_shapes(target, loaded) -> None:
+    import jax
+
+    for a, b in zip(jax.tree.leaves(target), jax.tree.leaves(loaded)):
+        if np.shape(a) != np.shape(b):
+            raise ValueError(f"an array of shape {np.shape(b)} where {np.shape(a)} belongs")
 
 
 def horizon_observation_shape(cfg, system: str) -> tuple[int, ...]:
@@ -233,35 +269,65 @@ def horizon_observation_shape(cfg, system: str) -> tuple[int, ...]:
 
 
 def load_sac(path: str | Path, backend: str, cfg=None, system: str | None = None):
-    """Load a ``model.zip`` written by :func:`save_sac` with ``backend`` (``sb3`` or ``sbx``), on the CPU.
+    """The deterministic-acting policy of a file written by :func:`save_sac` with ``backend``, on the CPU.
 
-    With ``cfg`` and ``system`` the model's observation size is checked against that system's
-    horizon env. Errors (missing or foreign file, other backend, other system) are one-line
+    Returns the backend's SAC policy (``predict(obs, deterministic=True)`` as the SAC model's)
+    with the saved actor weights; nothing in the file is executed. With ``cfg`` and ``system``
+    the observation size is checked against that system's horizon env. Errors (missing,
+    foreign or corrupt file, other backend, other system) are one-line
     :class:`ModelFileError` messages naming the file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"{path}: no such model file")
-    saved = _saved_backend(path)
-    if saved != backend:
-        raise ModelFileError(f"{path}: saved by the {saved} backend, but sac.backend is {backend}; "
-                             f"set sac.backend: {saved} or retrain")
-    if backend == "sbx":
-        resolve_device("sbx", "cpu")
-    model = _sac_class(backend).load(path, device="cpu")
+    tensors, header = _read_sac(path, backend)
+    policy = _build_policy(path, backend, tensors, header)
     if cfg is not None and system is not None:
-        want, got = horizon_observation_shape(cfg, system), tuple(model.observation_space.shape)
+        want, got = horizon_observation_shape(cfg, system), tuple(policy.observation_space.shape)
         if got != want:
             raise ModelFileError(f"{path}: trained on observations of shape {got}, but the {system} horizon env "
                                  f"has {want} (a model of another system?)")
-    return model
+    return policy
+
+
+def restore_sac(model, path: str | Path) -> None:
+    """Put the training state of ``path`` (:func:`save_sac` without ``actor_only``) into ``model``,
+    a SAC of the same backend and sizes (built by :func:`make_sac`): actor, critics and targets,
+    entropy coefficient, optimiser state, random keys (sbx) and step counters. The replay buffer
+    is not saved: training continues from these networks with a fresh buffer."""
+    path = Path(path)
+    backend = _backend_of(model)
+    tensors, header = _read_sac(path, backend)
+    if header.get("contents") != "training state":
+        raise ModelFileError(f"{path}: holds the actor only, not the training state (saved with actor_only)")
+    if header["policy_kwargs"] != _policy_kwargs(model):
+        raise ModelFileError(f"{path}: networks of sizes {header['policy_kwargs']}, the model has {_policy_kwargs(model)}")
+    if backend == "sbx":
+        import jax
+        from flax.serialization import from_state_dict
+
+        state = unflatten(header["training_state"], tensors, jax.numpy.asarray)
+        model.policy.actor_state = from_state_dict(model.policy.actor_state, state["actor_state"])
+        model.policy.qf_state = from_state_dict(model.policy.qf_state, state["qf_state"])
+        model.ent_coef_state = from_state_dict(model.ent_coef_state, state["ent_coef_state"])
+        model.key, model.policy.key, model.policy.noise_key = (state["keys"][k] for k in ("model", "policy", "noise"))
+    else:
+        import torch
+
+        state = unflatten(header["training_state"], tensors, lambda a: torch.from_numpy(a.copy()))
+        model.policy.load_state_dict(state["policy"], strict=True)
+        model.actor.optimizer.load_state_dict(state["actor_optimizer"])
+        model.critic.optimizer.load_state_dict(state["critic_optimizer"])
+        with torch.no_grad():
+            model.log_ent_coef.copy_(state["log_ent_coef"])
+        if "ent_coef_optimizer" in state:
+            model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
+    model.num_timesteps, model._n_updates = header["counters"]["num_timesteps"], header["counters"]["n_updates"]
 
 
 @dataclass
 class SACHorizon:
     """A trained SAC policy (either backend), deterministic (``sigma = 0``) as in the paper's evaluation."""
 
-    model: Any  # stable_baselines3.SAC or sbx.SAC
+    model: Any  # a SAC model (stable_baselines3 or sbx) or its policy (load_sac): anything with predict
     horizon_max: int
     name: str = "RL"
 

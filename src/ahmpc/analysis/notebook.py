@@ -30,7 +30,8 @@ def inputs_report(root: Path, needed: list[tuple[Path, str]]) -> tuple[str, list
             lines.append(f"- `{rel}`: present")
         else:
             missing.append(path)
-            lines.append(f"- `{rel}`: **missing**, written by the stage `{stage}` (`dvc repro {stage}`)")
+            lines.append(f"- `{rel}`: **missing**, written by the stage `{stage}` (`dvc repro {stage}`; "
+                         "the test-set records from the committed models: `make recordings`)")
     return "\n".join(lines), missing
 
 

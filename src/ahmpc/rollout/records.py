@@ -123,8 +123,9 @@ def policy_order(policies: Iterable) -> list[str]:
 
 def recording_name(labels: dict[str, Any], episode: int) -> str:
     """File name of an episode's recording, e.g. ``N10_novf_ep03.rrd``, ``N10_vf_r1_ep03.rrd``,
-    ``RL_vf_seed1_ep00.rrd`` (only test-set episodes are recorded, so the set is not named)."""
-    tag = f"{labels.get('policy', 'policy')}_{'vf' if labels.get('vf') else 'novf'}".replace("=", "")
+    ``RL_vf_seed1_ep00.rrd``, ``iterative_deepening_vf_r0_ep00.rrd`` (no spaces; only test-set
+    episodes are recorded, so the set is not named)."""
+    tag = f"{labels.get('policy', 'policy')}_{'vf' if labels.get('vf') else 'novf'}".replace("=", "").replace(" ", "_")
     if labels.get("replicate", -1) >= 0:
         tag += f"_r{labels['replicate']}"
     if labels.get("seed", -1) >= 0:
@@ -242,7 +243,7 @@ class Records:
     root: Path
 
     # fixed locations under the root: attribute -> relative path
-    FIXED = {"data": "data", "reports": "reports", "timings_dir": "reports/timings",
+    FIXED = {"data": "data", "reports": "reports", "models": "models", "timings_dir": "reports/timings",
              "bench": "reports/bench/mpc.json", "figures_dir": "reports/figures",
              "metrics": "reports/metrics.json", "results_page": "reports/results.md"}
 
@@ -298,6 +299,10 @@ class Records:
     def rl_seed_dir(self, system: str, seed: int) -> Path:
         return self.rl_dir(system) / f"seed{seed}"
 
+    def rl_model(self, system: str, seed: int) -> Path:
+        """The SAC run's training state (actor, critics, optimisers; :func:`ahmpc.agents.sac.save_sac`)."""
+        return self.rl_seed_dir(system, seed) / "model.safetensors"
+
     def training_curve(self, system: str) -> Path:
         return self.reports / "rl" / f"{system}_curve.csv"
 
@@ -323,7 +328,7 @@ class Records:
         return self.data / "baselines" / system
 
     def supervised_model(self, system: str) -> Path:
-        return self.baselines_dir(system) / "supervised.joblib"
+        return self.baselines_dir(system) / "supervised.safetensors"
 
     def supervised_labels(self, system: str) -> Path:
         return self.baselines_dir(system) / "labels.parquet"
@@ -347,6 +352,29 @@ class Records:
 
     def ablation_episodes(self, system: str) -> Path:
         return self.reports / "ablations" / f"{system}_episodes.csv"
+
+    # the study's small artifacts, in git beside the records (stage outputs with `cache: false`):
+    # what the evaluate stages, the notebooks and `make recordings` read, so that a clone without
+    # the DVC-cached data/ can rerun the test episodes (ahmpc.tools.recordings)
+    def model_fixed_dir(self, system: str) -> Path:
+        """The value function of every (replicate, horizon) of the collection, as under ``fixed_dir``."""
+        return self.models / system / "fixed"
+
+    def model_fixed_value_function(self, system: str, N: int, replicate: int = 0) -> Path:
+        return self.model_fixed_dir(system) / self.fixed_job(N, replicate) / "value_function.json"
+
+    def model_rl_dir(self, system: str) -> Path:
+        return self.models / system / "rl"
+
+    def model_rl_actor(self, system: str, seed: int) -> Path:
+        """The SAC run's actor weights only (:func:`ahmpc.agents.sac.save_sac` with ``actor_only``)."""
+        return self.model_rl_dir(system) / f"seed{seed}" / "actor.safetensors"
+
+    def model_rl_value_function(self, system: str, seed: int) -> Path:
+        return self.model_rl_dir(system) / f"seed{seed}" / "value_function.json"
+
+    def model_supervised(self, system: str) -> Path:
+        return self.models / system / "supervised.safetensors"
 
     # stage wall times, benchmark, figures, results page
     def timing(self, stage: str) -> Path:

@@ -1,13 +1,16 @@
 """Arguments, config and errors of a stage CLI: :func:`parser`, :func:`load`, :func:`start`,
 :func:`cli` (user errors end in one line on stderr naming the file and key, exit status 2;
-an interrupt exits 128 + signal) and :class:`InputError`, raised by the input checks of
+an interrupt exits 128 + signal; under ``dvc repro`` on a fresh clone a stage refuses to start in
+one line, :func:`refuse_rerun_on_a_clone`) and :class:`InputError`, raised by the input checks of
 ``ahmpc.stages.inputs``."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+from pathlib import Path
 from typing import Any, Callable
 
 from ahmpc.config import PARAMS_FILE, SYSTEMS, Config, load_config
@@ -43,10 +46,41 @@ def start(description: str, systems: str | None, argv: list[str] | None) -> tupl
     return args, load(args), Records(args.root)
 
 
+RERUN_STUDY = "AHMPC_RERUN_STUDY"  # set to 1 (as `make study` does): run even where outputs are missing
+
+
+def refuse_rerun_on_a_clone() -> None:
+    """Under ``dvc repro`` (``DVC_STAGE``, ``DVC_ROOT``): stop with one line if ``dvc.lock`` records
+    an output of this stage that the project has neither in the workspace nor in the DVC cache.
+
+    That is a fresh clone: ``data/`` is not in git and no DVC remote holds it, so dvc would rerun
+    the study from the first stage (hours) where the user most likely wanted the committed
+    results. ``make recordings`` is what rebuilds the test-set records from ``models/``;
+    ``make study`` (which sets :data:`RERUN_STUDY`) reruns the study.
+    """
+    stage, root = os.environ.get("DVC_STAGE"), os.environ.get("DVC_ROOT")
+    if not stage or not root or os.environ.get(RERUN_STUDY) == "1" or not (Path(root) / "dvc.lock").is_file():
+        return
+    import yaml
+
+    lock = yaml.safe_load((Path(root) / "dvc.lock").read_text()) or {}
+    for out in ((lock.get("stages") or {}).get(stage) or {}).get("outs") or []:
+        path, md5 = Path(root) / str(out.get("path")), str(out.get("md5") or "")
+        present = path.is_file() or (path.is_dir() and any(path.iterdir()))
+        cached = md5 and (Path(root) / ".dvc" / "cache" / "files" / "md5" / md5[:2] / md5[2:]).exists()
+        if md5 and not present and not cached:
+            raise UserError(f"{path}: recorded in dvc.lock but not in this clone (data/ is not in git, no DVC remote "
+                            f"holds it), so `dvc repro` would rerun the study (hours); `make recordings` rebuilds "
+                            f"the test-set recordings and notebook inputs from models/ in minutes, `make study` "
+                            f"reruns the study")
+
+
 def cli(main: Callable[[], Any]) -> None:
     """Run a stage's ``main``: user errors (:class:`ahmpc.errors.UserError`: config, inputs, models, compiled libraries) end in one line naming the file and
-    key on stderr with exit status 2, no traceback; an interrupt exits with 128 + signal."""
+    key on stderr with exit status 2, no traceback; an interrupt exits with 128 + signal. Under
+    ``dvc repro`` on a fresh clone, the stage refuses to start (:func:`refuse_rerun_on_a_clone`)."""
     try:
+        refuse_rerun_on_a_clone()
         main()
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -4,8 +4,9 @@
 collection from the root seed ``replicate_seed(collect.seed, r)`` (:mod:`ahmpc.seeding`;
 replicate 0 is ``collect.seed`` itself, the collection from before replicates existed).
 Writes ``data/fixed/<system>/r<r>/N<N>/{transitions.parquet, value_function.json, summary.json}``
-(:meth:`Records.fixed_horizon_dir`) and ``reports/fixed/<system>_collection.csv`` (one row per
-replicate and horizon). Jobs run on ``collect.workers`` processes (dvc runs stages one at a
+(:meth:`Records.fixed_horizon_dir`), the value functions again under
+``models/<system>/fixed/r<r>/N<N>/value_function.json`` (kept in git: what the evaluations read)
+and ``reports/fixed/<system>_collection.csv`` (one row per replicate and horizon). Jobs run on ``collect.workers`` processes (dvc runs stages one at a
 time, so the parallelism lives inside the stage), or as Ray tasks (``workers.backend``). Each
 finished (replicate, horizon) is kept in ``data/fixed/<system>.partial/`` and not recomputed
 by a rerun with the same config and code.
@@ -22,7 +23,7 @@ from ahmpc.collect import collect_fixed_horizon, replicate_config
 from ahmpc.config import Config
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import cli, load, parser
-from ahmpc.runtime.files import atomic_file, in_scratch, write_json
+from ahmpc.runtime.files import atomic_file, in_scratch, replace_dir_with_files, write_json
 from ahmpc.runtime.pool import run_pool
 from ahmpc.runtime.provenance import fingerprint, write_provenance
 from ahmpc.runtime.resume import Partial
@@ -61,6 +62,10 @@ def main(argv: list[str] | None = None) -> None:
         summaries = [json.loads((partial.job(Records.fixed_job(N, r)) / "summary.json").read_text()) for N, r in jobs]
         write_provenance(partial.path, cfg)
         partial.publish()  # nothing half-written is left under the final name
+        # the value functions again under models/ (in git: what the evaluations read)
+        replace_dir_with_files(records.model_fixed_dir(args.system), [
+            {f"{Records.fixed_job(N, r)}/value_function.json": records.fixed_value_function(args.system, N, r).read_bytes()
+             for N, r in jobs}])
         table = pd.DataFrame(summaries).sort_values(["replicate", "N"])
         with atomic_file(records.collection_table(args.system)) as tmp:
             table.to_csv(tmp, index=False)

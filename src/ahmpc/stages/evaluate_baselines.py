@@ -38,7 +38,7 @@ def _policy(cfg: Config, policy: str, inputs: Path):
     from ahmpc.agents.baselines import IterativeDeepening, SupervisedHorizon, SupervisedHorizonModel
 
     if policy == SUPERVISED:
-        return SupervisedHorizon(SupervisedHorizonModel.load(inputs / "supervised.joblib"))
+        return SupervisedHorizon(SupervisedHorizonModel.load(inputs / "supervised.safetensors"))
     idc = cfg.baselines.iterative_deepening
     return lambda env: IterativeDeepening(env, idc.horizons, idc.alpha)
 
@@ -63,31 +63,48 @@ def choose_vf_horizon(validation) -> tuple[int, dict[int, float]]:
     return int(means.idxmin()), {int(n): float(m) for n, m in means.items()}
 
 
+def input_files(cfg: Config, records, system: str) -> tuple[dict, list[Path]]:
+    """The files the jobs of ``system`` read (checked): ``(N, replicate)`` -> the value function of
+    every candidate horizon and of the predictor's reference horizon, ``SUPERVISED`` -> the
+    predictor; and their paths."""
+    idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
+    files, inputs = {}, []
+    for N in {*idc.vf_horizons, sup.horizons[-1]}:
+        for r in range(cfg.collect.replicates):
+            path = records.model_fixed_value_function(system, N, r)
+            check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
+            files[N, r] = {"value_function.json": path.read_bytes()}
+            inputs.append(path)
+    model = records.model_supervised(system)
+    if not model.is_file():
+        raise InputError(f"{model}: supervised horizon predictor not found; run `dvc repro train_supervised_predictor`")
+    files[SUPERVISED] = {"supervised.safetensors": model.read_bytes()}
+    inputs.append(model)
+    return files, inputs
+
+
+def evaluation_jobs(cfg: Config, system: str, files: dict, sets: dict[str, list], policy: str, vf_N: int,
+                    names: tuple[str, ...]) -> list[tuple[str, tuple]]:
+    """The ``(name, job)`` pairs of ``policy`` with the value functions of ``vf_N`` on the sets
+    ``names`` of ``sets`` (name -> episodes), one per replicate; ``files`` from :func:`input_files`."""
+    extra = files[SUPERVISED] if policy == SUPERVISED else {}
+    return [(f"{name}/{policy.replace(' ', '_')}/N{vf_N}/r{r}",
+             (cfg, system, policy, vf_N, r, name, sets[name], cfg.recordings.rerun and name == "test",
+              {**files[vf_N, r], **extra}))
+            for name in names for r in range(cfg.collect.replicates)]
+
+
 def main(argv: list[str] | None = None) -> None:
     args, cfg, records = start(__doc__, "many", argv)
     idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
     sets, files, inputs = {}, {}, []
     for system in args.systems:
         sets[system], set_files = read_episode_sets(cfg, args.root, system)
-        inputs += set_files
-        for N in {*idc.vf_horizons, sup.horizons[-1]}:
-            for r in range(cfg.collect.replicates):
-                path = records.fixed_value_function(system, N, r)
-                check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
-                files[system, N, r] = {"value_function.json": path.read_bytes()}
-                inputs.append(path)
-        model = records.supervised_model(system)
-        if not model.is_file():
-            raise InputError(f"{model}: supervised horizon predictor not found; run `dvc repro train_supervised_predictor`")
-        files[system, SUPERVISED] = {"supervised.joblib": model.read_bytes()}
-        inputs.append(model)
+        files[system], model_files = input_files(cfg, records, system)
+        inputs += set_files + model_files
 
     def jobs(system: str, policy: str, vf_N: int, names: tuple[str, ...]) -> list[tuple[str, tuple]]:
-        extra = files[system, SUPERVISED] if policy == SUPERVISED else {}
-        return [(f"{name}/{policy.replace(' ', '_')}/N{vf_N}/r{r}",
-                 (cfg, system, policy, vf_N, r, name, sets[system][name], cfg.recordings.rerun and name == "test",
-                  {**files[system, vf_N, r], **extra}))
-                for name in names for r in range(cfg.collect.replicates)]
+        return evaluation_jobs(cfg, system, files[system], sets[system], policy, vf_N, names)
 
     rest = tuple(n for n in EPISODE_SETS if n != "validation")
     with Timer(args.root, "evaluate_baselines"):

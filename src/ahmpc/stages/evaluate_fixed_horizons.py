@@ -2,7 +2,7 @@
 function of every collection replicate and without one.
 
 Reads the stored episode sets (``validation``, ``test``, ``evaluation``) and
-``data/fixed/<system>/r<r>/N<N>/value_function.json`` (all checked before anything is written).
+``models/<system>/fixed/r<r>/N<N>/value_function.json`` (all checked before anything is written).
 A job is (set, horizon, replicate) with the value function, or (set, horizon) without one (a
 fixed horizon without value function is one deterministic run: ``replicate = -1``). Writes
 ``data/eval/<system>/fixed_steps.parquet`` (one row per step), rerun recordings of the test-set
@@ -41,14 +41,14 @@ def _evaluate(folder: Path, cfg: Config, system: str, N: int, replicate: int, ep
 _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch folders
 
 
-def main(argv: list[str] | None = None) -> None:
-    args, cfg, records = start(__doc__, "one", argv)
-    sets, inputs = read_episode_sets(cfg, args.root, args.system)
-    vfs = {}
+def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) -> tuple[list, list[Path]]:
+    """The ``(name, job)`` pairs of ``system`` on the episode sets ``sets`` (name -> episodes), in
+    the order the stage runs them, and the value-function files they read (checked first)."""
+    vfs, inputs = {}, []
     for N in cfg.collect.horizons:
         for r in range(cfg.collect.replicates):
-            vf_path = records.fixed_value_function(args.system, N, r)
-            check_value_function(cfg, args.system, vf_path, f"collect_fixed_horizon@{args.system}")
+            vf_path = records.model_fixed_value_function(system, N, r)
+            check_value_function(cfg, system, vf_path, f"collect_fixed_horizon@{system}")
             vfs[N, r] = {"value_function.json": vf_path.read_bytes()}
             inputs.append(vf_path)
     jobs = []
@@ -56,8 +56,16 @@ def main(argv: list[str] | None = None) -> None:
         record = cfg.recordings.rerun and name == "test"
         for N in sorted(cfg.collect.horizons, reverse=True):
             for r in [*range(cfg.collect.replicates), -1]:  # -1: without value function
-                job = (cfg, args.system, N, r, name, episodes, record, vfs[N, r] if r >= 0 else {})
+                job = (cfg, system, N, r, name, episodes, record, vfs[N, r] if r >= 0 else {})
                 jobs.append((f"{name}/N{N}/{f'r{r}' if r >= 0 else 'novf'}", job))
+    return jobs, inputs
+
+
+def main(argv: list[str] | None = None) -> None:
+    args, cfg, records = start(__doc__, "one", argv)
+    sets, inputs = read_episode_sets(cfg, args.root, args.system)
+    jobs, vf_files = evaluation_jobs(cfg, records, args.system, sets)
+    inputs += vf_files
     with Timer(args.root, f"evaluate_fixed_horizons_{args.system}"):
         stamp = fingerprint(cfg, inputs, "evaluate_fixed_horizons")
         eps = run_evaluation(records, "fixed", {args.system: jobs}, _job, cfg.collect.workers,

@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> None:
         inputs += set_files
         for N in grid:
             for r in range(replicates):
-                path = records.fixed_value_function(system, N, r)
+                path = records.model_fixed_value_function(system, N, r)
                 check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
                 files[system, N, r] = {"value_function.json": path.read_bytes()}
                 inputs.append(path)

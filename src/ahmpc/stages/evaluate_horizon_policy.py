@@ -3,8 +3,9 @@
 With and without its jointly learned value function, through the same rollout code and
 record format as the fixed horizons: ``data/eval/<system>/rl_steps.parquet``,
 ``reports/eval/<system>_rl_episodes.csv`` (columns ``set`` and ``seed``), recordings of the
-test-set episodes under ``data/recordings/<system>/rl``. Every episode set, model and value
-function is checked before anything is written; each output is replaced whole. A job is
+test-set episodes under ``data/recordings/<system>/rl``. The actors and value functions are read
+from ``models/<system>/rl/seed<s>/`` (what ``train_horizon_policy`` keeps in git). Every episode
+set, model and value function is checked before anything is written; each output is replaced whole. A job is
 (set, system, seed, vf); finished jobs are kept in ``data/eval/<system>/rl_jobs.partial/`` and
 not rerun after an interruption (same config, inputs and code).
 """
@@ -30,7 +31,7 @@ def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, e
     from ahmpc.agents.sac import SACHorizon, load_sac
     from ahmpc.rollout.jobs import evaluate_job
 
-    policy = SACHorizon(load_sac(inputs / "model.zip", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
+    policy = SACHorizon(load_sac(inputs / "actor.safetensors", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
     return evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
                         rl_labels(seed, episode_set), str(folder) if record else None,
                         progress=f"{system} {episode_set} RL seed={seed}")
@@ -39,24 +40,30 @@ def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, e
 _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch folders
 
 
+def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) -> tuple[list, list[Path]]:
+    """The ``(name, job)`` pairs of ``system`` on the episode sets ``sets`` (name -> episodes), in
+    the order the stage runs them, and the actor and value-function files they read (checked
+    first: a bad model fails before any job runs)."""
+    check_models(cfg, [(system, records.model_rl_actor(system, s)) for s in cfg.sac.seeds])
+    files, inputs = {}, []
+    for s in cfg.sac.seeds:
+        actor, vf = records.model_rl_actor(system, s), records.model_rl_value_function(system, s)
+        check_value_function(cfg, system, vf, "train_horizon_policy")
+        files[s] = {"actor.safetensors": actor.read_bytes(), "value_function.json": vf.read_bytes()}
+        inputs += [actor, vf]
+    jobs = [(f"{name}/seed{s}/{'vf' if use_vf else 'novf'}",
+             (cfg, system, s, use_vf, name, episodes, cfg.recordings.rerun and name == "test", files[s]))
+            for name, episodes in sets.items() for s in cfg.sac.seeds for use_vf in (True, False)]
+    return jobs, inputs
+
+
 def main(argv: list[str] | None = None) -> None:
     args, cfg, records = start(__doc__, "many", argv)
     groups, inputs = {}, []
-    # every model first: a bad one fails the stage before any job runs
-    check_models(cfg, [(system, records.rl_seed_dir(system, s) / "model.zip") for system in args.systems
-                       for s in cfg.sac.seeds])
-    for system in args.systems:
+    for system in args.systems:  # every input checked before any job runs
         sets, set_files = read_episode_sets(cfg, args.root, system)
-        inputs += set_files
-        files = {}
-        for s in cfg.sac.seeds:
-            run_dir = records.rl_seed_dir(system, s)
-            check_value_function(cfg, system, run_dir / "value_function.json", "train_horizon_policy")
-            files[s] = {name: (run_dir / name).read_bytes() for name in ("model.zip", "value_function.json")}
-            inputs += [run_dir / "model.zip", run_dir / "value_function.json"]
-        groups[system] = [(f"{name}/seed{s}/{'vf' if use_vf else 'novf'}",
-                           (cfg, system, s, use_vf, name, episodes, cfg.recordings.rerun and name == "test", files[s]))
-                          for name, episodes in sets.items() for s in cfg.sac.seeds for use_vf in (True, False)]
+        groups[system], model_files = evaluation_jobs(cfg, records, system, sets)
+        inputs += set_files + model_files
     with Timer(args.root, "evaluate_horizon_policy"):
         tables = run_evaluation(records, "rl", groups, _job, cfg.sac.workers, "evaluate RL", cfg.workers.backend,
                                 fingerprint(cfg, inputs, "evaluate_horizon_policy"))

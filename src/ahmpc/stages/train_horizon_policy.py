@@ -1,8 +1,9 @@
 """Stage ``train_horizon_policy``: SAC horizon policies with joint value functions, every seed.
 
-Writes ``data/rl/<system>/seed<s>/{model.zip, value_function.json, curve.csv, provenance.json}``
+Writes ``data/rl/<system>/seed<s>/{model.safetensors, value_function.json, curve.csv, provenance.json}``
 and ``reports/rl/<system>_curve.csv`` (test-set cost every ``sac.eval_every`` steps,
-all seeds). All (system, seed) runs share one pool of ``sac.workers`` processes (or Ray
+all seeds); the actor's weights (:func:`ahmpc.agents.sac.save_actor`) and the value function of
+every seed again under ``models/<system>/rl/seed<s>/`` (kept in git: what the evaluations read). All (system, seed) runs share one pool of ``sac.workers`` processes (or Ray
 tasks, ``workers.backend``), one thread each, longest runs first: dvc runs stages one at a
 time, so a per-system stage would leave a core idle while its third seed trains. Each
 finished run is kept in ``data/rl/<system>.partial/`` and not retrained by a rerun with the
@@ -12,6 +13,7 @@ same config, test set and code.
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -19,7 +21,7 @@ import pandas as pd
 from ahmpc.config import Config
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import cli, load, parser
-from ahmpc.runtime.files import atomic_file, in_scratch, write_json
+from ahmpc.runtime.files import atomic_file, in_scratch, replace_dir_with_files, write_json
 from ahmpc.runtime.pool import run_pool
 from ahmpc.runtime.provenance import fingerprint, write_provenance
 from ahmpc.runtime.resume import Partial
@@ -40,6 +42,19 @@ def _train(folder: Path, cfg: Config, system: str, seed: int, episodes: list) ->
 def _job(*args) -> tuple[dict, dict[str, bytes]]:
     pin_threads()
     return in_scratch(_train, *args)
+
+
+def _publish_artifacts(records: Records, system: str, seeds) -> None:
+    """Every seed's actor and value function under ``models/<system>/rl`` (replaced whole)."""
+    from ahmpc.agents.sac import save_actor
+
+    files = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in seeds:
+            actor = save_actor(records.rl_model(system, s), Path(tmp) / f"seed{s}.safetensors")
+            files[f"seed{s}/actor.safetensors"] = actor.read_bytes()
+            files[f"seed{s}/value_function.json"] = (records.rl_seed_dir(system, s) / "value_function.json").read_bytes()
+    replace_dir_with_files(records.model_rl_dir(system), [files])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -67,6 +82,7 @@ def main(argv: list[str] | None = None) -> None:
             summaries = [json.loads((partial.job(f"seed{s}") / "provenance.json").read_text())["summary"]
                          for s in cfg.sac.seeds]
             partial.publish()  # nothing half-written left behind
+            _publish_artifacts(records, system, cfg.sac.seeds)
             out = records.rl_dir(system)
             curves = pd.concat([pd.read_csv(out / f"seed{s}" / "curve.csv") for s in cfg.sac.seeds], ignore_index=True)
             with atomic_file(records.training_curve(system)) as tmp:

@@ -8,8 +8,10 @@ validation, test or evaluation sets) and run closed loop with the reference hori
 every visited state every horizon of the grid is solved and the state labelled with the
 smallest ``N`` whose first input is within ``tol`` of the reference's
 (:func:`label_best_horizons`). A small MLP regressor is fitted to the labels
-(:func:`fit_supervised_predictor`, seeded). Writes ``data/baselines/<system>/supervised.joblib``
-and ``labels.parquet`` and ``reports/baselines/<system>_supervised.json`` (label counts, fit).
+(:func:`fit_supervised_predictor`, seeded). Writes ``data/baselines/<system>/supervised.safetensors``
+and ``labels.parquet``, the predictor again as ``models/<system>/supervised.safetensors`` (kept in
+git: what ``evaluate_baselines`` reads) and ``reports/baselines/<system>_supervised.json`` (label
+counts, fit).
 The stage ``evaluate_baselines`` evaluates the saved predictor.
 """
 
@@ -49,7 +51,7 @@ def _train(folder: Path, cfg: Config, system: str, inputs: Path) -> dict:
     labels = label_best_horizons(env, labelling_episodes(cfg, system), sup.horizons, sup.tol)
     model = fit_supervised_predictor(labels, seed=sup.seed, hidden=sup.hidden, max_iter=sup.max_iter,
                                      horizons=sup.horizons)
-    model.save(folder / "supervised.joblib")
+    model.save(folder / "supervised.safetensors")
     labels.to_parquet(folder / "labels.parquet")
     predicted = model.predict(labels[list(model.features)].to_numpy(dtype=float))
     summary = {"system": system, "states": len(labels), "episodes": sup.episodes,
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     records = Records(args.root)
     jobs = []
     for system in args.systems:
-        vf_path = records.fixed_value_function(system, cfg.baselines.supervised.horizons[-1], 0)
+        vf_path = records.model_fixed_value_function(system, cfg.baselines.supervised.horizons[-1], 0)
         check_value_function(cfg, system, vf_path, f"collect_fixed_horizon@{system}")
         jobs.append((cfg, system, {"value_function.json": vf_path.read_bytes()}))
     with Timer(args.root, "train_supervised_predictor"):
@@ -79,8 +81,9 @@ def main(argv: list[str] | None = None) -> None:
         for (_, system, _), (summary, files) in zip(jobs, results):
             out = records.baselines_dir(system)
             out.mkdir(parents=True, exist_ok=True)
-            for name, data in files.items():
-                with atomic_file(out / name) as tmp:
+            for path, data in [*((out / name, data) for name, data in files.items()),
+                               (records.model_supervised(system), files["supervised.safetensors"])]:
+                with atomic_file(path) as tmp:
                     tmp.write_bytes(data)
             write_json(records.supervised_summary(system), summary)
 
