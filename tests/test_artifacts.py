@@ -105,3 +105,42 @@ def test_header_must_name_kind_and_version_and_be_strict_json(tmp_path):
     with pytest.raises(TypeError, match="s/f: cannot store a leaf of type"):
         flatten({"f": object()}, "s", {})
     json.dumps(flatten(STATE, "opt", {}))  # the skeleton itself is JSON
+
+
+def test_value_function_round_trips_and_a_pickle_under_its_name_is_refused(tmp_path):
+    """Value functions are JSON: the same V after a round trip, the same bytes for the same V, and
+    a pickle (with code planted in it) or garbage named value_function.json is refused in one
+    line by the stages' check, nothing of it run."""
+    import pickle
+    from pathlib import Path
+
+    from ahmpc.config import load_config
+    from ahmpc.runtime.cli import InputError
+    from ahmpc.stages.inputs import check_value_function
+    from ahmpc.systems import make_model
+    from ahmpc.value_function import QuadraticValueFunction
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "params.yaml")
+    nz = make_model(cfg, "cart_pendulum").nz
+    B = np.random.default_rng(3).normal(size=(nz, nz))
+    vf = QuadraticValueFunction(P=B @ B.T, q=np.arange(nz, dtype=float), c=0.5)
+    a, b = tmp_path / "a" / "value_function.json", tmp_path / "b" / "value_function.json"
+    vf.save(a)
+    QuadraticValueFunction.load(a).save(b)
+    assert a.read_bytes() == b.read_bytes()
+    z = np.random.default_rng(4).normal(size=(20, nz))
+    np.testing.assert_array_equal(QuadraticValueFunction.load(a)(z), vf(z))
+    check_value_function(cfg, "cart_pendulum", a, "collect_fixed_horizon")
+
+    marker = tmp_path / "ran.txt"
+
+    class Planted:
+        def __reduce__(self):
+            return (Path.write_text, (marker, "code from the file ran"))
+
+    for content in (pickle.dumps({"P": Planted()}), b"\x80\x04garbage"):
+        a.write_bytes(content)
+        with pytest.raises(InputError) as err:
+            check_value_function(cfg, "cart_pendulum", a, "collect_fixed_horizon")
+        assert str(err.value).startswith(f"{a}: not a value function") and "\n" not in str(err.value)
+    assert not marker.exists()

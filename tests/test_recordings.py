@@ -68,7 +68,9 @@ def study(tmp_path_factory):
     base = tmp_path_factory.mktemp("recordings")
     root = base / "root"
     # a few steps per episode and short horizons: the records' shape is what counts
-    short = {**{s: {"max_steps": 8} for s in SYSTEMS}, "mpc": {"horizon_max": 10, **{s: {"jit": False} for s in SYSTEMS}}}
+    short = {**{s: {"max_steps": 8} for s in SYSTEMS}, "ablations": {"horizons": [5]},
+             "headroom": {"rollout": {"horizons": [5, 10]}},
+             "mpc": {"horizon_max": 10, **{s: {"jit": False} for s in SYSTEMS}}}
     params = write_params(base, tiny_raw(**short), "params.yaml")
     args = ["--params", str(params), "--root", str(root)]
     test_set_stage.main(args)
