@@ -161,6 +161,9 @@ class SolverConfig:
     starts: int = 1
     starts_mode: Literal["always", "stall"] = "stall"
     stall_tol: float = 1e-3  # "stall": u0 within stall_tol of 0 relative to its bounds (SystemModel.stall_inputs)
+    # wall-time limit of one IPOPT solve (its option max_wall_time); a solve that reaches it is a
+    # failed solve. fatrop has no such option: its inputs are checked to be finite instead
+    max_wall_time_s: float = 60.0
 
     def validate(self, key: str) -> None:
         check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)
@@ -168,6 +171,7 @@ class SolverConfig:
         check(self.tol > 0, f"{key}.tol", "> 0", self.tol)
         check(self.starts >= 1, f"{key}.starts", ">= 1", self.starts)
         check(self.stall_tol >= 0, f"{key}.stall_tol", ">= 0", self.stall_tol)
+        check(self.max_wall_time_s > 0, f"{key}.max_wall_time_s", "> 0", self.max_wall_time_s)
 
 
 @dataclass(frozen=True)

@@ -291,12 +291,13 @@ class MPC:
             The solve record and the warm start for the next call.
         """
         ocp = self.ocp(N)  # built on first use, outside the measured time
+        if P_stage.shape[0] < N + 1:
+            raise ValueError(f"P_stage has {P_stage.shape[0]} rows, horizon {N} needs {N + 1}")
+        self.check_inputs(N, x0=x0, u_prev=u_prev, P_stage=P_stage[: N + 1], theta=theta)
         t_start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
         if theta is None:
             theta = np.zeros(ocp.n_theta)
-        if P_stage.shape[0] < N + 1:
-            raise ValueError(f"P_stage has {P_stage.shape[0]} rows, horizon {N} needs {N + 1}")
         p = ocp.pack_parameters(x0, np.asarray(u_prev, dtype=float), P_stage, np.asarray(theta, dtype=float))
         cold = self.initial_guess(ocp, x0)
         if warm is not None:
@@ -348,6 +349,22 @@ class MPC:
         record = self._record(ocp, w, cost, False, status, iterations, t_start, solver_time, "none",
                               len(attempts) > 1, warm is not None, starts_tried, "none")
         return record, new_warm
+
+    def check_inputs(self, N: int, **inputs: np.ndarray | None) -> None:
+        """Refuse (``ValueError`` naming the input and the entry) a non-finite or mis-shaped state,
+        last input, stage parameter or value-function weight before the solver sees it: fatrop,
+        given a NaN initial state, stays in its first iteration for ever (it has no time limit)."""
+        shapes = {"x0": (self.model.nx,), "u_prev": (self.model.nu,)}
+        for name, value in inputs.items():
+            if value is None:
+                continue
+            a = np.asarray(value, dtype=float)
+            if name in shapes and a.shape != shapes[name]:
+                raise ValueError(f"{self.model.name} MPC, horizon {N}: {name} has shape {a.shape}, expected {shapes[name]}")
+            if not np.all(np.isfinite(a)):
+                bad = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+                raise ValueError(f"{self.model.name} MPC, horizon {N}: {name} holds a non-finite number "
+                                 f"({a[bad]} at index {bad}); refused before the solve")
 
     # ------------------------------------------------------------- multi-start
     def stalled(self, w: np.ndarray, ocp: OCP) -> bool:

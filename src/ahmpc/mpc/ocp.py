@@ -164,7 +164,7 @@ def solver_options(name: str, cfg: SolverConfig, ocp: OCP) -> dict:
     if name == "ipopt":
         return {**common, "expand": True,
                 "ipopt": {"print_level": 0, "sb": "yes", "max_iter": cfg.max_iter, "tol": cfg.tol,
-                          "warm_start_init_point": "yes", "mu_init": 1e-3,
+                          "warm_start_init_point": "yes", "mu_init": 1e-3, "max_wall_time": cfg.max_wall_time_s,
                           # measured on the unicycle at N=30: 9 instead of 16 iterations per warm solve
                           "mu_strategy": "adaptive",
                           "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,

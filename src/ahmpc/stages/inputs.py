@@ -39,13 +39,40 @@ def read_episode_set(cfg: Config, root: Path, system: str, name: str) -> list[di
         raise InputError(f"{text}; {remedy}") from None
     if not isinstance(episodes, list) or not episodes:
         raise InputError(f"{path}: 'episodes' must be a non-empty list, got {episodes!r}; {remedy}")
-    # the fields of an episode spec, taken from one drawn as make_episode_sets draws them
-    fields = set(spec_to_json(make_plant(cfg, system).sample_episode(episode_set_rng(cfg, system, name))))
+    # the fields of an episode spec, their shapes and kinds, taken from one drawn as
+    # make_episode_sets draws them: a non-finite or mis-shaped entry is refused here, before
+    # any solve (a NaN initial state keeps the solver in its first iteration for ever)
+    drawn = spec_to_json(make_plant(cfg, system).sample_episode(episode_set_rng(cfg, system, name)))
     for i, episode in enumerate(episodes):
-        missing = sorted(fields - set(episode)) if isinstance(episode, dict) else sorted(fields)
+        missing = sorted(set(drawn) - set(episode)) if isinstance(episode, dict) else sorted(drawn)
         if missing:
             raise InputError(f"{path}: 'episodes[{i}]' misses field '{missing[0]}'; {remedy}")
+        for field, fresh in drawn.items():
+            problem = episode_field_problem(episode[field], fresh)
+            if problem:
+                raise InputError(f"{path}: 'episodes[{i}].{field}' {problem}; {remedy}")
     return episodes
+
+
+def episode_field_problem(value: object, fresh: object) -> str | None:
+    """What is wrong with a stored episode field ``value`` given the same field ``fresh`` of a
+    freshly drawn episode (its JSON form), or ``None``: numbers of the same shape, all finite,
+    integers where the draw has integers."""
+    import numpy as np
+
+    expected = np.shape(fresh)
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return f"must be numbers of shape {expected}, got {str(value)[:40]!r}"
+    if array.shape != expected:
+        return f"has shape {array.shape}, a drawn episode has {expected} (drawn with other parameters?)"
+    if not np.all(np.isfinite(array)):
+        bad = np.argwhere(~np.isfinite(array))[0]
+        return f"holds a non-finite number ({array[tuple(bad)]} at index {tuple(int(b) for b in bad)})"
+    if isinstance(fresh, int) and not (isinstance(value, int) and not isinstance(value, bool)):
+        return f"must be an integer, got {value!r}"
+    return None
 
 
 def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> None:
