@@ -26,44 +26,49 @@ install: .venv/.installed
 
 # Compile the NLP functions of every horizon into this machine's cache (once; later a check).
 compile: install
-	$(PY) -m ahmpc.tools.compile_mpc
+	exec $(PY) -m ahmpc.tools.compile_mpc
 
 # Wall time of one step of `make study`, appended to reports/timings/make_study.jsonl (one line
 # per step and invocation, so a resumed study keeps the time of its earlier runs). $(1) step,
 # $(2) command; the compile line counts the libraries in the cache before it ran. The CPU model
 # and its SIMD flags are recorded too: floating-point results differ between CPU kinds
-# (docs/evidence/machine_spread.md).
+# (docs/evidence/machine_spread.md). The command runs in the background of the
+# recipe's shell, which forwards SIGINT, SIGTERM or SIGHUP to it as SIGTERM and waits for it
+# (a foreground command would not hear a signal sent to make: make signals only the shell);
+# the step's line then records the exit status 128 + signal.
 JIT_CACHE = $(or $(AHMPC_JIT_CACHE),$(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ahmpc/jit)
 define timed
 	@mkdir -p reports/timings; libs=$$(ls "$(JIT_CACHE)" 2>/dev/null | grep -c '\.so$$'); \
 	cpu=$$(grep -m1 '^model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | sed 's/^ *//'); \
 	simd=$$(grep -m1 '^flags' /proc/cpuinfo 2>/dev/null | tr ' ' '\n' | grep -x -E 'fma|avx2|avx512f' | sort | tr '\n' ' ' | sed 's/ $$//'); \
-	start=$$(date -u +%FT%TZ); s=$$(date +%s.%N); $(2); rc=$$?; e=$$(date +%s.%N); \
+	start=$$(date -u +%FT%TZ); s=$$(date +%s.%N); $(2) & pid=$$!; \
+	trap 'kill -TERM $$pid 2>/dev/null; wait $$pid' INT TERM HUP; wait $$pid; rc=$$?; trap - INT TERM HUP; e=$$(date +%s.%N); \
 	printf '{"step": "%s", "started": "%s", "wall_s": %s, "exit": %d, "commit": "%s", "cpus": %s, "cpu_model": "%s", "cpu_simd": "%s", "cached_libraries_before": %s}\n' \
 	  "$(1)" "$$start" "$$(awk "BEGIN {print $$e - $$s}")" $$rc "$$(git rev-parse HEAD 2>/dev/null)" \
 	  "$$(nproc)" "$$cpu" "$$simd" "$$libs" >> reports/timings/make_study.jsonl; exit $$rc
 endef
 
 # Install and reproduce every result of the study (paper scale); `make study STAGES=ablations`
-# reproduces up to a stage. The params are checked before dvc runs anything.
+# reproduces up to a stage. The params are checked before dvc runs anything. Single commands
+# are `exec`ed: a signal make sends to the recipe reaches the command itself.
 STAGES ?=
 study:
 	$(call timed,install,$(MAKE) --no-print-directory install)
 	$(call timed,compile,$(MAKE) --no-print-directory compile)
-	$(PY) -m ahmpc.config --check --params params.yaml
+	exec $(PY) -m ahmpc.config --check --params params.yaml
 	$(call timed,$(strip dvc_repro $(STAGES)),.venv/bin/dvc repro $(STAGES))
 
 # Install and run the tests (the command CI runs).
 test: install
-	$(PY) -m pytest -q
+	exec $(PY) -m pytest -q
 
 bench: compile
-	$(PY) -m ahmpc.tools.bench
+	exec $(PY) -m ahmpc.tools.bench
 
 # The same on CasADi's VM instead of the compiled NLP functions (reports/bench/mpc_vm.json).
 bench-vm: install
-	$(PY) -m ahmpc.tools.bench --no-jit
+	exec $(PY) -m ahmpc.tools.bench --no-jit
 
 # Every stage with tiny budgets, in a scratch copy; committed results are untouched.
 quick: install
-	$(PY) -m ahmpc.tools.quick --dir "$(QUICK_DIR)"
+	exec $(PY) -m ahmpc.tools.quick --dir "$(QUICK_DIR)"

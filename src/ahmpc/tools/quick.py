@@ -8,16 +8,22 @@ runs ``dvc repro``. The committed results of the real project are never touched.
 
 ``DIR`` is recreated only if it is empty or holds the marker file :data:`MARKER` that this
 tool wrote when it created it; never the project, a folder inside or above it, or the home
-folder or one above it.
+folder or one above it; and never while another run holds it (a lock on the marker, held until
+the run ends: a second run with the same ``DIR`` is refused in one line).
+
+SIGINT, SIGTERM or SIGHUP stop the whole pipeline (``dvc``, the stage, its workers: they run
+in a process group of their own, :func:`ahmpc.supervise.run_group`) and end this tool with
+one line and exit status 128 + signal; a failed command ends it with one line and its status.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import hashlib
 import os
 import shutil
-import subprocess
+import signal
 import sys
 import tempfile
 import time
@@ -26,6 +32,7 @@ from pathlib import Path
 import yaml
 
 from ahmpc.config import ConfigError, config_from_dict, read_yaml
+from ahmpc.supervise import STOP_SIGNALS, Stopped, run_group
 
 COPY = ["src", "notebooks", "dvc.yaml", "params.yaml", "params_quick.yaml", "pyproject.toml", "Makefile",
         "reports/bench"]  # the benchmark is an input of the report stage, not a stage output
@@ -56,6 +63,33 @@ def check_target(project: Path, target: Path) -> None:
                          f"(no {MARKER} in it); choose an empty or new folder")
 
 
+_held: dict[Path, int] = {}  # folder -> descriptor of its locked marker, held until this process ends
+
+
+def hold(target: Path, project: Path | None = None) -> None:
+    """Lock ``target``'s marker for this process (until it exits), or refuse in one line if
+    another live run holds it. The lock is the kernel's (``flock``): it ends with its process,
+    also a killed one, so a stale marker never blocks."""
+    target = Path(target).resolve()
+    if target in _held:
+        return
+    marker = target / MARKER
+    fd = os.open(marker, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 4096).decode(errors="replace").rpartition("pid ")[2].split()[:1]
+        os.close(fd)
+        raise SystemExit(f"error: --dir {target} is in use by another quick run"
+                         f"{f' (pid {holder[0]})' if holder else ''}; wait for it to end or choose another folder") from None
+    origin = f" of {Path(project).resolve()}" if project is not None else ""
+    text = (f"scratch copy{origin} made by ahmpc.tools.quick; deleted and recreated by its next run; "
+            f"in use by pid {os.getpid()}\n").encode()
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, text, 0)
+    _held[target] = fd
+
+
 def merge(base: dict, override: dict, key: str = "") -> dict:
     """Recursive dict update; an override key absent from ``base`` is an error."""
     out = dict(base)
@@ -74,11 +108,11 @@ def prepare(project: Path, target: Path) -> Path:
     merged = merge(params, quick)
     config_from_dict(merged, f"{project / 'params.yaml'} with {project / 'params_quick.yaml'}")
     check_target(project, target)
-    if target.exists():
-        shutil.rmtree(target)
-    target.mkdir(parents=True)
-    (target / MARKER).write_text(f"scratch copy of {Path(project).resolve()} made by ahmpc.tools.quick; "
-                                 "deleted and recreated by its next run\n")
+    target.mkdir(parents=True, exist_ok=True)
+    hold(target, project)  # the marker stays (it carries the lock); everything else of the last run goes
+    for entry in target.iterdir():
+        if entry.name != MARKER:
+            shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
     for name in COPY:
         src = project / name
         if src.is_dir():
@@ -99,6 +133,23 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     project = Path(args.project).resolve()
     target = Path(args.dir).resolve() if args.dir else default_dir(project)
+
+    def stop(signum, frame):
+        raise Stopped(signum)
+
+    previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS}  # while copying; run_group forwards later
+    try:
+        return _run(project, target)
+    except Stopped as exc:
+        print(f"[quick] stopped by {exc.name}: the pipeline in {target} was stopped, no process of it is left; "
+              "a rerun of quick starts afresh", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run(project: Path, target: Path) -> int:
     try:
         prepare(project, target)
     except ConfigError as exc:
@@ -111,8 +162,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for cmd in (["git", "init", "-q"], dvc + ["init", "-q"], dvc + ["config", "core.analytics", "false"],
                 dvc + ["repro"]):
-        print("[quick] $", " ".join(cmd[-3:] if cmd[0] == sys.executable else cmd), flush=True)
-        subprocess.run(cmd, cwd=target, env=env, check=True)
+        shown = " ".join(cmd[-3:] if cmd[0] == sys.executable else cmd)
+        print("[quick] $", shown, flush=True)
+        rc = run_group(cmd, cwd=target, env=env)
+        if rc != 0:
+            print(f"error: `{shown}` in {target} failed with exit status {rc} (its output above says why); "
+                  "a rerun of quick starts afresh", file=sys.stderr)
+            return rc
     print(f"[quick] pipeline ran in {time.perf_counter() - t0:.0f} s in {target}")
     return 0
 
