@@ -8,8 +8,10 @@ pool stops it within seconds without orphaned workers, and a rerun resumes the f
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import zipfile
 import shutil
 import signal
 import subprocess
@@ -71,8 +73,10 @@ def write_params(folder: Path, raw: dict, name: str = "other.yaml") -> Path:
     return path
 
 
-def snapshot(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+def snapshot(root: Path) -> dict[str, str]:
+    """The md5 of every file under ``root`` (a probe compares them before and after)."""
+    return {str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*"))
+            if p.is_file()}
 
 
 def one_line_error(stderr: str, *names: str) -> str:
@@ -212,6 +216,96 @@ def test_bad_test_set_is_named_and_nothing_is_touched(capsys, root, how, names):
     assert snapshot(root) == before
 
 
+def _set_field(path: Path, system_field: str, value) -> None:
+    """Episode 0's ``field`` (``"x0"``, or ``"x0[0]"`` for one entry) of the set at ``path`` set to ``value``."""
+    data = json.loads(path.read_text())
+    field, _, index = system_field.partition("[")
+    if index:
+        data["episodes"][0][field][int(index.rstrip("]"))] = value
+    else:
+        data["episodes"][0][field] = value
+    path.write_text(json.dumps(data))  # NaN is written as the JSON extension NaN, which json reads back
+
+
+@pytest.mark.parametrize("system, field, value, names", [
+    ("cart_pendulum", "x0[0]", float("nan"), ["'episodes[0].x0'", "non-finite"]),
+    ("cart_pendulum", "x0", [0.1, 0.0, 0.2], ["'episodes[0].x0'", "shape (3,)"]),
+    ("cart_pendulum", "references[1]", float("inf"), ["'episodes[0].references'", "non-finite"]),
+    ("collision_avoidance", "obstacles", [[1.0, 2.0, float("nan")]] * 3, ["'episodes[0].obstacles'", "non-finite"]),
+    ("collision_avoidance", "bias", [[0.0, 0.0, 0.0]], ["'episodes[0].bias'", "shape (1, 3)"]),
+    ("collision_avoidance", "length", 20.5, ["'episodes[0].length'", "integer"]),
+    ("collision_avoidance", "heading", "north", ["'episodes[0].heading'", "numbers"]),
+])
+def test_bad_episode_is_refused_before_any_solve(capsys, root, system, field, value, names):
+    """Each set is checked against a freshly drawn episode: shapes, finiteness, integers."""
+    path = Records(root).episode_set(system, "validation")
+    _set_field(path, field, value)
+    before = snapshot(root)
+    err = run_cli(capsys, evaluate_stage.main, ["--system", system, "--params",
+                                                str(write_params(root.parent, tiny_raw())), "--root", str(root)])
+    one_line_error(err, str(path), *names)
+    assert snapshot(root) == before
+
+
+def test_nan_initial_state_ends_the_stage(root):
+    """A NaN ``x0`` (valid JSON to Python) kept fatrop in its first iteration for ever; now the
+    stage process refuses it and ends, through the real entry point."""
+    path = Records(root).test_set("cart_pendulum")
+    _set_field(path, "x0[0]", float("nan"))
+    before = snapshot(root)
+    proc = subprocess.run([sys.executable, "-m", "ahmpc.stages.evaluate_fixed_horizons", "--system", "cart_pendulum",
+                           "--params", str(write_params(root.parent, tiny_raw())), "--root", str(root)],
+                          capture_output=True, text=True, env=ENV, timeout=HANG_S * 4)
+    assert proc.returncode == 2
+    one_line_error(proc.stderr, str(path), "'episodes[0].x0'", "non-finite")
+    assert snapshot(root) == before
+
+
+@pytest.mark.parametrize("name, value", [("x0", [np.nan, 0, 0, 0]), ("x0", [0.0, 0.0, 0.0]),
+                                         ("u_prev", [np.inf]), ("P_stage", None)])
+def test_mpc_refuses_a_non_finite_state_before_solving(name, value):
+    """The MPC itself (whatever calls it) refuses what would hang or crash the solver, naming the input."""
+    from ahmpc.mpc import make_mpc
+
+    mpc = make_mpc(tiny_cfg(), "cart_pendulum")
+    N = 5
+    inputs = {"x0": np.zeros(4), "u_prev": np.zeros(1), "P_stage": np.zeros((N + 1, 1))}
+    inputs[name] = np.asarray(value, dtype=float) if value is not None else np.full((N + 1, 1), np.nan)
+    with pytest.raises(ValueError, match=rf"cart_pendulum MPC, horizon {N}: {name} "):
+        mpc.solve(N, inputs["x0"], inputs["u_prev"], inputs["P_stage"])
+    record, _ = mpc.solve(N, np.zeros(4), np.zeros(1), np.zeros((N + 1, 1)))  # the MPC still serves
+    assert record.success
+
+
+def test_ipopt_wall_time_limit_is_a_failed_solve():
+    """``mpc.<system>.max_wall_time_s`` is IPOPT's ``max_wall_time``; reaching it is a failed solve
+    (a record, no exception), the same as reaching ``max_iter``."""
+    from ahmpc.config import with_solver_options
+    from ahmpc.mpc import make_mpc
+    from ahmpc.mpc.ocp import solver_options
+
+    cfg = tiny_cfg()
+    mpc = make_mpc(with_solver_options(cfg, ["cart_pendulum"], solver="ipopt", fallback="none"), "cart_pendulum")
+    assert solver_options("ipopt", mpc.cfg, mpc.ocp(10))["ipopt"]["max_wall_time"] == cfg.mpc.cart_pendulum.max_wall_time_s
+    x0 = np.array([0.3, 0.0, 0.2, 0.0])
+    ok, _ = mpc.solve(10, x0, np.zeros(1), np.zeros((11, 1)))
+    limited = make_mpc(with_solver_options(cfg, ["cart_pendulum"], solver="ipopt", fallback="none",
+                                           max_wall_time_s=1e-9), "cart_pendulum")
+    record, _ = limited.solve(10, x0, np.zeros(1), np.zeros((11, 1)))
+    assert ok.success and not record.success
+    assert record.status == "Maximum_WallTime_Exceeded"
+
+
+@pytest.mark.parametrize("how, value", [("nan", ".nan"), ("zero", "0.0")])
+def test_bad_wall_time_limit_is_named(capsys, root, how, value):
+    params = write_params(root.parent, tiny_raw())
+    params.write_text(params.read_text().replace("max_wall_time_s: 60.0", f"max_wall_time_s: {value}", 1))
+    before = snapshot(root)
+    err = run_cli(capsys, test_set_stage.main, ["--params", str(params), "--root", str(root)])
+    one_line_error(err, "other.yaml", "'mpc.cart_pendulum.max_wall_time_s'")
+    assert snapshot(root) == before
+
+
 @pytest.mark.parametrize("how", ["wrong_size", "missing", "garbage"])
 def test_bad_value_function_is_named(capsys, root, how):
     path = Records(root).fixed_value_function("cart_pendulum", 5)
@@ -275,6 +369,43 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
     missing = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
     one_line_error(run_cli(capsys, evaluate_rl_stage.main, args), str(missing), "no such model file")
     assert snapshot(root) == before
+
+
+def test_model_archive_with_a_garbage_torch_part_is_one_line(capsys, root):
+    records = Records(root)
+    cfg = tiny_cfg()
+    for s in cfg.sac.seeds:
+        QuadraticValueFunction.zero(make_model(cfg, "cart_pendulum").nz).save(
+            records.rl_seed_dir("cart_pendulum", s) / "value_function.json")
+        _save_model(records.rl_seed_dir("cart_pendulum", s) / "model.zip", "cart_pendulum")
+    bad = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
+    with zipfile.ZipFile(bad) as z:
+        members = {name: z.read(name) for name in z.namelist()}
+    torch_parts = [name for name in members if name.endswith(".pth")]
+    assert torch_parts
+    with zipfile.ZipFile(bad, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, b"\x80\x02garbage, not a torch file" if name in torch_parts else data)
+    params = write_params(root.parent, tiny_raw(sac={"backend": "sb3"}))
+    before = snapshot(root)
+    err = run_cli(capsys, evaluate_rl_stage.main, ["--systems", "cart_pendulum", "--params", str(params),
+                                                   "--root", str(root)])
+    one_line_error(err, str(bad), "not a loadable sb3 model")
+    assert snapshot(root) == before
+
+
+def test_figures_and_report_on_a_fresh_clone_are_one_line(tmp_path):
+    """No records yet: one line naming the first missing file and its stage, and nothing written
+    (no figures, no timing, no ``figures.interrupted.json``)."""
+    params = write_params(tmp_path, tiny_raw())
+    root = tmp_path / "clone"
+    root.mkdir()
+    for module in ("ahmpc.stages.figures", "ahmpc.stages.report"):
+        proc = subprocess.run([sys.executable, "-m", module, "--params", str(params), "--root", str(root)],
+                              capture_output=True, text=True, env=ENV)
+        assert proc.returncode == 2, proc.stderr
+        one_line_error(proc.stderr, "not found", "dvc repro")
+        assert list(root.rglob("*")) == [], f"{module} left {list(root.rglob('*'))}"
 
 
 def test_input_error_through_python_m(root):

@@ -11,3 +11,8 @@ the file or key, without a traceback, and exits with status 2.
 
 class UserError(Exception):
     """Something the user fixes (a file, a key, a missing tool); the message says what and how."""
+
+
+class MissingInput(UserError, FileNotFoundError):
+    """A file a stage reads is not there (a stage before it has not run); the message names the
+    file and the stage that writes it."""

@@ -248,7 +248,12 @@ def load_sac(path: str | Path, backend: str, cfg=None, system: str | None = None
                              f"set sac.backend: {saved} or retrain")
     if backend == "sbx":
         resolve_device("sbx", "cpu")
-    model = _sac_class(backend).load(path, device="cpu")
+    try:
+        model = _sac_class(backend).load(path, device="cpu")
+    except Exception as exc:  # a damaged archive: torch's, zipfile's or pickle's error, many lines of them
+        first = (str(exc).strip().splitlines() or [""])[0][:120]
+        raise ModelFileError(f"{path}: not a loadable {backend} model ({type(exc).__name__}: {first}); "
+                             "retrain it (`dvc repro train_horizon_policy`)") from None
     if cfg is not None and system is not None:
         want, got = horizon_observation_shape(cfg, system), tuple(model.observation_space.shape)
         if got != want:

@@ -18,6 +18,7 @@ import numpy as np
 
 from ahmpc.config import EPISODE_SETS, SYSTEMS, Config
 from ahmpc.envs import make_plant, spec_to_json
+from ahmpc.errors import MissingInput
 from ahmpc.rollout.records import Records
 from ahmpc.seeding import seed_sequence
 
@@ -54,7 +55,7 @@ def load_episode_set(path: str | Path, system: str | None = None) -> list[dict[s
     """The episodes stored at ``path`` (checked to be ``system``'s when given)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"episode set not found: {path} (run `dvc repro make_episode_sets`)")
+        raise MissingInput(f"episode set not found: {path} (run `dvc repro make_episode_sets`)")
     data = json.loads(path.read_text())
     if system is not None and data.get("system") != system:
         raise ValueError(f"{path} holds an episode set of {data.get('system')!r}, expected {system!r}")

@@ -24,6 +24,7 @@ from typing import Any
 import pandas as pd
 
 from ahmpc.config import EPISODE_SETS, SYSTEMS
+from ahmpc.errors import MissingInput
 
 # ----------------------------------------------------------------------------- schema
 # step rows (data/eval/<system>/<kind>_steps.parquet): "t", STEP_SCALARS, x<i>, u<i>, the
@@ -152,10 +153,11 @@ def _typed(df: pd.DataFrame, flags: tuple[str, ...]) -> pd.DataFrame:
 
 # -------------------------------------------------------------------------- loaders
 def require(path: Path, stage: str) -> Path:
-    """``path`` if it exists, else a FileNotFoundError naming the stage that writes it."""
+    """``path`` if it exists, else a :class:`~ahmpc.errors.MissingInput` (a ``FileNotFoundError``)
+    naming the stage that writes it."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: it is written by the pipeline stage `{stage}` "
+        raise MissingInput(f"{path} not found: it is written by the pipeline stage `{stage}` "
                                 f"(run `dvc repro {stage}`)")
     return path
 

@@ -10,14 +10,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ahmpc.errors import UserError
 from ahmpc.runtime.files import write_json
 
 
 class Timer:
     """Wall time of a stage, written to ``reports/timings/<stage>.json``.
 
-    An interrupted run (Ctrl-C, SIGTERM, an error) is appended to ``<stage>.interrupted.json``
-    beside it; the run that completes the stage folds those in (``interrupted_runs``,
+    An interrupted run (Ctrl-C, SIGTERM, an error other than a refused input) is appended to
+    ``<stage>.interrupted.json`` beside it; the run that completes the stage folds those in (``interrupted_runs``,
     ``wall_s_total``) and removes the side file, so a resumed stage reports all the time it took.
     """
 
@@ -42,6 +43,8 @@ class Timer:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         run = {"started": self.started, "wall_s": time.perf_counter() - self.t0}
+        if exc_type is not None and issubclass(exc_type, UserError):  # refused: nothing ran, nothing to count
+            return
         if exc_type is not None:
             write_json(self.side, self._previous() + [{**run, "ended_by": exc_type.__name__}])
             return
