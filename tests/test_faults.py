@@ -8,6 +8,7 @@ pool stops it within seconds without orphaned workers, and a rerun resumes the f
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -294,6 +295,34 @@ def test_ipopt_wall_time_limit_is_a_failed_solve():
     record, _ = limited.solve(10, x0, np.zeros(1), np.zeros((11, 1)))
     assert ok.success and not record.success
     assert record.status == "Maximum_WallTime_Exceeded"
+
+
+HUNG_SOLVE = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from ahmpc.config import config_from_dict, with_solver_options
+    import yaml
+    cfg = with_solver_options(config_from_dict(yaml.safe_load(open(sys.argv[1]))), ["cart_pendulum"],
+                              max_wall_time_s=1.0)
+    from ahmpc.mpc import make_mpc
+    mpc = make_mpc(cfg, "cart_pendulum")
+    mpc.check_inputs = lambda *args, **kwargs: None  # let the NaN through: fatrop never returns from it
+    mpc.solve(10, np.array([np.nan, 0.0, 0.1, 0.0]), np.zeros(1), np.zeros((11, 1)))
+    print("returned")
+""")
+
+
+def test_a_solve_that_never_returns_ends_its_process(tmp_path):
+    """fatrop has no time option: a solve still inside the solver at twice ``max_wall_time_s``
+    ends its process (a pool then stops the stage) with one line, instead of hanging it."""
+    script = tmp_path / "hung.py"
+    script.write_text(HUNG_SOLVE)
+    proc = subprocess.run([sys.executable, str(script), str(write_params(tmp_path, tiny_raw()))], env=ENV,
+                          capture_output=True, text=True, timeout=HANG_S * 4)
+    assert proc.returncode == 70 and "returned" not in proc.stdout
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "cart_pendulum's mpc_10" in errors[0] and "more than 2 s" in errors[0]
+    assert "Traceback" not in proc.stderr
 
 
 @pytest.mark.parametrize("how, value", [("nan", ".nan"), ("zero", "0.0")])
@@ -666,3 +695,181 @@ def test_quick_checks_its_params_before_deleting_anything(tmp_path):
     with pytest.raises(ConfigError, match=r"params_quick\.yaml: unknown key 'sac\.seedz'"):
         prepare(project, target)
     assert snapshot(tmp_path) == before  # the last quick run is still there
+
+
+# ---------------------------------------------------------------------------- whole process trees
+# Every entry point started in a session of its own; after the signal no process of that session
+# may be left (ps via psutil), whatever process groups the tools made inside it.
+
+TREE_ENV = {**ENV, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+START_S = 180  # dvc and spawned workers start slowly on a loaded machine
+
+
+def _pool_stage(folder: Path) -> tuple[str, Path]:
+    """The command of a stage whose two workers sleep (:data:`POOL_SCRIPT`) and the folder where
+    its jobs write their pids."""
+    folder.mkdir(parents=True, exist_ok=True)
+    script, pids = folder / "pool.py", folder / "pids"
+    script.write_text(POOL_SCRIPT)
+    pids.mkdir()
+    return f"python {script} {pids}", pids
+
+
+def _session(sid: int) -> list[psutil.Process]:
+    """Every live (not zombie) process of session ``sid``."""
+    out = []
+    for p in psutil.process_iter():
+        try:
+            if os.getsid(p.pid) == sid and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p)
+        except (psutil.NoSuchProcess, ProcessLookupError, PermissionError):
+            pass
+    return out
+
+
+def _left_after(proc: subprocess.Popen, wait_s: float = HANG_S) -> list[str]:
+    """The command lines of the processes of ``proc``'s session still alive after ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    while (left := _session(proc.pid)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    names = []
+    for p in left:
+        try:
+            names.append(" ".join(p.cmdline())[:120])
+        except psutil.NoSuchProcess:
+            pass
+    for p in left:  # the test cleans up what the code under test left
+        with contextlib.suppress(psutil.NoSuchProcess):
+            p.kill()
+    return names
+
+
+def _start_tree(cmd: list[str], cwd: Path, pids: Path) -> subprocess.Popen:
+    """``cmd`` in a new session, returned once both pool workers run their jobs."""
+    proc = subprocess.Popen(cmd, cwd=cwd, env=TREE_ENV, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + START_S
+    while len(list(pids.glob("*.pid"))) < 2:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            out, err = proc.communicate()
+            _left_after(proc, 0)
+            pytest.fail(f"the jobs never started (exit {proc.returncode}):\n{out}\n{err}")
+        time.sleep(0.2)
+    return proc
+
+
+def _signal(proc: subprocess.Popen, sig: int, to_group: bool) -> tuple[str, str]:
+    os.killpg(proc.pid, sig) if to_group else proc.send_signal(sig)
+    return proc.communicate(timeout=HANG_S)
+
+
+def _dvc_project(folder: Path, cmd: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "dvc.yaml").write_text(yaml.safe_dump({"stages": {"jobs": {"cmd": cmd}}}))
+    for c in (["git", "init", "-q"], [sys.executable, "-m", "dvc", "init", "-q"],
+              [sys.executable, "-m", "dvc", "config", "core.analytics", "false"]):
+        subprocess.run(c, cwd=folder, env=TREE_ENV, check=True, capture_output=True)
+    return folder
+
+
+def _quick_project(folder: Path, cmd: str) -> Path:
+    """A project the quick tool can copy: the real params and sources, a one-stage dvc.yaml."""
+    folder.mkdir(parents=True)
+    for name in ("params.yaml", "params_quick.yaml"):
+        shutil.copy2(ROOT / name, folder / name)
+    shutil.copytree(SRC, folder / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    (folder / "dvc.yaml").write_text(yaml.safe_dump({"stages": {"jobs": {"cmd": cmd}}}))
+    return folder
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_signal_to_dvc_repro_stops_its_stage(tmp_path, sig):
+    """dvc ends at once on SIGTERM without stopping the command it runs: the stage sees its parent
+    go and stops its workers itself."""
+    cmd, pids = _pool_stage(tmp_path / "stage")
+    project = _dvc_project(tmp_path / "project", cmd)
+    proc = _start_tree([sys.executable, "-m", "dvc", "repro"], project, pids)
+    _signal(proc, sig, to_group=False)
+    assert _left_after(proc) == []
+    assert len(list(pids.glob("*.pid"))) == 2, "queued jobs ran after the stop"
+
+
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGHUP, False)])
+def test_signal_to_quick_stops_the_pipeline(tmp_path, sig, to_group):
+    """SIGTERM or SIGHUP to the tool, SIGINT to its group (Ctrl-C): dvc, the stage and its workers
+    (in a process group of their own) are stopped; one line, exit status 128 + signal."""
+    cmd, pids = _pool_stage(tmp_path / "stage")
+    project = _quick_project(tmp_path / "project", cmd)
+    target = tmp_path / "scratch"
+    proc = _start_tree([sys.executable, "-m", "ahmpc.tools.quick", "--project", str(project), "--dir", str(target)],
+                       tmp_path, pids)
+    _, err = _signal(proc, sig, to_group)
+    assert proc.returncode == 128 + sig, err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"[quick] stopped by {signal.Signals(sig).name}") and "rerun of quick starts afresh" in last
+    assert "resumed by a rerun" not in last
+    assert _left_after(proc) == []
+
+
+def test_quick_refuses_a_folder_another_run_holds(tmp_path):
+    cmd, pids = _pool_stage(tmp_path / "stage")
+    project = _quick_project(tmp_path / "project", cmd)
+    target = tmp_path / "scratch"
+    quick = [sys.executable, "-m", "ahmpc.tools.quick", "--project", str(project), "--dir", str(target)]
+    first = _start_tree(quick, tmp_path, pids)
+    before = snapshot(target / "src")
+    second = subprocess.run(quick, cwd=tmp_path, env=TREE_ENV, capture_output=True, text=True, timeout=HANG_S)
+    assert second.returncode != 0
+    one_line_error(second.stderr, str(target), "in use by another quick run", f"pid {first.pid}")
+    assert first.poll() is None and snapshot(target / "src") == before  # the first run goes on untouched
+    _signal(first, signal.SIGTERM, to_group=False)
+    assert _left_after(first) == []
+    prepare(project, target)  # its lock ended with it: the folder is free again
+
+
+def test_failed_pipeline_in_quick_is_one_line(tmp_path):
+    project = _quick_project(tmp_path / "project", "python -c 'raise SystemExit(3)'")
+    proc = subprocess.run([sys.executable, "-m", "ahmpc.tools.quick", "--project", str(project), "--dir",
+                           str(tmp_path / "scratch")], cwd=tmp_path, env=TREE_ENV, capture_output=True, text=True,
+                          timeout=START_S)
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr and "CalledProcessError" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: `dvc repro`") and "failed with exit status" in last, proc.stderr
+
+
+def _make(*args: str) -> list[str]:
+    make = shutil.which("make")
+    if make is None:
+        pytest.skip("no make on this machine")
+    return [make, "--no-print-directory", *args]
+
+
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+def test_signal_to_make_stops_a_timed_step(tmp_path, sig, to_group):
+    """A step of `make study` (the Makefile's `timed`): make signals only the recipe's shell, which
+    forwards the signal to its command; the step's line records 128 + SIGTERM."""
+    cmd, pids = _pool_stage(tmp_path / "stage")
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "Makefile").write_text(f"include {ROOT / 'Makefile'}\nprobe:\n\t$(call timed,probe,{cmd})\n")
+    proc = _start_tree(_make("-f", str(work / "Makefile"), "probe"), work, pids)
+    _signal(proc, sig, to_group)
+    assert proc.returncode != 0
+    assert _left_after(proc) == []
+    line = json.loads((work / "reports" / "timings" / "make_study.jsonl").read_text().splitlines()[-1])
+    assert line["step"] == "probe" and line["exit"] in (128 + sig, 128 + signal.SIGTERM)  # Ctrl-C: the stage hears SIGINT itself
+
+
+def test_signal_to_make_quick_stops_the_pipeline(tmp_path):
+    cmd, pids = _pool_stage(tmp_path / "stage")
+    project = _quick_project(tmp_path / "project", cmd)
+    shutil.copy2(ROOT / "Makefile", project / "Makefile")
+    target = tmp_path / "scratch"
+    proc = _start_tree(_make("-o", "install", f"PY={sys.executable}", f"QUICK_DIR={target}", "quick"), project, pids)
+    _, err = _signal(proc, signal.SIGTERM, to_group=False)
+    assert proc.returncode != 0
+    assert "[quick] stopped by SIGTERM" in err and "Traceback" not in err
+    assert _left_after(proc) == []

@@ -254,9 +254,11 @@ class MPC:
             ocp.solvers["fallback"] = self._buffered(solver, ocp)
         return ocp.solvers["fallback"]
 
-    @staticmethod
-    def _buffered(solver: ca.Function, ocp: OCP) -> BufferedSolver:
-        return BufferedSolver(solver, ocp.lbw, ocp.ubw, ocp.lbg, ocp.ubg)
+    def _buffered(self, solver: ca.Function, ocp: OCP) -> BufferedSolver:
+        # IPOPT stops at max_wall_time_s by itself (a failed solve); a solve still running at twice
+        # that (fatrop has no time option) ends its process instead of hanging it
+        return BufferedSolver(solver, ocp.lbw, ocp.ubw, ocp.lbg, ocp.ubg, hard_limit_s=2 * self.cfg.max_wall_time_s,
+                              label=f"{self.model.name}'s {solver.name()}")
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
         """Cold start: every predicted state at ``x0``, inputs at 0 clipped into their box."""

@@ -162,7 +162,7 @@ def _run(project: Path, target: Path) -> int:
     t0 = time.perf_counter()
     for cmd in (["git", "init", "-q"], dvc + ["init", "-q"], dvc + ["config", "core.analytics", "false"],
                 dvc + ["repro"]):
-        shown = " ".join(cmd[-3:] if cmd[0] == sys.executable else cmd)
+        shown = " ".join(cmd[2:] if cmd[0] == sys.executable else cmd)  # dvc ..., not python -m dvc ...
         print("[quick] $", shown, flush=True)
         rc = run_group(cmd, cwd=target, env=env)
         if rc != 0:
