@@ -27,6 +27,7 @@ stages:
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/make_episode_sets.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
     params:
       - cart_pendulum
@@ -66,6 +67,7 @@ stages:
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/collect_fixed_horizon.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
     params:
@@ -103,6 +105,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_fixed_horizons.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets/validation/${item.system}.json
@@ -152,6 +155,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/ablations.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -196,6 +200,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_horizon_policy.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/train.py
       - src/ahmpc/value_function.py
@@ -237,6 +242,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_horizon_policy.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -294,6 +300,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_supervised_predictor.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/fixed/cart_pendulum
@@ -337,6 +344,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_baselines.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -451,6 +459,7 @@ stages:
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/notebooks.py
+      - src/ahmpc/supervise.py
       - notebooks/vf_ablation.py
       - notebooks/learned_horizon.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
@@ -505,6 +514,7 @@ stages:
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/figures.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
@@ -558,6 +568,7 @@ stages:
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/report.py
+      - src/ahmpc/supervise.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv

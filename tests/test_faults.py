@@ -30,7 +30,7 @@ import yaml
 from ahmpc.config import SYSTEMS, ConfigError
 from ahmpc.rollout.records import Records
 from ahmpc.rollout.records import load_timings
-from ahmpc.runtime.cli import cli
+from ahmpc.runtime.cli import InputError, cli
 from ahmpc.runtime.files import atomic_file
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import Partial
@@ -531,6 +531,55 @@ def test_partial_keeps_finished_jobs_only_while_the_fingerprint_matches(tmp_path
     assert not (out / "stale.txt").exists() and not (out / Partial.STAMP).exists()
 
 
+def test_stale_partial_of_a_killed_run_is_resumed_never_an_oserror(tmp_path):
+    """What a killed run leaves: a job stored completely, one half-stored, one stored again by a
+    rerun (the ``Directory not empty`` of a rename onto it), and its lock file."""
+    stamp = fingerprint(tiny_cfg())
+    out = tmp_path / "fixed" / "cart_pendulum"
+    first = Partial(out, stamp)
+    first.finish("r0/N5", {"a.txt": b"first"})
+    (first.path / ".r0_N10.tmp").mkdir()
+    (first.path / ".r0_N10.tmp" / "half.txt").write_text("half")
+    first.release()  # as the kernel does when the run is killed
+    again = Partial(out, stamp)
+    assert again.done("r0/N5") and not again.done("r0/N10") and not (again.path / ".r0_N10.tmp").exists()
+    again.finish("r0/N5", {"a.txt": b"second"})  # onto the existing, non-empty job folder
+    assert (again.job("r0/N5") / "a.txt").read_bytes() == b"second"
+    again.publish()
+    assert (out / "r0" / "N5" / "a.txt").read_bytes() == b"second"
+    assert sorted(p.name for p in out.rglob("*")) == ["N5", "a.txt", "r0"]  # no lock, no stamp in the output
+
+
+HOLD_PARTIAL = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from ahmpc.runtime.resume import Partial
+    Partial(Path(sys.argv[1]), "stamp")
+    print("held", flush=True)
+    time.sleep(300)
+""")
+
+
+def test_partial_in_use_by_a_live_run_is_refused(tmp_path):
+    """A second run of a stage while the first still works on its ``.partial`` (dvc killed, its
+    stage not yet stopped): one line naming the folder and the pid, nothing of the first touched."""
+    out = tmp_path / "fixed" / "cart_pendulum"
+    script = tmp_path / "hold.py"
+    script.write_text(HOLD_PARTIAL)
+    holder = subprocess.Popen([sys.executable, str(script), str(out)], env=ENV, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        (out.with_name(out.name + ".partial") / "r0").mkdir()
+        before = snapshot(tmp_path)
+        with pytest.raises(InputError, match=rf"cart_pendulum\.partial.* in use by another run .*pid {holder.pid}"):
+            Partial(out, "another stamp")
+        assert snapshot(tmp_path) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    assert Partial(out, "stamp").done("r0")  # the holder is gone: free again, its finished job kept
+
+
 def config_with_steps(cfg, steps: int):
     import dataclasses
 
@@ -580,9 +629,11 @@ def _gone(pids: list[int]) -> bool:
     return False
 
 
-@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGHUP, False),
+                                           (signal.SIGINT, False)])
 def test_signal_stops_pool_without_orphans(tmp_path, sig, to_group):
-    """SIGTERM to the stage (as dvc or a scheduler sends), SIGINT to its group (Ctrl-C)."""
+    """SIGTERM to the stage (as dvc or a scheduler sends), SIGINT to its group (Ctrl-C), SIGHUP
+    (a closed terminal), SIGINT to the stage alone."""
     proc, workers = _start_pool(tmp_path)
     assert len(workers) == 2 and proc.pid not in workers
     if to_group:
@@ -594,6 +645,83 @@ def test_signal_stops_pool_without_orphans(tmp_path, sig, to_group):
     assert "interrupted" in err and "Traceback" not in err
     assert _gone(workers), "pool workers outlived the stage"
     assert len(list(tmp_path.glob("*.pid"))) == 2, "queued jobs ran after the interrupt"
+
+
+FAILING_POOL = textwrap.dedent("""
+    import os, sys, time
+    from pathlib import Path
+    from ahmpc.runtime.cli import cli
+    from ahmpc.runtime.files import write_files
+    from ahmpc.runtime.pool import run_pool
+
+    def job(i, folder, how):
+        Path(folder, f"{i}.tmp").write_text(str(os.getpid()))
+        Path(folder, f"{i}.tmp").rename(Path(folder, f"{i}.pid"))
+        if i == 0:
+            while len(list(Path(folder).glob("*.pid"))) < 2:  # both workers busy
+                time.sleep(0.05)
+            if how == "raises":
+                raise ValueError("a job's bug")
+            if how == "store_fails":
+                return i
+        time.sleep(300)
+        return i
+
+    def store(i, result):
+        write_files(Path("/dev"), {"full": b"a result"})  # a full disk: ENOSPC, in the stage process
+
+    if __name__ == "__main__":
+        folder, how = sys.argv[1], sys.argv[2]
+        cli(lambda: run_pool(job, [(i, folder, how) for i in range(6)], 2, "probe",
+                             on_done=store if how == "store_fails" else None))
+""")
+
+
+@pytest.mark.parametrize("how", ["raises", "store_fails", "worker_killed"])
+def test_failure_stops_the_pool_in_one_line(tmp_path, how):
+    """A job's exception, an error of the stage process while storing a result (ENOSPC) or a
+    worker killed from outside: the queue is cancelled, the workers stopped, one line, exit 1."""
+    script = tmp_path / "pool.py"
+    script.write_text(FAILING_POOL)
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    before = snapshot(tmp_path)
+    proc = subprocess.Popen([sys.executable, str(script), str(pids), how], env=ENV, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + HANG_S
+    while len(list(pids.glob("*.pid"))) < 2:
+        assert proc.poll() is None or how != "worker_killed", proc.communicate()
+        assert time.monotonic() < deadline, "the pool never started its jobs"
+        time.sleep(0.05)
+    workers = [int(p.read_text()) for p in pids.glob("*.pid")]
+    if how == "worker_killed":
+        os.kill(workers[0], signal.SIGKILL)
+    _, err = proc.communicate(timeout=HANG_S)
+    assert proc.returncode == 1, err
+    expected = {"raises": ["[probe] job 1 of 6 failed", "ValueError: a job's bug"],
+                "store_fails": ["[probe]", "No space left on device", "/dev/full"],
+                "worker_killed": ["[probe]", "worker process", "died"]}[how]
+    line = one_line_error(err, *expected)
+    assert "queued jobs cancelled" in line
+    started = [int(p.read_text()) for p in pids.glob("*.pid")]
+    assert _gone(started), "pool workers outlived the stage"
+    # the worker of job 0 may take the next job before the stage stops it; none after that
+    assert len(started) <= 3, "queued jobs ran after the failure"
+    assert {k: v for k, v in snapshot(tmp_path).items() if not k.startswith("pids")} == before
+
+
+def test_a_second_signal_while_stopping_leaves_no_worker(tmp_path):
+    """Ctrl-C reaches the stage and a wrapper forwards a SIGTERM right after: the stage stops once,
+    its workers included (a second interrupt in the middle of stopping them once left them running
+    and the stage waiting for them at exit)."""
+    proc, workers = _start_pool(tmp_path)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=HANG_S)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    assert "Traceback" not in err
+    assert _gone(workers)
 
 
 def test_workers_die_with_their_parent(tmp_path):

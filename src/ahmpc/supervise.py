@@ -127,14 +127,19 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+_watching = False
+
+
 def stop_with_parent(poll_s: float = 0.5) -> None:
     """SIGTERM to this process once its parent is gone, from a daemon thread that compares the
     parent's pid with the one at the call every ``poll_s`` (an orphan is re-parented to init or a
     subreaper). Not the parent-death signal: that fires when the parent's *thread* that started
     this process ends, which need not be the parent's end."""
+    global _watching
     parent = os.getppid()
-    if parent == 1:  # started by init itself: nothing to watch
+    if parent == 1 or _watching:  # started by init itself: nothing to watch; or watched already
         return
+    _watching = True
 
     def watch() -> None:
         while os.getppid() == parent:

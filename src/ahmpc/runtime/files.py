@@ -62,9 +62,17 @@ def read_files(folder: Path) -> dict[str, bytes]:
 
 
 def write_files(folder: Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` (relative path -> bytes) under ``folder``; an ``OSError`` names the file
+    (a full disk raises ENOSPC from the write, which names none)."""
     for rel, data in files.items():
-        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
-        (folder / rel).write_bytes(data)
+        path = Path(folder) / rel
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+        except OSError as exc:
+            if exc.filename is not None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
 
 
 def in_scratch(fn: Callable[..., Any], *args: Any, inputs: dict[str, bytes] | None = None) -> tuple[Any, dict[str, bytes]]:

@@ -13,6 +13,7 @@ from typing import Any, Callable, Iterable
 
 import ahmpc
 from ahmpc.runtime.files import in_scratch
+from ahmpc.errors import StageFailure
 from ahmpc.runtime.signals import Interrupted, Signals, interruptible, pin_threads, stop_children, worker_init
 
 
@@ -35,10 +36,13 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     started JAX's thread pools before its pool forked deadlocked in the workers' first JAX
     compile). ``fn`` must be importable by name (a module-level function or a
     :func:`functools.partial` of one). ``backend="ray"``: one Ray task per job (one CPU, one thread) on the
-    cluster at ``RAY_ADDRESS`` or a local Ray instance of ``workers`` CPUs. On SIGINT/SIGTERM
-    the queued jobs are cancelled, the running ones stopped and :class:`Interrupted` raised
-    within seconds. If a job fails, the queued ones are cancelled, the running ones finish
-    (their results are not lost to a resuming stage) and the job's error is raised.
+    cluster at ``RAY_ADDRESS`` or a local Ray instance of ``workers`` CPUs. On SIGINT, SIGTERM
+    or SIGHUP the queued jobs are cancelled, the running ones stopped and :class:`Interrupted`
+    raised within seconds. Any other failure, a job's exception, a worker that died (killed, out
+    of memory, ended by the solve watchdog of :mod:`ahmpc.mpc.buffered`) or an error of the stage
+    process (``on_done`` on a full disk), does the same and raises
+    :class:`~ahmpc.errors.StageFailure` with one line saying what failed; jobs that finished
+    before are stored by then (``on_done``).
     """
     jobs = list(jobs)
     on_done = on_done or (lambda i, result: None)
@@ -52,39 +56,69 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     # jobs always run in worker processes, also with one worker: the stage process only waits
     # and stores, so a signal reaches it in Python code (raised inside a C extension such as
     # a CasADi call it would become a SystemError) and stopping the workers stops the work
+    results: dict[int, Any] = {}
     with interruptible() as received:
         pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), initializer=worker_init,
                                    initargs=(os.getpid(),), mp_context=multiprocessing.get_context("spawn"))
         try:
             futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
-            results: dict[int, Any] = {}
             pending = set(futures)
-            error: BaseException | None = None
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
+                failed = None
+                for fut in sorted(finished, key=futures.__getitem__):
                     if fut.cancelled():
                         continue
                     if fut.exception() is not None:
-                        if error is None:  # cancel the queued jobs, let the running ones finish
-                            error = fut.exception()
-                            for other in pending:
-                                other.cancel()
+                        failed = failed or fut
                         continue
                     i = futures[fut]
                     results[i] = fut.result()
-                    on_done(i, results[i])
+                    on_done(i, results[i])  # kept before the failure of another job is raised
                     print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-            if error is not None:
-                pool.shutdown(wait=True)
-                raise error
-        except Interrupted:
+                if failed is not None:
+                    raise StageFailure(f"[{label}] {_job_failure(futures[failed], len(jobs), failed.exception(), pool)}; "
+                                       f"{_kept(results, jobs)}")
+        except BaseException as exc:  # an interrupt, a job's failure, or an error of this process (ENOSPC)
             received.ack()
-            pool.shutdown(wait=False, cancel_futures=True)
-            stop_children()
+            _stop_pool(pool)
+            if isinstance(exc, (KeyboardInterrupt, StageFailure)):
+                raise
+            if isinstance(exc, Exception):
+                raise StageFailure(f"[{label}] stopped by an error of the stage process ({_describe(exc)}); "
+                                   f"{_kept(results, jobs)}") from exc
             raise
         pool.shutdown(wait=True)
     return [results[i] for i in range(len(jobs))]
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:200] if text else ''}".rstrip(": ")
+
+
+def _kept(results: dict, jobs: list) -> str:
+    return (f"queued jobs cancelled, workers stopped; {len(results)} of {len(jobs)} jobs finished "
+            "(a resumable stage keeps them for a rerun)")
+
+
+def _job_failure(i: int, n: int, exc: BaseException, pool: ProcessPoolExecutor) -> str:
+    """What ended job ``i``: its exception, or the exit codes of the worker processes if one of
+    them died (killed, out of memory, ended by the solve watchdog)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if isinstance(exc, BrokenProcessPool):
+        codes = sorted({p.exitcode for p in (getattr(pool, "_processes", None) or {}).values()
+                        if p.exitcode not in (None, 0)})
+        died = ", ".join(signal.Signals(-c).name if c < 0 else f"exit status {c}" for c in codes) or "cause unknown"
+        return f"a worker process died ({died}) while job {i + 1} of {n} was queued or running"
+    return f"job {i + 1} of {n} failed ({_describe(exc)})"
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queued jobs and end the workers now (ignoring further signals meanwhile)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    stop_children()
 
 
 def _ray_task(fn: Callable, job: tuple) -> Any:
@@ -108,21 +142,21 @@ def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
     task = ray.remote(num_cpus=1, max_retries=0)(_ray_task).options(runtime_env=env)
     t0 = time.perf_counter()
     refs: list = []
+    results: dict[int, Any] = {}
     received = Signals()
     try:
         with interruptible() as received:
             refs = [task.remote(fn, job) for job in jobs]
             index = {ref: i for i, ref in enumerate(refs)}
-            results: dict[int, Any] = {}
             pending = list(refs)
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
                 try:
                     results[index[ready[0]]] = ray.get(ready[0])
-                except ray.exceptions.RayTaskError as exc:
-                    for ref in pending:
-                        ray.cancel(ref)
-                    raise exc.as_instanceof_cause() from None
+                except ray.exceptions.RayError as exc:  # the task's exception, or its worker died
+                    cause = exc.as_instanceof_cause() if isinstance(exc, ray.exceptions.RayTaskError) else exc
+                    raise StageFailure(f"[{label}] job {index[ready[0]] + 1} of {len(jobs)} failed "
+                                       f"({_describe(cause)}); {_kept(results, jobs)}") from None
                 on_done(index[ready[0]], results[index[ready[0]]])
                 print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
     except KeyboardInterrupt as exc:  # Ray's wait turns our Interrupted into a plain KeyboardInterrupt
@@ -130,6 +164,14 @@ def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
         for ref in refs:
             ray.cancel(ref, force=True)
         raise Interrupted(getattr(exc, "signum", None) or received.signum or signal.SIGINT) from None
+    except Exception as exc:  # a job's failure, or an error of the stage process (ENOSPC)
+        received.ack()
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        if isinstance(exc, StageFailure):
+            raise
+        raise StageFailure(f"[{label}] stopped by an error of the stage process ({_describe(exc)}); "
+                           f"{_kept(results, jobs)}") from exc
     finally:
         if started:
             ray.shutdown()

@@ -4,10 +4,13 @@ jobs while the fingerprint of config, inputs and code is unchanged) and :class:`
 
 from __future__ import annotations
 
+import fcntl
+import os
 import shutil
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from ahmpc.runtime.cli import InputError
 from ahmpc.runtime.files import atomic_file, read_files, replace_dir, replace_dir_with_files, write_files
 from ahmpc.runtime.pool import run_pool
 
@@ -91,7 +94,7 @@ class KeptJobs:
                 results.append(((pd.read_parquet(folder / "steps.parquet"),
                                  pd.read_parquet(folder / "episodes.parquet")), files))
             out[system] = write_evaluation(self.records, system, self.kind, results)
-            shutil.rmtree(partial.path)
+            partial.remove()
         return out
 
 
@@ -109,22 +112,52 @@ class Partial:
 
     A job's outputs land in ``<partial>/<name>`` only once complete (written to
     ``.<name>.tmp`` and renamed), so :meth:`done` never sees half a job. A different
-    fingerprint (config, inputs or code changed) clears the folder.
+    fingerprint (config, inputs or code changed) clears the folder. The folder is locked for the
+    run that opened it (``flock`` on ``<partial>/.lock``, ended by the kernel with the run): a
+    second run of the stage while the first still works on it is refused in one line, and a
+    killed run's folder is resumed (its half-stored jobs cleared), never raced.
     """
 
     STAMP = "fingerprint.txt"
+    LOCK = ".lock"
+    _held: dict[Path, int] = {}  # partial folder -> locked descriptor, of this process
 
     def __init__(self, out: Path, stamp: str):
         self.out = Path(out)
         self.path = self.out.with_name(self.out.name + ".partial")
-        stamp_file = self.path / self.STAMP
-        if self.path.exists() and not (stamp_file.is_file() and stamp_file.read_text() == stamp):
-            shutil.rmtree(self.path)
         self.path.mkdir(parents=True, exist_ok=True)
+        self._lock()
+        stamp_file = self.path / self.STAMP
+        if not (stamp_file.is_file() and stamp_file.read_text() == stamp):
+            for entry in self.path.iterdir():
+                if entry.name != self.LOCK:
+                    shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
         for leftover in self.path.glob(".*.tmp"):
             shutil.rmtree(leftover, ignore_errors=True)
         with atomic_file(stamp_file) as tmp:
             tmp.write_text(stamp)
+
+    def _lock(self) -> None:
+        key = self.path.resolve()
+        if key in Partial._held:
+            return
+        fd = os.open(self.path / self.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip()
+            os.close(fd)
+            raise InputError(f"{self.path}: in use by another run of this stage (pid {holder or '?'}); "
+                             "wait for it to end or stop it, then rerun") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        Partial._held[key] = fd
+
+    def release(self) -> None:
+        """End this process's lock of the folder (its end does the same)."""
+        fd = Partial._held.pop(self.path.resolve(), None)
+        if fd is not None:
+            os.close(fd)
 
     def job(self, name: str) -> Path:
         return self.path / name
@@ -133,17 +166,26 @@ class Partial:
         return self.job(name).is_dir()
 
     def finish(self, name: str, files: dict[str, bytes]) -> Path:
-        """Store a finished job's files under ``name`` (complete or not at all)."""
+        """Store a finished job's files under ``name`` (complete or not at all; a copy stored
+        before, by a run that was stopped, is replaced)."""
         tmp = self.path / f".{name.replace('/', '_')}.tmp"  # a name may be nested, e.g. "r1/N10"
         shutil.rmtree(tmp, ignore_errors=True)
         write_files(tmp, files)
         tmp.mkdir(parents=True, exist_ok=True)
         self.job(name).parent.mkdir(parents=True, exist_ok=True)
+        if self.job(name).exists():
+            shutil.rmtree(self.job(name))
         tmp.rename(self.job(name))
         return self.job(name)
 
     def publish(self) -> None:
         """Move the complete result to ``out`` (the old one is replaced, never half-written)."""
         (self.path / self.STAMP).unlink()
+        (self.path / self.LOCK).unlink()
+        self.release()
         replace_dir(self.path, self.out)
 
+    def remove(self) -> None:
+        """Delete the folder (its jobs were written elsewhere)."""
+        shutil.rmtree(self.path)
+        self.release()

@@ -1,4 +1,4 @@
-"""Signals while a stage's jobs run: SIGINT and SIGTERM raise :class:`Interrupted` in the stage
+"""Signals while a stage's jobs run: SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the stage
 process (:func:`interruptible`); pool workers ignore Ctrl-C, die with their parent and run one
 thread (:func:`worker_init`); :func:`stop_children` ends them."""
 
@@ -16,10 +16,11 @@ import _thread
 from typing import Iterator
 
 import ahmpc
+from ahmpc.supervise import STOP_SIGNALS
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM reached a stage; queued jobs are cancelled and workers stopped."""
+    """SIGINT, SIGTERM or SIGHUP reached a stage; queued jobs are cancelled and workers stopped."""
 
     def __init__(self, signum: int):
         super().__init__(signum)
@@ -59,24 +60,33 @@ class Signals:
                     _thread.interrupt_main(self.signum)
 
     def ack(self) -> None:
-        """The stage caught the interrupt: stop re-delivering it."""
+        """The stage caught the interrupt (or stops for another reason): stop re-delivering it,
+        and ignore every later signal while it stops its workers."""
         with self._lock:
             self._caught.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._caught.is_set()
 
 
 @contextlib.contextmanager
 def interruptible() -> Iterator[Signals]:
-    """SIGINT and SIGTERM raise :class:`Interrupted` in the stage process while jobs run."""
+    """SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the stage process while jobs run
+    (once: a signal after the stage caught the first, say Ctrl-C followed by a wrapper's SIGTERM,
+    must not cut short the stopping of the workers)."""
     received = Signals()
 
     def handler(signum, frame):
+        if received.stopping:
+            return
         received.received(signum)
         raise Interrupted(signum)
 
     if multiprocessing.current_process().name != "MainProcess" or not _in_main_thread():
         yield received
         return
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield received
     finally:
