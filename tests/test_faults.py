@@ -377,12 +377,17 @@ def _save_model(path: Path, system: str) -> None:
     model.save(path)
 
 
-def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
-    records = Records(root)
+def _seed_value_functions(records: Records) -> None:
+    """A value function of the right size in every SAC seed's folder of the cart-pendulum."""
     cfg = tiny_cfg()
     for s in cfg.sac.seeds:
         QuadraticValueFunction.zero(make_model(cfg, "cart_pendulum").nz).save(
             records.rl_seed_dir("cart_pendulum", s) / "value_function.json")
+
+
+def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
+    records = Records(root)
+    _seed_value_functions(records)
     wrong = records.rl_seed_dir("cart_pendulum", 0) / "model.zip"
     _save_model(wrong, "collision_avoidance")
     # sac.backend sb3 whatever the study's: the models here are SB3's (the other backend's model is
@@ -402,10 +407,8 @@ def test_other_systems_model_and_a_missing_seed_are_named(capsys, root):
 
 def test_model_archive_with_a_garbage_torch_part_is_one_line(capsys, root):
     records = Records(root)
-    cfg = tiny_cfg()
-    for s in cfg.sac.seeds:
-        QuadraticValueFunction.zero(make_model(cfg, "cart_pendulum").nz).save(
-            records.rl_seed_dir("cart_pendulum", s) / "value_function.json")
+    _seed_value_functions(records)
+    for s in tiny_cfg().sac.seeds:
         _save_model(records.rl_seed_dir("cart_pendulum", s) / "model.zip", "cart_pendulum")
     bad = records.rl_seed_dir("cart_pendulum", 1) / "model.zip"
     with zipfile.ZipFile(bad) as z:

@@ -3,7 +3,8 @@ behind, and the rerun's records equal those of an uninterrupted run.
 
 Slow (a quick profile and a half, several minutes): ``pytest -m slow tests/test_study_stop.py``.
 The study runs on the quick params in the quick tool's scratch copy (``ahmpc.tools.quick.prepare``),
-with this checkout's virtual environment (``make -o install``: nothing is installed). The
+with this checkout's virtual environment: ``PY`` is a stand-in for its python that skips
+``pip`` (the install step of ``make study`` installs nothing) and runs everything else. The
 uninterrupted run to compare with is ``$AHMPC_QUICK_BASE`` if set (a finished quick profile of
 the same code's results), else a quick profile made here first.
 """
@@ -18,11 +19,11 @@ import sys
 import time
 from pathlib import Path
 
-import psutil
 import pytest
 
 from ahmpc.tools.compare import compare
 from ahmpc.tools.quick import prepare
+from test_faults import _session
 
 ROOT = Path(__file__).resolve().parents[1]
 STOP_S = 60  # the stopped tree must be gone by then
@@ -33,19 +34,16 @@ def _env(scratch: Path) -> dict[str, str]:
             "PYTHONPATH": str(scratch / "src"), "MPLBACKEND": "Agg"}
 
 
-def _session(sid: int) -> list[psutil.Process]:
-    out = []
-    for p in psutil.process_iter():
-        try:
-            if os.getsid(p.pid) == sid and p.status() != psutil.STATUS_ZOMBIE:
-                out.append(p)
-        except (psutil.NoSuchProcess, ProcessLookupError, PermissionError):
-            pass
-    return out
+def _study(python: Path) -> list[str]:
+    return [shutil.which("make") or "make", "--no-print-directory", f"PY={python}", "study"]
 
 
-def _study(scratch: Path) -> list[str]:
-    return [shutil.which("make") or "make", "--no-print-directory", "-o", "install", f"PY={sys.executable}", "study"]
+def _python_without_pip(folder: Path) -> Path:
+    folder.mkdir()
+    shim = folder / "python"
+    shim.write_text(f'#!/bin/sh\ncase "$1 $2" in "-m pip") exit 0;; esac\nexec {sys.executable} "$@"\n')
+    shim.chmod(0o755)
+    return shim
 
 
 @pytest.mark.slow
@@ -61,9 +59,10 @@ def test_make_study_stopped_mid_stage_leaves_nothing_and_resumes_to_the_same_rec
                 [sys.executable, "-m", "dvc", "config", "core.analytics", "false"]):
         subprocess.run(cmd, cwd=scratch, env=env, check=True, capture_output=True)
     (scratch / ".venv").symlink_to(Path(sys.executable).parent.parent)  # .venv/bin/dvc of the recipes
+    python = _python_without_pip(tmp_path / "bin")
 
     log = (tmp_path / "first.log").open("w")
-    proc = subprocess.Popen(_study(scratch), cwd=scratch, env=env, start_new_session=True, stdout=log,
+    proc = subprocess.Popen(_study(python), cwd=scratch, env=env, start_new_session=True, stdout=log,
                             stderr=subprocess.STDOUT)
     partial = scratch / "data" / "fixed" / "collision_avoidance.partial"  # the second collect stage
     deadline = time.monotonic() + 1800
@@ -85,7 +84,7 @@ def test_make_study_stopped_mid_stage_leaves_nothing_and_resumes_to_the_same_rec
     assert proc.returncode != 0
     assert partial.is_dir()  # the finished jobs are kept for the rerun
 
-    rerun = subprocess.run(_study(scratch), cwd=scratch, env=env, capture_output=True, text=True)
+    rerun = subprocess.run(_study(python), cwd=scratch, env=env, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert "resuming: " in rerun.stdout or "resuming: " in rerun.stderr
     lines = []

@@ -162,7 +162,8 @@ class SolverConfig:
     starts_mode: Literal["always", "stall"] = "stall"
     stall_tol: float = 1e-3  # "stall": u0 within stall_tol of 0 relative to its bounds (SystemModel.stall_inputs)
     # wall-time limit of one IPOPT solve (its option max_wall_time); a solve that reaches it is a
-    # failed solve. fatrop has no such option: its inputs are checked to be finite instead
+    # failed solve. fatrop has no such option: a solve still running at twice the limit ends its
+    # process (ahmpc.mpc.buffered), and the MPC refuses non-finite inputs before solving
     max_wall_time_s: float = 60.0
 
     def validate(self, key: str) -> None:

@@ -82,7 +82,8 @@ mpc:
     starts_mode: stall    # always | stall (extra starts only after a failed solve or a stall: u0 ~ 0)
     stall_tol: 1.0e-3     # stall: |u0_i| <= stall_tol * max(|u_lb_i|, |u_ub_i|) for the system's stall inputs (unicycle: speed)
     # wall-time limit of one IPOPT solve (IPOPT's max_wall_time; reaching it is a failed solve), far above the
-    # slowest solve (milliseconds to a fraction of a second); fatrop has no time option, its inputs are checked finite
+    # slowest solve (milliseconds to a fraction of a second); fatrop has no time option: a solve of either still
+    # running at twice the limit ends its job, and the stage stops with one line (ahmpc.mpc.buffered)
     max_wall_time_s: 60.0
   collision_avoidance:
     solver: fatrop        # on the VM 2.9 / 8.2 / 16.2 ms at N = 10 / 30 / 50 against warm IPOPT 7.5 / 12.5 / 19.7 ms (docs/performance.md)
