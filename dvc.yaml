@@ -405,6 +405,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_headroom.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets

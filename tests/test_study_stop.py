@@ -58,7 +58,8 @@ def test_make_study_stopped_mid_stage_leaves_nothing_and_resumes_to_the_same_rec
     for cmd in (["git", "init", "-q"], [sys.executable, "-m", "dvc", "init", "-q"],
                 [sys.executable, "-m", "dvc", "config", "core.analytics", "false"]):
         subprocess.run(cmd, cwd=scratch, env=env, check=True, capture_output=True)
-    (scratch / ".venv").symlink_to(Path(sys.executable).parent.parent)  # .venv/bin/dvc of the recipes
+    (scratch / ".venv").mkdir()  # the recipes' .venv/bin/dvc; the install stamp stays in the scratch copy
+    (scratch / ".venv" / "bin").symlink_to(Path(sys.executable).parent)
     python = _python_without_pip(tmp_path / "bin")
 
     log = (tmp_path / "first.log").open("w")
