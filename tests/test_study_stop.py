@@ -58,8 +58,10 @@ def test_make_study_stopped_mid_stage_leaves_nothing_and_resumes_to_the_same_rec
     for cmd in (["git", "init", "-q"], [sys.executable, "-m", "dvc", "init", "-q"],
                 [sys.executable, "-m", "dvc", "config", "core.analytics", "false"]):
         subprocess.run(cmd, cwd=scratch, env=env, check=True, capture_output=True)
-    (scratch / ".venv").mkdir()  # the recipes' .venv/bin/dvc; the install stamp stays in the scratch copy
-    (scratch / ".venv" / "bin").symlink_to(Path(sys.executable).parent)
+    venv = Path(sys.executable).parent.parent  # the recipes' .venv: this one's parts, the install stamp apart
+    (scratch / ".venv").mkdir()
+    for part in ("bin", "lib", "pyvenv.cfg"):
+        (scratch / ".venv" / part).symlink_to(venv / part)
     python = _python_without_pip(tmp_path / "bin")
 
     log = (tmp_path / "first.log").open("w")
