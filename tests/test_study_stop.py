@@ -60,8 +60,9 @@ def test_make_study_stopped_mid_stage_leaves_nothing_and_resumes_to_the_same_rec
         subprocess.run(cmd, cwd=scratch, env=env, check=True, capture_output=True)
     venv = Path(sys.executable).parent.parent  # the recipes' .venv: this one's parts, the install stamp apart
     (scratch / ".venv").mkdir()
-    for part in ("bin", "lib", "pyvenv.cfg"):
-        (scratch / ".venv" / part).symlink_to(venv / part)
+    for part in venv.iterdir():  # bin, lib, pyvenv.cfg, share (jupyter's templates), ...
+        if part.name != ".installed":
+            (scratch / ".venv" / part.name).symlink_to(part)
     python = _python_without_pip(tmp_path / "bin")
 
     log = (tmp_path / "first.log").open("w")
