@@ -27,6 +27,7 @@ stages:
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/make_episode_sets.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
     params:
       - cart_pendulum
@@ -67,6 +68,7 @@ stages:
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/collect_fixed_horizon.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
     params:
@@ -108,6 +110,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_fixed_horizons.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets/validation/${item.system}.json
@@ -158,6 +161,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/ablations.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -203,6 +207,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_horizon_policy.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/train.py
       - src/ahmpc/value_function.py
@@ -251,6 +256,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_horizon_policy.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -311,6 +317,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/stages/train_supervised_predictor.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - models/cart_pendulum/fixed
@@ -363,6 +370,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_baselines.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -427,6 +435,7 @@ stages:
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/evaluate_headroom.py
       - src/ahmpc/stages/inputs.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -481,6 +490,7 @@ stages:
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/notebooks.py
+      - src/ahmpc/supervise.py
       - notebooks/vf_ablation.py
       - notebooks/learned_horizon.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
@@ -536,6 +546,7 @@ stages:
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/figures.py
+      - src/ahmpc/supervise.py
       - src/ahmpc/systems
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
@@ -590,6 +601,7 @@ stages:
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/report.py
+      - src/ahmpc/supervise.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv

@@ -139,6 +139,23 @@ def _record(model: SystemModel, ocp: OCP, w: np.ndarray, cost: float, t_start: f
                        solve_time_s=time.perf_counter() - t_start, **fields)
 
 
+def check_inputs(model: SystemModel, N: int, **inputs: np.ndarray | None) -> None:
+    """Refuse (``ValueError`` naming the input and the entry) a non-finite or mis-shaped state,
+    last input, stage parameter or value-function weight before the solver sees it: fatrop,
+    given a NaN initial state, stays in its first iteration for ever (it has no time limit)."""
+    shapes = {"x0": (model.nx,), "u_prev": (model.nu,)}
+    for name, value in inputs.items():
+        if value is None:
+            continue
+        a = np.asarray(value, dtype=float)
+        if name in shapes and a.shape != shapes[name]:
+            raise ValueError(f"{model.name} MPC, horizon {N}: {name} has shape {a.shape}, expected {shapes[name]}")
+        if not np.all(np.isfinite(a)):
+            bad = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+            raise ValueError(f"{model.name} MPC, horizon {N}: {name} holds a non-finite number "
+                             f"({a[bad]} at index {bad}); refused before the solve")
+
+
 class MPC:
     """NMPC of paper eq. (1) for horizons ``1..horizon_max``.
 
@@ -231,9 +248,11 @@ class MPC:
             ocp.solvers["fallback"] = self._buffered(solver, ocp)
         return ocp.solvers["fallback"]
 
-    @staticmethod
-    def _buffered(solver: ca.Function, ocp: OCP) -> BufferedSolver:
-        return BufferedSolver(solver, ocp.lbw, ocp.ubw, ocp.lbg, ocp.ubg)
+    def _buffered(self, solver: ca.Function, ocp: OCP) -> BufferedSolver:
+        # IPOPT stops at max_wall_time_s by itself (a failed solve); a solve still running at twice
+        # that (fatrop has no time option) ends its process instead of hanging it
+        return BufferedSolver(solver, ocp.lbw, ocp.ubw, ocp.lbg, ocp.ubg, hard_limit_s=2 * self.cfg.max_wall_time_s,
+                              label=f"{self.model.name}'s {solver.name()}")
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
         """Cold start: every predicted state at ``x0``, inputs at 0 clipped into their box."""
@@ -261,12 +280,13 @@ class MPC:
             The solve record and the warm start for the next call.
         """
         ocp = self.ocp(N)  # built on first use, outside the measured time
+        if P_stage.shape[0] < N + 1:
+            raise ValueError(f"P_stage has {P_stage.shape[0]} rows, horizon {N} needs {N + 1}")
+        check_inputs(self.model, N, x0=x0, u_prev=u_prev, P_stage=P_stage[: N + 1], theta=theta)
         t_start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
         if theta is None:
             theta = np.zeros(ocp.n_theta)
-        if P_stage.shape[0] < N + 1:
-            raise ValueError(f"P_stage has {P_stage.shape[0]} rows, horizon {N} needs {N + 1}")
         p = ocp.pack_parameters(x0, np.asarray(u_prev, dtype=float), P_stage, np.asarray(theta, dtype=float))
         cold = self.initial_guess(ocp, x0)
         if warm is not None:
