@@ -168,10 +168,10 @@ class SolverConfig:
     def validate(self, key: str) -> None:
         check(self.input_change_weight >= 0, f"{key}.input_change_weight", ">= 0", self.input_change_weight)
         check(self.max_iter >= 1, f"{key}.max_iter", ">= 1", self.max_iter)
-        check(self.tol > 0, f"{key}.tol", "> 0", self.tol)
         check(self.starts >= 1, f"{key}.starts", ">= 1", self.starts)
         check(self.stall_tol >= 0, f"{key}.stall_tol", ">= 0", self.stall_tol)
-        check(self.max_wall_time_s > 0, f"{key}.max_wall_time_s", "> 0", self.max_wall_time_s)
+        for name in ("tol", "max_wall_time_s"):
+            check(getattr(self, name) > 0, f"{key}.{name}", "> 0", getattr(self, name))
 
 
 @dataclass(frozen=True)
