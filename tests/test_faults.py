@@ -719,8 +719,9 @@ def test_a_second_signal_while_stopping_leaves_no_worker(tmp_path):
     time.sleep(0.01)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=HANG_S)
-    assert proc.returncode == 128 + signal.SIGINT, err
-    assert "Traceback" not in err
+    # stopped by the first (128 + SIGINT), or ended silently by the second once the stop was done
+    assert proc.returncode in (128 + signal.SIGINT, -signal.SIGTERM), err
+    assert "Traceback" not in err and err.count("interrupted (SIGINT)") == 1
     assert _gone(workers)
 
 

@@ -83,13 +83,17 @@ def run_group(cmd: Sequence[str], *, cwd=None, env=None, grace_s: float = 20.0) 
     """
     received: list[int] = []
     proc: subprocess.Popen | None = None
+    # SIGHUP reaches the group as SIGTERM: multiprocessing's resource tracker (a child of every
+    # stage with a pool) ignores SIGINT and SIGTERM but dies of SIGHUP, and its relaunch then
+    # prints a traceback per semaphore of the workers
+    as_sent = {signal.SIGHUP: signal.SIGTERM}
 
     def forward(signum, frame):
         if not received:
             received.append(signum)
             if proc is not None:
                 try:
-                    os.killpg(proc.pid, signum)
+                    os.killpg(proc.pid, as_sent.get(signum, signum))
                 except ProcessLookupError:
                     pass
 
@@ -98,7 +102,7 @@ def run_group(cmd: Sequence[str], *, cwd=None, env=None, grace_s: float = 20.0) 
         proc = subprocess.Popen(list(cmd), cwd=cwd, env=env, process_group=0,
                                 preexec_fn=set_parent_death_signal)
         if received:  # a signal arrived while the child was being started
-            os.killpg(proc.pid, received[0])
+            os.killpg(proc.pid, as_sent.get(received[0], received[0]))
         deadline = None
         while True:
             try:
@@ -110,7 +114,7 @@ def run_group(cmd: Sequence[str], *, cwd=None, env=None, grace_s: float = 20.0) 
                 if deadline is not None and time.monotonic() > deadline:
                     _stop_group(proc.pid, signal.SIGKILL, 0)
         if received:
-            _stop_group(proc.pid, received[0], grace_s)
+            _stop_group(proc.pid, as_sent.get(received[0], received[0]), grace_s)
             raise Stopped(received[0])
         return rc
     except BaseException:

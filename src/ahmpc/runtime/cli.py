@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from ahmpc.config import PARAMS_FILE, SYSTEMS, Config, load_config
 from ahmpc.errors import StageFailure, UserError
-from ahmpc.supervise import stop_with_parent
+from ahmpc.supervise import STOP_SIGNALS, stop_with_parent
 
 
 class InputError(UserError):
@@ -97,6 +97,10 @@ def cli(main: Callable[[], Any]) -> None:
         raise SystemExit(1) from None
     except KeyboardInterrupt as exc:  # Interrupted, or Ctrl-C outside a pool
         signum = getattr(exc, "signum", signal.SIGINT)
+        # the stop has begun: a wrapper repeating the signal to the group (ahmpc.supervise.run_group)
+        # ends the process at once, silently, instead of raising again in the interpreter's shutdown
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_DFL)
         print(f"interrupted ({signal.Signals(signum).name}): queued jobs cancelled, workers stopped; "
               "finished jobs are kept in *.partial and resumed by a rerun of this stage", file=sys.stderr)
         raise SystemExit(128 + signum) from None
