@@ -14,7 +14,8 @@ through its biased sensor. Its gain over ``N*`` estimates how much a horizon pol
 gain per step starting from ``N*``; it is a bound to compare learners against, not a
 competitor. Its simulations are not charged to the episode (the episode's computation cost is
 ``lambda_N`` times the applied horizon, as for any policy); how many steps they took is kept
-in :attr:`RolloutImprovement.simulated_steps` for the stage's timings.
+in :attr:`RolloutImprovement.simulated_steps` (per episode: ``episode_simulated_steps``, the
+``simulated_steps`` column of the stage's episode rows).
 
 **It never loses to its base**, on every episode: the candidate ``N*`` held and then
 continued with ``N*`` is the base policy's own continuation, so the chosen total is at most
@@ -77,7 +78,7 @@ class RolloutImprovement:
         base_N: the base policy's horizon ``N*``.
         horizons: the candidate horizons (``base_N`` among them or not: it is always tried).
         hold: steps a chosen horizon is kept before the next decision (``1``: every step).
-        simulated_steps: closed-loop steps simulated so far (for the timings).
+        simulated_steps: closed-loop steps simulated so far.
         episode_simulated_steps: the same per episode, in the order they were run.
     """
 
