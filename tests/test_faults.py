@@ -873,9 +873,9 @@ def _left_after(proc: subprocess.Popen, wait_s: float = HANG_S) -> list[str]:
     return names
 
 
-def _start_tree(cmd: list[str], cwd: Path, pids: Path) -> subprocess.Popen:
+def _start_tree(cmd: list[str], cwd: Path, pids: Path, env: dict | None = None) -> subprocess.Popen:
     """``cmd`` in a new session, returned once both pool workers run their jobs."""
-    proc = subprocess.Popen(cmd, cwd=cwd, env=TREE_ENV, start_new_session=True, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env or TREE_ENV, start_new_session=True, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + START_S
     while len(list(pids.glob("*.pid"))) < 2:
@@ -912,13 +912,17 @@ def _quick_project(folder: Path, cmd: str) -> Path:
     return folder
 
 
+@pytest.mark.parametrize("shell", ["/bin/sh", "/bin/bash"])
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
-def test_signal_to_dvc_repro_stops_its_stage(tmp_path, sig):
+def test_signal_to_dvc_repro_stops_its_stage(tmp_path, sig, shell):
     """dvc ends at once on SIGTERM without stopping the command it runs: the stage sees its parent
-    go and stops its workers itself."""
+    go and stops its workers itself, also when dvc's shell ($SHELL; dash does not replace itself
+    with the command) stays alive between them."""
+    if not Path(shell).exists():
+        pytest.skip(f"no {shell}")
     cmd, pids = _pool_stage(tmp_path / "stage")
     project = _dvc_project(tmp_path / "project", cmd)
-    proc = _start_tree([sys.executable, "-m", "dvc", "repro"], project, pids)
+    proc = _start_tree([sys.executable, "-m", "dvc", "repro"], project, pids, env={**TREE_ENV, "SHELL": shell})
     _signal(proc, sig, to_group=False)
     assert _left_after(proc) == []
     assert len(list(pids.glob("*.pid"))) == 2, "queued jobs ran after the stop"

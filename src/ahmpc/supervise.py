@@ -23,6 +23,8 @@ import threading
 import time
 from typing import Sequence
 
+import psutil
+
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 PR_SET_PDEATHSIG = 1
 
@@ -134,19 +136,49 @@ def _main_thread() -> bool:
 _watching = False
 
 
+SHELLS = frozenset({"sh", "dash", "bash", "zsh", "ksh", "mksh", "fish"})
+
+
+def _shell_runner(pid: int) -> int | None:
+    """The parent of ``pid`` if ``pid`` is a shell running one command (``sh -c CMD``, how
+    ``dvc repro`` starts a stage; dash and others do not replace themselves with the command),
+    else None."""
+    try:
+        proc = psutil.Process(pid)
+        cmdline = proc.cmdline()
+        if os.path.basename(cmdline[0]) in SHELLS and "-c" in cmdline[1:]:
+            return proc.ppid()
+    except (psutil.Error, IndexError):
+        pass
+    return None
+
+
+def _ppid_of(pid: int) -> int | None:
+    try:
+        return psutil.Process(pid).ppid()
+    except psutil.Error:
+        return None
+
+
 def stop_with_parent(poll_s: float = 0.5) -> None:
     """SIGTERM to this process once its parent is gone, from a daemon thread that compares the
     parent's pid with the one at the call every ``poll_s`` (an orphan is re-parented to init or a
-    subreaper). Not the parent-death signal: that fires when the parent's *thread* that started
-    this process ends, which need not be the parent's end."""
+    subreaper). A parent that is a shell running this one command (``sh -c``) outlives the one
+    who started it, so then its own parent is watched too. Not the parent-death signal: that
+    fires when the parent's *thread* that started this process ends, which need not be the
+    parent's end."""
     global _watching
     parent = os.getppid()
     if parent == 1 or _watching:  # started by init itself: nothing to watch; or watched already
         return
     _watching = True
+    grand = _shell_runner(parent)
+
+    def alive() -> bool:
+        return os.getppid() == parent and (grand is None or _ppid_of(parent) == grand)
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while alive():
             time.sleep(poll_s)
         os.kill(os.getpid(), signal.SIGTERM)
 
