@@ -30,7 +30,7 @@ from ahmpc.runtime.pool import scratch_job
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import KeptJobs
 from ahmpc.runtime.timing import Timer
-from ahmpc.stages.inputs import check_value_function, read_episode_sets
+from ahmpc.stages.inputs import read_episode_sets, read_value_functions
 
 
 def _policy(cfg: Config, policy: str, inputs: Path):
@@ -68,13 +68,7 @@ def input_files(cfg: Config, records, system: str) -> tuple[dict, list[Path]]:
     every candidate horizon and of the predictor's reference horizon, ``SUPERVISED`` -> the
     predictor; and their paths."""
     idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
-    files, inputs = {}, []
-    for N in {*idc.vf_horizons, sup.horizons[-1]}:
-        for r in range(cfg.collect.replicates):
-            path = records.model_fixed_value_function(system, N, r)
-            check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
-            files[N, r] = {"value_function.json": path.read_bytes()}
-            inputs.append(path)
+    files, inputs = read_value_functions(cfg, records, system, sorted({*idc.vf_horizons, sup.horizons[-1]}))
     model = records.model_supervised(system)
     if not model.is_file():
         raise InputError(f"{model}: supervised horizon predictor not found; run `dvc repro train_supervised_predictor`")

@@ -26,7 +26,7 @@ from ahmpc.runtime.pool import scratch_job
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import run_evaluation
 from ahmpc.runtime.timing import Timer
-from ahmpc.stages.inputs import check_value_function, read_episode_sets
+from ahmpc.stages.inputs import read_episode_sets, read_value_functions
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, N: int, replicate: int, episode_set: str, episodes: list,
@@ -44,13 +44,7 @@ _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch fol
 def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) -> tuple[list, list[Path]]:
     """The ``(name, job)`` pairs of ``system`` on the episode sets ``sets`` (name -> episodes), in
     the order the stage runs them, and the value-function files they read (checked first)."""
-    vfs, inputs = {}, []
-    for N in cfg.collect.horizons:
-        for r in range(cfg.collect.replicates):
-            vf_path = records.model_fixed_value_function(system, N, r)
-            check_value_function(cfg, system, vf_path, f"collect_fixed_horizon@{system}")
-            vfs[N, r] = {"value_function.json": vf_path.read_bytes()}
-            inputs.append(vf_path)
+    vfs, inputs = read_value_functions(cfg, records, system, cfg.collect.horizons)
     jobs = []
     for name, episodes in sets.items():
         record = cfg.recordings.rerun and name == "test"

@@ -35,7 +35,7 @@ from ahmpc.runtime.pool import scratch_job
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import KeptJobs
 from ahmpc.runtime.timing import Timer
-from ahmpc.stages.inputs import check_value_function, read_episode_sets
+from ahmpc.stages.inputs import read_episode_sets, read_value_functions
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, policy: str, N: int, vf_N: int, replicate: int,
@@ -89,12 +89,9 @@ def main(argv: list[str] | None = None) -> None:
     for system in args.systems:
         sets[system], set_files = read_episode_sets(cfg, args.root, system)
         inputs += set_files
-        for N in grid:
-            for r in range(replicates):
-                path = records.model_fixed_value_function(system, N, r)
-                check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
-                files[system, N, r] = {"value_function.json": path.read_bytes()}
-                inputs.append(path)
+        vfs, vf_paths = read_value_functions(cfg, records, system, grid)
+        files.update({(system, *key): f for key, f in vfs.items()})
+        inputs += vf_paths
         table = records.episodes(system, "fixed")
         try:
             validation = load_episodes(args.root, system, kinds=("fixed",), episode_set="validation")

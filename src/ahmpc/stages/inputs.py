@@ -1,8 +1,8 @@
 """Input checks of the stages, run before a stage deletes or writes anything.
 
 :func:`read_episode_set` (a stored episode set), :func:`check_value_function` (a stored value
-function of the right size), :func:`check_models` (saved SAC models of the right system)
-raise :class:`ahmpc.runtime.cli.InputError` with one line naming the file and field.
+function of the right size; :func:`read_value_functions` reads every collection replicate's),
+:func:`check_models` (saved SAC models of the right system) raise :class:`ahmpc.runtime.cli.InputError` with one line naming the file and field.
 Kept apart from :mod:`ahmpc.runtime` so the stages that read only tables (figures, report)
 do not depend on the envs and the MPC.
 """
@@ -117,3 +117,17 @@ def read_episode_sets(cfg: Config, root: Path, system: str) -> tuple[dict[str, l
 
     sets = {name: read_episode_set(cfg, root, system, name) for name in EPISODE_SETS}
     return sets, [Records(root).episode_set(system, name) for name in EPISODE_SETS]
+
+
+def read_value_functions(cfg: Config, records, system: str, horizons) -> tuple[dict[tuple[int, int], dict[str, bytes]], list[Path]]:
+    """The collection value function of every ``(N, replicate)`` for ``N`` in ``horizons``, checked
+    (:func:`check_value_function`), as the files of a pool job (``{"value_function.json": bytes}``),
+    and their paths."""
+    files, paths = {}, []
+    for N in horizons:
+        for r in range(cfg.collect.replicates):
+            path = records.model_fixed_value_function(system, N, r)
+            check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
+            files[N, r] = {"value_function.json": path.read_bytes()}
+            paths.append(path)
+    return files, paths
