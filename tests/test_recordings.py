@@ -20,12 +20,12 @@ from test_faults import _Shaped, one_line_error, run_cli, tiny_raw, write_params
 
 from ahmpc.config import SYSTEMS, load_config
 from ahmpc.rollout.records import Records
-from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_horizon_policy
+from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_headroom, evaluate_horizon_policy
 from ahmpc.stages import make_episode_sets as test_set_stage
 from ahmpc.runtime.cli import RERUN_STUDY, cli
 from ahmpc.tools import recordings
 
-KINDS = ("fixed", "rl", "baselines")
+KINDS = ("fixed", "rl", "baselines", "headroom")
 
 
 def _md5s(folder: Path) -> dict[str, str]:
@@ -80,6 +80,7 @@ def study(tmp_path_factory):
         evaluate_fixed_horizons.main([*args, "--system", system])
     evaluate_horizon_policy.main(args)
     evaluate_baselines.main(args)
+    evaluate_headroom.main(args)
     written = {(s, k): (pd.read_parquet(rec.steps(s, k)), sorted(p.name for p in rec.recordings(s, k).iterdir()))
                for s in SYSTEMS for k in KINDS}
     return root, params, written

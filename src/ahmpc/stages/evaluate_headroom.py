@@ -80,11 +80,22 @@ def best_pair(matrix: pd.DataFrame) -> tuple[int, int]:
     return int(key.N.iloc[0]), int(key.vf_N.iloc[0])
 
 
+def evaluation_jobs(cfg: Config, system: str, files: dict, sets: dict[str, list], policy: str, N: int, vf_N: int,
+                    name: str) -> list[tuple[str, tuple]]:
+    """The ``(name, job)`` pairs of ``policy`` at horizon ``N`` with the value functions of ``vf_N``
+    on the set ``name`` of ``sets``, one per replicate; ``files`` maps ``(vf_N, replicate)`` to the
+    job's files (:func:`ahmpc.stages.inputs.read_value_functions`)."""
+    tag = f"{name}/{policy.replace(' ', '_')}/N{N}/vf{vf_N}"
+    return [(f"{tag}/r{r}", (cfg, system, policy, N, vf_N, r, name, sets[name],
+                             cfg.recordings.rerun and name == "test", files[vf_N, r]))
+            for r in range(cfg.collect.replicates)]
+
+
 def main(argv: list[str] | None = None) -> None:
     from ahmpc.analysis.intervals import best_fixed_horizon
 
     args, cfg, records = start(__doc__, "many", argv)
-    grid, replicates, ro = tuple(cfg.collect.horizons), cfg.collect.replicates, cfg.headroom.rollout
+    grid, ro = tuple(cfg.collect.horizons), cfg.headroom.rollout
     sets, files, inputs, fixed_validation = {}, {}, [], {}
     for system in args.systems:
         sets[system], set_files = read_episode_sets(cfg, args.root, system)
@@ -106,10 +117,8 @@ def main(argv: list[str] | None = None) -> None:
         inputs.append(table)
 
     def job(system: str, policy: str, N: int, vf_N: int, name: str) -> list[tuple[str, tuple]]:
-        tag = f"{name}/{policy.replace(' ', '_')}/N{N}/vf{vf_N}"
-        return [(f"{tag}/r{r}", (cfg, system, policy, N, vf_N, r, name, sets[system][name],
-                                 cfg.recordings.rerun and name == "test", files[system, vf_N, r]))
-                for r in range(replicates)]
+        return evaluation_jobs(cfg, system, {k[1:]: f for k, f in files.items() if k[0] == system}, sets[system],
+                               policy, N, vf_N, name)
 
     with Timer(args.root, "evaluate_headroom"):
         kept = KeptJobs(records, HEADROOM, args.systems, fingerprint(cfg, inputs, "evaluate_headroom"))

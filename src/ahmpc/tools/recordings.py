@@ -4,7 +4,8 @@
 every policy the study evaluates -- every fixed horizon with the value function of each
 collection replicate and without one, every SAC seed with and without its value function,
 iterative deepening with the value functions chosen on validation
-(``reports/baselines/<system>_choice.json``) and the supervised predictor -- with the study's
+(``reports/baselines/<system>_choice.json``), the supervised predictor and the best (horizon,
+value function) pair (``reports/headroom/<system>_choice.json``) -- with the study's
 own evaluation jobs, from what is in git: ``data/episode_sets``, the value functions, actors
 and predictor under ``models/`` and ``params.yaml``. Nothing is trained and nothing under
 ``reports/`` is written. It writes:
@@ -35,20 +36,20 @@ import pandas as pd
 
 from ahmpc.config import SYSTEMS, Config
 from ahmpc.errors import UserError
-from ahmpc.rollout.records import ITERATIVE_DEEPENING, SUPERVISED, Records
+from ahmpc.rollout.records import BEST_VF_PAIR, ITERATIVE_DEEPENING, SUPERVISED, Records
 from ahmpc.runtime.cli import InputError, cli, load, parser
 from ahmpc.runtime.files import replace_dir
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import run_evaluation
-from ahmpc.stages.inputs import read_episode_set
+from ahmpc.stages.inputs import read_episode_set, read_value_functions
 
 SCRATCH = "data/.recordings.partial"  # under the root: the tool's own records while it runs
-KINDS = ("fixed", "rl", "baselines")
+KINDS = ("fixed", "rl", "baselines", "headroom")
 
 
 def _groups(cfg: Config, records: Records, root: Path, kind: str) -> tuple[dict, list[Path]]:
     """Every system's test-set jobs of ``kind``, as the evaluate stage builds them, and their input files."""
-    from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_horizon_policy
+    from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_headroom, evaluate_horizon_policy
 
     groups, inputs = {}, []
     for system in SYSTEMS:
@@ -58,9 +59,14 @@ def _groups(cfg: Config, records: Records, root: Path, kind: str) -> tuple[dict,
             groups[system], files = evaluate_fixed_horizons.evaluation_jobs(cfg, records, system, sets)
         elif kind == "rl":
             groups[system], files = evaluate_horizon_policy.evaluation_jobs(cfg, records, system, sets)
+        elif kind == "headroom":
+            N, vf_N = _chosen(records.headroom_choice(system), "best_vf_pair", "evaluate_headroom", ("N", "vf_N"))
+            found, files = read_value_functions(cfg, records, system, [vf_N])
+            groups[system] = evaluate_headroom.evaluation_jobs(cfg, system, found, sets, BEST_VF_PAIR, N, vf_N, "test")
+            inputs.append(records.headroom_choice(system))
         else:
             found, files = evaluate_baselines.input_files(cfg, records, system)
-            chosen = _chosen_vf_horizon(records, system)
+            chosen = _chosen(records.baseline_choice(system), "iterative_deepening_vf_horizon", "evaluate_baselines")
             sup = cfg.baselines.supervised.horizons[-1]
             groups[system] = [*evaluate_baselines.evaluation_jobs(cfg, system, found, sets, ITERATIVE_DEEPENING,
                                                                   chosen, ("test",)),
@@ -70,14 +76,15 @@ def _groups(cfg: Config, records: Records, root: Path, kind: str) -> tuple[dict,
     return groups, inputs
 
 
-def _chosen_vf_horizon(records: Records, system: str) -> int:
-    path = records.baseline_choice(system)
+def _chosen(path: Path, key: str, stage: str, fields: tuple[str, ...] = ()):
+    """``key`` of the choice file ``path`` as an int, or the ints of its ``fields``."""
     try:
-        return int(json.loads(path.read_text())["iterative_deepening_vf_horizon"])
+        value = json.loads(path.read_text())[key]
+        return tuple(int(value[f]) for f in fields) if fields else int(value)
     except FileNotFoundError:
-        raise InputError(f"{path}: not found (written by `dvc repro evaluate_baselines`)") from None
+        raise InputError(f"{path}: not found (written by `dvc repro {stage}`)") from None
     except (ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"{path}: no 'iterative_deepening_vf_horizon' ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: no {key!r} ({type(exc).__name__}: {exc})") from None
 
 
 def test_set_rows(path: Path) -> pd.DataFrame:
@@ -93,7 +100,10 @@ def check_against_committed(records: Records, scratch: Records, system: str, kin
     committed = records.episodes(system, kind)
     if not committed.is_file():
         return f"{committed} is not there to compare with"
-    return compare_frames(test_set_rows(committed), pd.read_csv(scratch.episodes(system, kind)))
+    rerun, rows = pd.read_csv(scratch.episodes(system, kind)), test_set_rows(committed)
+    # a column other sets' rows fill (the rollout's simulated_steps) is empty in the test rows
+    empty = [c for c in rows.columns if c not in rerun.columns and rows[c].isna().all()]
+    return compare_frames(rows.drop(columns=empty), rerun)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -106,7 +116,8 @@ def main(argv: list[str] | None = None) -> None:
         raise UserError(f"{args.params}: recordings.rerun is false; set it to true to record the test episodes")
     records, scratch = Records(args.root), Records(args.root / SCRATCH)
     plans = {kind: _groups(cfg, records, args.root, kind) for kind in KINDS}  # every input checked first
-    workers = {"fixed": cfg.collect.workers, "rl": cfg.sac.workers, "baselines": cfg.collect.workers}
+    workers = {"fixed": cfg.collect.workers, "rl": cfg.sac.workers, "baselines": cfg.collect.workers,
+               "headroom": cfg.collect.workers}
     for kind, (groups, inputs) in plans.items():
         stamp = fingerprint(cfg, inputs, f"recordings_{kind}")
         run_evaluation(scratch, kind, groups, _job(kind), workers[kind], f"recordings {kind}", cfg.workers.backend, stamp)
@@ -134,9 +145,10 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _job(kind: str):
-    from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_horizon_policy
+    from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_headroom, evaluate_horizon_policy
 
-    return {"fixed": evaluate_fixed_horizons, "rl": evaluate_horizon_policy, "baselines": evaluate_baselines}[kind]._job
+    return {"fixed": evaluate_fixed_horizons, "rl": evaluate_horizon_policy, "baselines": evaluate_baselines,
+            "headroom": evaluate_headroom}[kind]._job
 
 
 if __name__ == "__main__":
