@@ -285,6 +285,57 @@ class SACConfig:
                   "a non-empty list of layer widths >= 1", list(layers))
 
 
+# what a learned horizon policy can observe besides the plant's observation and its last input
+# (ahmpc.envs.horizon.HorizonEnv): t / t_max, the last solve's predicted cost, its terminal value
+# V(z(x_N)), iterative deepening's decrease margin of that solve, the obstacles as projected at
+# the longest horizon (collision avoidance only)
+LearnerObservation = Literal["time", "predicted_cost", "terminal_value", "decrease_margin", "obstacles"]
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """How the horizon policy is learned (stage ``train_horizon_policy``, :mod:`ahmpc.train`) and acts.
+
+    ``checkpoint``: the model kept, the checkpoint of the best validation mean (every
+    ``sac.eval_every`` steps, step 0 included) or the last one. ``action``: ``absolute`` maps the
+    action to ``[1, N_max]`` (paper eq. 9), ``residual`` to ``clip(N* + round(delta a), 1, N_max)``
+    around the best fixed horizon ``N*`` (chosen on validation) with the actor's mean layer
+    started at zero. ``hold``: steps a chosen horizon is kept (one decision per ``hold`` steps).
+    ``change_penalty``: training-reward cost per unit of ``|N_t - N_{t-1}|`` (never in the
+    recorded costs). ``previous_N``: ``N_{t-1} / N_max`` in the observation. ``observations``:
+    see :data:`LearnerObservation`; ``margin_alpha`` the decrease factor of the margin.
+    ``normalize``: running observation and reward normalisation (SB3's ``VecNormalize``).
+    ``value_function``: ``joint`` (refitted under the agent) or ``frozen`` (the ``N*``
+    collection's, replicate 0). ``buffer``: with joint refits, ``keep`` every transition or
+    ``prune`` those made under an older value function.
+    """
+
+    checkpoint: Literal["validation", "last"]
+    action: Literal["absolute", "residual"]
+    delta: float
+    hold: int
+    change_penalty: float
+    previous_N: bool
+    observations: tuple[LearnerObservation, ...]
+    margin_alpha: float
+    normalize: bool
+    value_function: Literal["joint", "frozen"]
+    buffer: Literal["keep", "prune"]
+
+    def validate(self, key: str) -> None:
+        check(self.delta > 0, f"{key}.delta", "> 0", self.delta)
+        check(self.hold >= 1, f"{key}.hold", ">= 1", self.hold)
+        check(self.change_penalty >= 0, f"{key}.change_penalty", ">= 0", self.change_penalty)
+        check(0 < self.margin_alpha <= 1, f"{key}.margin_alpha", "in (0, 1]", self.margin_alpha)
+        check(len(set(self.observations)) == len(self.observations), f"{key}.observations", "without duplicates",
+              list(self.observations))
+
+    @property
+    def needs_best_fixed(self) -> bool:
+        """Whether training needs ``N*`` (the residual action or the frozen value function)."""
+        return self.action == "residual" or self.value_function == "frozen"
+
+
 @dataclass(frozen=True)
 class EpisodeSetConfig:
     """One stored episode set (params sections ``validation``, ``test``, ``evaluation``): its
@@ -477,6 +528,7 @@ class Config:
     collect: CollectConfig
     horizon_policy: HorizonPolicyConfig
     sac: SACConfig
+    learner: LearnerConfig
     validation: EpisodeSetConfig
     test: EpisodeSetConfig
     evaluation: EpisodeSetConfig

@@ -151,6 +151,22 @@ sac:
   backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx's gradient step is 1.8-2.6x faster (bench_sac, docs/performance.md). RL results differ by backend
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
+# How the horizon policy is learned and acts (ahmpc.config.LearnerConfig, ahmpc.train); the options
+# are scored on the validation set by the stage learner_ablations (ablations.learner_*)
+learner:
+  checkpoint: validation  # validation: keep the checkpoint of the best validation mean (every sac.eval_every
+                          # steps, step 0 included); last: the final one
+  action: absolute        # absolute: a in [-1, 1] -> N in [1, N_max] (paper eq. 9); residual: N = clip(N* + round(delta a), 1, N_max)
+  delta: 10.0             # residual: horizons per unit action
+  hold: 1                 # steps a chosen horizon is kept (one decision every hold steps)
+  change_penalty: 0.0     # training reward only: cost per unit |N_t - N_(t-1)|
+  previous_N: false       # N_(t-1) / N_max in the observation
+  observations: []        # any of time, predicted_cost, terminal_value, decrease_margin, obstacles (collision avoidance)
+  margin_alpha: 0.5       # decrease factor of the decrease_margin observation
+  normalize: false        # running observation and reward normalisation (VecNormalize)
+  value_function: joint   # joint: refitted under the agent every value_function.refit_every steps; frozen: the N* collection's
+  buffer: keep            # joint: keep every transition, or prune those made under an older value function
+
 # The stored episode sets (stage make_episode_sets), each from its own seed stream
 # (docs/protocol.md: which set decides what). validation: every design choice, tuning and the
 # choice of "the best fixed horizon"; test: the paper's 10 episodes, for the table against the

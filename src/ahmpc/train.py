@@ -1,63 +1,128 @@
-"""Learning the horizon: SAC (``sac.backend``, :mod:`ahmpc.agents.sac`) on the horizon env, value function jointly.
+"""Learning the horizon: SAC (``sac.backend``, :mod:`ahmpc.agents.sac`) on the horizon env, with the options of ``learner``.
 
 The SAC agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` (built by
-:func:`~ahmpc.envs.horizon.make_horizon_env`) whose terminal cost is a learner that adds every transition and refits the MPC's quadratic value function every
-``value_function.refit_every`` steps (pushed into the MPC as NLP parameters). A callback
-scores the deterministic policy on the stored test set every ``sac.eval_every`` steps
-(the training curve), with the value function as it is at that moment.
+:func:`~ahmpc.envs.horizon.make_horizon_env` with ``learner``'s action, hold, penalty and
+observation). Its terminal cost is, with ``learner.value_function: joint``, a learner that adds
+every transition and refits the MPC's quadratic value function every
+``value_function.refit_every`` steps (pushed into the MPC as NLP parameters), or with ``frozen``
+the value function of the ``N*`` collection, fixed for the whole run.
+
+:class:`Checkpoints` scores the deterministic policy, with the value function as it is at that
+moment, every ``sac.eval_every`` steps, at step 0 (the untrained actor) and after the last step,
+on the validation set (the choice of the checkpoint, ``learner.checkpoint``) and on the test set
+(the training curve, for reporting only). The step-0 checkpoint and the chosen one are saved as
+actors (:func:`ahmpc.agents.sac.save_sac`, ``actor_only``) with their value functions (and, with
+``learner.normalize``, the observation normalisation they were trained with).
 
 The learner's refits follow ``value_function`` (:class:`~ahmpc.value_function.ValueFunctionLearner`):
-``polyak < 1`` smooths them (the replay buffer then sees a slowly moving terminal cost rather
-than a jump every ``refit_every`` steps), ``structure`` and ``violation`` shape the fit.
-``value_function.fit_mode`` is the fixed-horizon collection's (:mod:`ahmpc.collect`): the agent
-always learns its value function jointly.
+``polyak < 1`` smooths them, ``structure`` and ``violation`` shape the fit; with
+``learner.buffer: prune`` the replay buffer drops every transition made under an older value
+function (:func:`ahmpc.agents.sac.value_function_aged_buffer`). ``value_function.fit_mode`` is
+the fixed-horizon collection's (:mod:`ahmpc.collect`).
 """
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ahmpc.agents.sac import SACHorizon, make_sac, save_sac
+from ahmpc.agents.sac import SACHorizon, make_sac, save_sac, value_function_aged_buffer, zero_mean_layer
 from ahmpc.config import Config
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.rollout.records import curve_row
-from ahmpc.value_function import ValueFunctionLearner
+from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
+
+CHECKPOINTS = ("step0", "chosen")  # the checkpoints a run keeps (folders of its output)
 
 
-class TestSetCurve(BaseCallback):
-    """Scores the deterministic policy on the test set every ``every`` steps before ``total``.
+def chosen_checkpoint(validation: pd.DataFrame, rule: str) -> int:
+    """The step of the checkpoint ``rule`` keeps, from the validation curve (``step``, ``total``):
+    ``validation``: the lowest mean validation total (step 0 included; ties: the earlier step);
+    ``last``: the last step."""
+    if validation.empty:
+        raise ValueError("no checkpoint was scored")
+    if rule == "last":
+        return int(validation.step.max())
+    if rule != "validation":
+        raise ValueError(f"learner.checkpoint must be validation or last, got {rule!r}")
+    means = validation.groupby("step").total.mean().sort_index()
+    return int(means.index[int(np.argmin(means.to_numpy()))])  # argmin: the first of equal minima
 
-    The point at ``total`` is left to the caller, after ``learn`` returns: SB3 calls the
-    callback at the last environment step *before* the last gradient step, so an evaluation
-    there would score a policy one update older than the one saved.
+
+def current_value_function(env: HorizonEnv) -> QuadraticValueFunction | None:
+    """The value function the env's MPC uses now (a learner's current fit, a fixed one, or none)."""
+    tc = env.terminal_cost
+    return tc.vf if isinstance(tc, ValueFunctionLearner) else tc
+
+
+def normalizer_of(model) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The observation normalisation of ``model``'s ``VecNormalize`` env as it is now (a copy), or ``None``."""
+    venv = model.get_vec_normalize_env()
+    if venv is None or not venv.norm_obs:
+        return None
+    return np.array(venv.obs_rms.mean, dtype=float), np.array(venv.obs_rms.var, dtype=float), float(venv.clip_obs)
+
+
+class Checkpoints(BaseCallback):
+    """Scores the deterministic policy on the validation and test sets every ``every`` steps before ``total``.
+
+    The point at ``total`` is left to the caller, after ``learn`` returns (:meth:`evaluate`): SB3
+    calls the callback at the last environment step *before* the last gradient step, so an
+    evaluation there would score a policy one update older than the one saved. Every scored
+    checkpoint that :func:`chosen_checkpoint` would keep so far is saved under ``out_dir/chosen``
+    (replacing the earlier one), step 0 also under ``out_dir/step0``.
     """
 
-    def __init__(self, cfg: Config, system: str, env: HorizonEnv, episodes: list[dict], every: int, total: int,
-                 learner: ValueFunctionLearner, seed: int, progress: bool):
+    def __init__(self, cfg: Config, system: str, env: HorizonEnv, sets: dict[str, list[dict]], every: int, total: int,
+                 seed: int, out_dir: Path, progress: bool):
         super().__init__()
-        self.cfg, self.system, self.episodes, self.every, self.total = cfg, system, episodes, every, total
-        self.learner, self.seed, self.progress = learner, seed, progress
+        self.cfg, self.system, self.train_env, self.sets, self.every, self.total = cfg, system, env, sets, every, total
+        self.seed, self.out_dir, self.progress = seed, Path(out_dir), progress
         # the evaluation env shares the (stateless) MPC, so no solver is built twice
-        self.eval_env = make_horizon_env(cfg, system, mpc=env.mpc)
-        self.rows: list[dict[str, Any]] = []
+        self.eval_env = make_horizon_env(cfg, system, mpc=env.mpc, learner=cfg.learner, N_star=env.N_star)
+        self.rows: dict[str, list[dict[str, Any]]] = {name: [] for name in sets}
+        self.chosen_episodes: pd.DataFrame | None = None
         self.t0 = time.perf_counter()
 
+    def _save(self, name: str, vf: QuadraticValueFunction | None, normalizer) -> None:
+        folder = self.out_dir / name
+        folder.mkdir(parents=True, exist_ok=True)
+        save_sac(self.model, folder / "actor.safetensors", actor_only=True)
+        (vf or QuadraticValueFunction.zero(self.train_env.plant.model.nz)).save(folder / "value_function.json")
+        if normalizer is not None:
+            mean, var, clip = normalizer
+            (folder / "normalization.json").write_text(json.dumps({"mean": mean.tolist(), "var": var.tolist(),
+                                                                   "clip": clip}, indent=1) + "\n")
+
     def evaluate(self) -> None:
-        self.eval_env.terminal_cost = self.learner.vf  # the value function as learned so far (fixed)
-        policy = SACHorizon(self.model, self.cfg.mpc.horizon_max)
-        _, eps = evaluate_policy(self.eval_env, policy, self.episodes, {"seed": self.seed})
-        row = curve_row(self.num_timesteps, self.model._n_updates, self.seed, eps, self.learner.n_fits,
-                        time.perf_counter() - self.t0)
-        self.rows.append(row)
-        if self.progress:
-            print(f"[train {self.system} seed={self.seed}] step {row['step']}: test total {row['total']:.3f} "
-                  f"(mean N {row['mean_N']:.1f}, violations {row['violations']}, {row['wall_s']:.0f} s)", flush=True)
+        vf = current_value_function(self.train_env)
+        self.eval_env.terminal_cost = vf  # the value function as it is now (fixed during the evaluation)
+        normalizer = normalizer_of(self.model)
+        policy = SACHorizon(self.model, self.cfg.mpc.horizon_max, env=self.eval_env, normalizer=normalizer)
+        learner = self.train_env.learner
+        fits = learner.n_fits if learner is not None else 0
+        for name, episodes in self.sets.items():
+            _, eps = evaluate_policy(self.eval_env, policy, episodes, {"seed": self.seed, "set": name})
+            row = curve_row(self.num_timesteps, self.model._n_updates, self.seed, eps, fits,
+                            time.perf_counter() - self.t0)
+            self.rows[name].append(row)
+            if name == "validation":
+                validation_eps = eps
+            if self.progress:
+                print(f"[train {self.system} seed={self.seed}] step {row['step']}: {name} total {row['total']:.3f} "
+                      f"(mean N {row['mean_N']:.1f}, violations {row['violations']}, {row['wall_s']:.0f} s)", flush=True)
+        if self.num_timesteps == 0:
+            self._save("step0", vf, normalizer)
+        if chosen_checkpoint(pd.DataFrame(self.rows["validation"]), self.cfg.learner.checkpoint) == self.num_timesteps:
+            self._save("chosen", vf, normalizer)
+            self.chosen_episodes = validation_eps.assign(step=self.num_timesteps)
 
     def _on_training_start(self) -> None:
         self.evaluate()
@@ -68,21 +133,54 @@ class TestSetCurve(BaseCallback):
         return True
 
 
-def train_horizon_policy(cfg: Config, system: str, seed: int, episodes: list[dict], out_dir: Path,
-                         total_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
-    """Train one SAC run; writes ``model.safetensors``, ``value_function.json``, ``curve.csv``."""
+def training_env(cfg: Config, system: str, N_star: int | None, frozen_vf: QuadraticValueFunction | None):
+    """The training env of ``cfg.learner`` (the raw :class:`HorizonEnv` and what SAC steps: the
+    same env, or a ``VecNormalize`` around it)."""
+    lrn = cfg.learner
+    if lrn.value_function == "frozen" and frozen_vf is None:
+        raise ValueError("learner.value_function frozen needs the collection's value function")
+    env = make_horizon_env(cfg, system, learner=lrn, N_star=N_star)
+    env.terminal_cost = frozen_vf if lrn.value_function == "frozen" else ValueFunctionLearner.for_model(env.plant.model, cfg)
+    if not lrn.normalize:
+        return env, env
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    return env, VecNormalize(DummyVecEnv([lambda: Monitor(env)]), gamma=cfg.sac.gamma)
+
+
+def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, list[dict]], out_dir: Path,
+                         total_steps: int | None = None, progress: bool = True, N_star: int | None = None,
+                         frozen_vf: QuadraticValueFunction | None = None) -> dict[str, Any]:
+    """Train one SAC run with the options of ``cfg.learner``; ``sets`` the ``validation`` and
+    ``test`` episodes. Writes ``model.safetensors`` (the final training state),
+    ``value_function.json`` (the final one), ``curve.csv`` (test set), ``validation_curve.csv``,
+    ``validation_episodes.csv`` (the chosen checkpoint's episode rows) and the checkpoints
+    ``step0/`` and ``chosen/`` (``actor.safetensors``, ``value_function.json``)."""
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
-    env = make_horizon_env(cfg, system)
-    learner = env.terminal_cost = ValueFunctionLearner.for_model(env.plant.model, cfg)
-    model = make_sac(cfg, env, seed, system)
-    curve = TestSetCurve(cfg, system, env, episodes, cfg.sac.eval_every, total_steps, learner, seed, progress)
-    model.learn(total_timesteps=total_steps, callback=curve, progress_bar=False)
-    curve.evaluate()  # the policy and value function that are saved below
+    lrn = cfg.learner
+    env, stepped = training_env(cfg, system, N_star, frozen_vf)
+    buffer = value_function_aged_buffer() if lrn.value_function == "joint" and lrn.buffer == "prune" else None
+    model = make_sac(cfg, stepped, seed, system, replay_buffer_class=buffer)
+    if lrn.action == "residual":
+        zero_mean_layer(model)  # training starts at N*
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    checkpoints = Checkpoints(cfg, system, env, sets, cfg.sac.eval_every, total_steps, seed, out_dir, progress)
+    model.learn(total_timesteps=total_steps, callback=checkpoints, progress_bar=False)
+    checkpoints.evaluate()  # the policy and value function that are saved below
     save_sac(model, out_dir / "model.safetensors")
-    learner.vf.save(out_dir / "value_function.json")
-    pd.DataFrame(curve.rows).to_csv(out_dir / "curve.csv", index=False)
-    return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits,
-            "final_test_total": curve.rows[-1]["total"], "wall_s": time.perf_counter() - t0}
+    (current_value_function(env) or QuadraticValueFunction.zero(env.plant.model.nz)).save(out_dir / "value_function.json")
+    pd.DataFrame(checkpoints.rows["test"]).to_csv(out_dir / "curve.csv", index=False)
+    validation = pd.DataFrame(checkpoints.rows["validation"])
+    validation.to_csv(out_dir / "validation_curve.csv", index=False)
+    checkpoints.chosen_episodes.to_csv(out_dir / "validation_episodes.csv", index=False)
+    chosen = chosen_checkpoint(validation, lrn.checkpoint)
+    at = validation.set_index("step").total
+    learner = env.learner
+    return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits if learner else 0,
+            "final_test_total": checkpoints.rows["test"][-1]["total"], "checkpoint": lrn.checkpoint,
+            "chosen_step": chosen, "chosen_validation_total": float(at[chosen]),
+            "step0_validation_total": float(at[0]), "N_star": N_star,
+            "buffer_dropped": int(getattr(model.replay_buffer, "dropped", 0)), "wall_s": time.perf_counter() - t0}

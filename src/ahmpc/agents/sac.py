@@ -106,11 +106,12 @@ def resolve_device(backend: str, device: str) -> str:
 
 
 def make_sac(cfg, env, seed: int, system: str, backend: str | None = None,
-             optimizer_kwargs: dict[str, Any] | None = None):
+             optimizer_kwargs: dict[str, Any] | None = None, replay_buffer_class=None):
     """SAC with the paper's settings (docs/design.md §4); the rest are SB3's SAC-paper defaults.
 
     ``backend`` overrides ``cfg.sac.backend`` (the benchmark builds both);
-    ``optimizer_kwargs`` go to the SB3 policy's Adam (benchmark candidates only).
+    ``optimizer_kwargs`` go to the SB3 policy's Adam (benchmark candidates only);
+    ``replay_buffer_class`` replaces SB3's replay buffer (e.g. :class:`ValueFunctionAgedBuffer`).
     """
     s = cfg.sac
     backend = s.backend if backend is None else backend
@@ -124,8 +125,53 @@ def make_sac(cfg, env, seed: int, system: str, backend: str | None = None,
         learning_rate=s.learning_rate, buffer_size=s.buffer_size, learning_starts=s.learning_starts,
         batch_size=s.batch_size, tau=s.tau, gamma=s.gamma, train_freq=1, gradient_steps=1,
         ent_coef="auto", seed=sac_seed(seed, system), device=device if backend == "sb3" else "cpu", verbose=0,
-        policy_kwargs=policy_kwargs,
+        policy_kwargs=policy_kwargs, replay_buffer_class=replay_buffer_class,
     )
+
+
+def zero_mean_layer(model) -> None:
+    """Set the actor's mean layer (weights and bias) of ``model`` (either backend) to zero, so
+    the deterministic action is 0 at every observation until training moves it (the residual
+    action then starts at ``N*``); the layers before it and the log-std layer are untouched."""
+    if _backend_of(model) == "sbx":
+        import jax
+
+        params = model.policy.actor_state.params
+        mean = f"Dense_{len(model.policy.net_arch_pi)}"  # the hidden layers, then mean, then log-std
+        inner = dict(params["params"])
+        inner[mean] = jax.tree.map(jax.numpy.zeros_like, inner[mean])
+        model.policy.actor_state = model.policy.actor_state.replace(params={**params, "params": inner})
+    else:
+        import torch
+
+        with torch.no_grad():
+            model.actor.mu.weight.zero_()
+            model.actor.mu.bias.zero_()
+
+
+def value_function_aged_buffer():
+    """SB3's replay buffer that keeps only the transitions made under the current value function
+    (the class; built here so that SB3 is imported only where SAC is)."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    class ValueFunctionAgedBuffer(ReplayBuffer):
+        """Every transition carries the value-function version its solves used (``info["vf_version"]``,
+        :meth:`ahmpc.envs.horizon.HorizonEnv.step`); the first transition of a newer version
+        empties the buffer, so sampling never sees a transition older than the current value
+        function. ``dropped`` counts the transitions dropped so far."""
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.version, self.dropped = 0, 0
+
+        def add(self, obs, next_obs, action, reward, done, infos) -> None:
+            version = max(int(info.get("vf_version", 0)) for info in infos)
+            if version > self.version:
+                self.dropped += self.size()
+                self.pos, self.full, self.version = 0, False, version
+            super().add(obs, next_obs, action, reward, done, infos)
+
+    return ValueFunctionAgedBuffer
 
 
 def _box(tensors: dict[str, np.ndarray], name: str, dtype: str):
@@ -261,11 +307,13 @@ def _same_shapes(target, loaded) -> None:
 
 
 def horizon_observation_shape(cfg, system: str) -> tuple[int, ...]:
-    """The horizon env's observation shape (plant observation + last input) without building an MPC."""
+    """The learned policy's observation shape (plant observation, last input and the extras of
+    ``cfg.learner``: :func:`ahmpc.envs.horizon.extras_size`) without building an MPC."""
     from ahmpc.envs import make_plant
+    from ahmpc.envs.horizon import extras_size
 
     plant = make_plant(cfg, system)
-    return (plant.observation_space.shape[0] + plant.model.nu,)
+    return (plant.observation_space.shape[0] + plant.model.nu + extras_size(cfg.learner, plant),)
 
 
 def load_sac(path: str | Path, backend: str, cfg=None, system: str | None = None):
@@ -325,12 +373,26 @@ def restore_sac(model, path: str | Path) -> None:
 
 @dataclass
 class SACHorizon:
-    """A trained SAC policy (either backend), deterministic (``sigma = 0``) as in the paper's evaluation."""
+    """A trained SAC policy (either backend), deterministic (``sigma = 0``) as in the paper's evaluation.
+
+    Bound to its ``env`` (a :class:`~ahmpc.envs.horizon.HorizonEnv` with the learner's options)
+    it acts as in training: the env maps the action (:meth:`HorizonEnv.action_horizon`) and
+    between decisions (``learner.hold``) the last horizon is kept. ``normalizer`` (observation
+    mean, variance, clip) is the running normalisation it was trained with, frozen.
+    """
 
     model: Any  # a SAC model (stable_baselines3 or sbx) or its policy (load_sac): anything with predict
     horizon_max: int
     name: str = "RL"
+    env: Any = None
+    normalizer: Any = None
 
     def horizon(self, obs: np.ndarray) -> int:
+        env = self.env
+        if env is not None and not env.decides_now():
+            return env.N_prev
+        if self.normalizer is not None:
+            mean, var, clip = self.normalizer
+            obs = np.clip((obs - mean) / np.sqrt(var + 1e-8), -clip, clip).astype(np.float32)
         action, _ = self.model.predict(obs, deterministic=True)
-        return action_to_horizon(action, self.horizon_max)
+        return action_to_horizon(action, self.horizon_max) if env is None else env.action_horizon(action)

@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ahmpc.config import Config, HorizonCostConfig, load_config
+from ahmpc.config import Config, HorizonCostConfig, LearnerConfig, load_config
 from ahmpc.envs import make_plant
 from ahmpc.envs.plant import PlantEnv
 from ahmpc.mpc import MPC, WarmStart, make_mpc
@@ -25,6 +25,18 @@ def action_to_horizon(a: float | np.ndarray, horizon_max: int) -> int:
     """
     a = float(np.clip(np.asarray(a, dtype=float).ravel()[0], -1.0, 1.0))
     return int(np.floor(1.0 + (a + 1.0) / 2.0 * (horizon_max - 1) + 0.5))
+
+
+def residual_horizon(a: float | np.ndarray, N_star: int, delta: float, horizon_max: int) -> int:
+    """The residual action around ``N*``: ``clip(N* + round(delta a), 1, N_max)``, ``a`` clipped to
+    ``[-1, 1]`` first and rounded half up (as :func:`action_to_horizon`); ``a = 0`` gives ``N*``."""
+    a = float(np.clip(np.asarray(a, dtype=float).ravel()[0], -1.0, 1.0))
+    return int(np.clip(N_star + np.floor(delta * a + 0.5), 1, horizon_max))
+
+
+def signed_log(v: float) -> float:
+    """``sign(v) log(1 + |v|)``: costs and values of any size on one scale; 0 for a non-finite ``v``."""
+    return float(np.sign(v) * np.log1p(abs(v))) if np.isfinite(v) else 0.0
 
 
 def horizon_to_action(N: int, horizon_max: int) -> float:
@@ -63,18 +75,32 @@ class HorizonEnv(gym.Env):
             transition is added and whose current fit is the terminal cost (joint learning;
             the solver is never rebuilt, the weights are NLP parameters).
 
+        learner: how a learned policy acts and observes (:class:`~ahmpc.config.LearnerConfig`);
+            ``None`` (fixed horizons, baselines): the paper's action and observation.
+        N_star: the best fixed horizon, the centre of ``learner.action: residual``.
+
     ## Action Space
     ``Box(-1, 1, (1,))``, mapped to the horizon ``N in [1, N_max]`` by :func:`action_to_horizon`
-    (paper eq. 9); :meth:`step_horizon` takes ``N`` directly.
+    (paper eq. 9), or with ``learner.action: residual`` to ``N*`` plus a bounded change
+    (:func:`residual_horizon`); :meth:`step_horizon` takes ``N`` directly. With
+    ``learner.hold = k > 1`` one :meth:`step` applies its horizon for ``k`` closed-loop steps
+    (fewer at the episode's end) and returns their summed reward; a policy acting through
+    :meth:`step_horizon` keeps ``N`` between decisions itself (:meth:`decides_now`).
 
     ## Observation Space
     The plant's observation followed by the last applied input ``u_{t-1}``, scaled by
-    ``1 / max(|u_max|, 1)`` per component (zero after a reset).
+    ``1 / max(|u_max|, 1)`` per component (zero after a reset), then the learner's extras
+    (:meth:`extras`, in this order): ``N_{t-1} / N_max`` (``previous_N``), ``t / t_max``, the
+    last solve's predicted cost, its terminal value ``V(z(x_N))`` and decrease margin (all three
+    as :func:`signed_log`, 0 before the episode's first solve or after a failed one), and the
+    obstacles as projected at the longest horizon, relative to the vehicle (collision avoidance,
+    scaled as the plant's own obstacle observation).
 
     ## Rewards
     ``-reward_scale * R`` with ``R = R_P(s') + lambda_C (t_max - t) R_C(s') + lambda_N N``
     (:func:`horizon_cost`): the plant's stage cost after the step, the violation penalty
-    and the computation cost of the horizon.
+    and the computation cost of the horizon; with ``learner.change_penalty`` the reward (never
+    the recorded cost) also pays that much per unit of ``|N_t - N_{t-1}|``.
 
     ## Episode End
     As the plant: violations and the goal terminate, the time limit truncates.
@@ -86,15 +112,22 @@ class HorizonEnv(gym.Env):
 
     metadata = {"render_modes": PlantEnv.metadata["render_modes"], "render_fps": PlantEnv.metadata["render_fps"]}
 
-    def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig, terminal_cost: TerminalCost = None):
+    def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig, terminal_cost: TerminalCost = None,
+                 learner: LearnerConfig | None = None, N_star: int | None = None):
         self.plant = plant
         self.mpc = mpc
         self.cost = cost
         self.terminal_cost = terminal_cost
         self.horizon_max = mpc.horizon_max
+        if learner is not None and learner.action == "residual" and not (N_star and 1 <= N_star <= mpc.horizon_max):
+            raise ValueError(f"learner.action residual needs N* in [1, {mpc.horizon_max}], got {N_star!r}")
+        self.options, self.N_star = learner, N_star
+        self.N_prev: int | None = None  # the horizon of the last step (None after a reset)
+        self._solve: tuple | None = None  # (record, P_stage, theta) of the episode's last solve
         nu = plant.model.nu
-        low = np.concatenate([plant.observation_space.low, np.full(nu, -np.inf)]).astype(np.float32)
-        high = np.concatenate([plant.observation_space.high, np.full(nu, np.inf)]).astype(np.float32)
+        n_extra = extras_size(learner, plant)
+        low = np.concatenate([plant.observation_space.low, np.full(nu + n_extra, -np.inf)]).astype(np.float32)
+        high = np.concatenate([plant.observation_space.high, np.full(nu + n_extra, np.inf)]).astype(np.float32)
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
         self.render_mode = plant.render_mode
@@ -134,17 +167,84 @@ class HorizonEnv(gym.Env):
 
     def _obs(self, plant_obs: np.ndarray) -> np.ndarray:
         u_scale = 1.0 / np.maximum(np.abs(self.plant.model.u_ub), 1.0)
-        return np.concatenate([plant_obs, self.u_prev * u_scale]).astype(np.float32)
+        parts = [plant_obs, self.u_prev * u_scale]
+        if self.options is not None:
+            parts.append(self.extras())
+        return np.concatenate(parts).astype(np.float32)
+
+    def extras(self) -> np.ndarray:
+        """The learner's observation extras (see the class docstring), empty without options."""
+        o, plant = self.options, self.plant
+        if o is None:
+            return np.zeros(0)
+        out: list[float] = []
+        if o.previous_N:
+            out.append(0.0 if self.N_prev is None else self.N_prev / self.horizon_max)
+        if "time" in o.observations:
+            out.append(plant.t / plant.max_steps)
+        record, P_stage, theta = self._solve if self._solve is not None else (None, None, None)
+        ok = record is not None and record.success and np.all(np.isfinite(record.x_pred))
+        if "predicted_cost" in o.observations:
+            out.append(signed_log(record.cost) if ok else 0.0)
+        if "terminal_value" in o.observations:
+            value = 0.0
+            if ok and theta is not None:
+                V = QuadraticValueFunction.from_theta(theta, plant.model.nz)
+                value = signed_log(V(np.asarray(plant.model.z(record.x_pred[-1], P_stage[-1])).ravel()))
+            out.append(value)
+        if "decrease_margin" in o.observations:
+            margin = 0.0
+            if ok and theta is not None and record.N >= 1:
+                from ahmpc.agents.baselines import decrease_margin  # agents import this module
+
+                margin = signed_log(decrease_margin(self.mpc, record, P_stage, theta, o.margin_alpha))
+            out.append(margin)
+        if "obstacles" in o.observations and hasattr(plant, "projected_obstacles"):
+            from ahmpc.envs.collision_avoidance import OBS_SCALE
+
+            far = plant.projected_obstacles(self.horizon_max + 1)[-1]
+            out.extend(np.concatenate([(far[:, :2] - plant.x[:2]) * OBS_SCALE, far[:, 2:3]], axis=1).ravel())
+        return np.asarray(out, dtype=float)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs, info = self.plant.reset(seed=seed, options=options)
         self.u_prev = np.zeros(self.plant.model.nu)
         self.warm = None
+        self.N_prev, self._solve = None, None
         return self._obs(obs), info
 
+    def action_horizon(self, action) -> int:
+        """The horizon of an agent's action: paper eq. (9), or the residual around ``N*``."""
+        o = self.options
+        if o is not None and o.action == "residual":
+            return residual_horizon(action, self.N_star, o.delta, self.horizon_max)
+        return action_to_horizon(action, self.horizon_max)
+
+    @property
+    def hold(self) -> int:
+        return 1 if self.options is None else self.options.hold
+
+    def decides_now(self) -> bool:
+        """Whether the next step takes a new decision: every ``hold`` steps of the episode
+        (``t = 0, hold, 2 hold, ...``); otherwise the horizon of the last step is kept."""
+        return self.N_prev is None or self.plant.t % self.hold == 0
+
     def step(self, action):
-        return self.step_horizon(action_to_horizon(action, self.horizon_max))
+        N = self.action_horizon(action)
+        version = self.vf_version
+        obs, reward, terminated, truncated, info = self.step_horizon(N)
+        while not (terminated or truncated or self.decides_now()):  # the rest of the hold
+            obs, r, terminated, truncated, info = self.step_horizon(N)
+            reward += r
+        if self.options is not None:
+            info["vf_version"] = version  # the oldest value function this step's solves used
+        return obs, reward, terminated, truncated, info
+
+    @property
+    def vf_version(self) -> int:
+        """How many refits the terminal cost has had (0 for a fixed one): the value function's version."""
+        return 0 if self.learner is None else self.learner.n_fits
 
     def step_horizon(self, N: int):
         """One closed-loop step with horizon ``N`` (what every horizon policy calls).
@@ -156,6 +256,7 @@ class HorizonEnv(gym.Env):
         P_stage = self.P_stage = plant.mpc_parameters(N)
         record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
         self.last_record = record
+        self._solve = (record, P_stage, self.theta)
         obs, _, terminated, truncated, pinfo = plant.step(record.u0)
         self.u_prev = pinfo["u"]
         parts = horizon_cost(pinfo["stage_cost_next"], pinfo["violation"], plant.t, plant.max_steps, N, self.cost)
@@ -170,22 +271,40 @@ class HorizonEnv(gym.Env):
             "success": record.success, "iterations": record.iterations,
             "fallback_used": record.fallback_used, "plan_reused": record.plan_reused,
         }
-        reward = -self.cost.reward_scale * parts["cost_total"]
+        penalty = 0.0
+        if self.options is not None and self.N_prev is not None:
+            penalty = self.options.change_penalty * abs(N - self.N_prev)
+        self.N_prev = N
+        reward = -self.cost.reward_scale * (parts["cost_total"] + penalty)
         return self._obs(obs), float(reward), bool(terminated), bool(truncated), info
 
     def render(self):
         return self.plant.render()
 
 
+def extras_size(learner: LearnerConfig | None, plant: PlantEnv) -> int:
+    """The number of observation extras of :meth:`HorizonEnv.extras` for ``learner`` on ``plant``."""
+    if learner is None:
+        return 0
+    scalars = ("time", "predicted_cost", "terminal_value", "decrease_margin")
+    n = int(learner.previous_N) + sum(name in learner.observations for name in scalars)
+    if "obstacles" in learner.observations and hasattr(plant, "projected_obstacles"):
+        n += 3 * plant.cfg.n_obstacles
+    return n
+
+
 def make_horizon_env(cfg: Config | None, system: str, mpc: MPC | None = None, terminal_cost: TerminalCost = None,
-                     render_mode: str | None = None) -> HorizonEnv:
+                     render_mode: str | None = None, learner: LearnerConfig | None = None,
+                     N_star: int | None = None) -> HorizonEnv:
     """Horizon env of ``system``; ``mpc`` may be shared between envs (it is stateless).
 
-    ``terminal_cost`` (``None``, a value function or a learner): see :class:`HorizonEnv`.
+    ``terminal_cost`` (``None``, a value function or a learner), ``learner`` and ``N_star``
+    (a learned policy's action and observation): see :class:`HorizonEnv`.
     """
     cfg = cfg or load_config()
     plant = make_plant(cfg, system, render_mode)
-    return HorizonEnv(plant, mpc or make_mpc(cfg, system), getattr(cfg.horizon_policy, system), terminal_cost)
+    return HorizonEnv(plant, mpc or make_mpc(cfg, system), getattr(cfg.horizon_policy, system), terminal_cost,
+                      learner, N_star)
 
 
 # entry points of the registered horizon-env ids (ahmpc.registration)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from ahmpc.agents import HorizonPolicy
-from ahmpc.config import Config
+from ahmpc.config import Config, LearnerConfig
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.value_function import QuadraticValueFunction
@@ -16,14 +16,18 @@ from ahmpc.value_function import QuadraticValueFunction
 
 def evaluate_job(cfg: Config, system: str, policy: HorizonPolicy | Callable[[HorizonEnv], HorizonPolicy],
                  vf_path: str | None, use_vf: bool, episodes: list[dict], labels: dict,
-                 record_dir: str | None, progress: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+                 record_dir: str | None, progress: str | None = None, learner: LearnerConfig | None = None,
+                 N_star: int | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Score ``policy`` on ``episodes``; the value function from ``vf_path`` if ``use_vf``.
+
+    ``learner`` and ``N_star``: the observation and action of a learned policy's env
+    (:class:`ahmpc.envs.horizon.HorizonEnv`; ``None`` for every other policy).
 
     ``policy`` may be a factory taking the env, for a policy bound to it (iterative deepening
     solves the env's MPC itself). With ``progress`` (e.g. ``"cart_pendulum test N=10"``) one
     line with the mean total and mean horizon is printed when done."""
     vf = QuadraticValueFunction.load(vf_path) if (use_vf and vf_path) else None
-    env = make_horizon_env(cfg, system, terminal_cost=vf)
+    env = make_horizon_env(cfg, system, terminal_cost=vf, learner=learner, N_star=N_star)
     if not hasattr(policy, "horizon"):
         policy = policy(env)
     steps, eps = evaluate_policy(env, policy, episodes, {**labels, "vf": bool(use_vf)},

@@ -48,6 +48,7 @@ KINDS = ("fixed", "rl")  # what the paper's tables and figures read; the baselin
 BASELINES = "baselines"
 HEADROOM = "headroom"  # the best (horizon, value function) pair and the rollout bound (stage evaluate_headroom)
 RL = "RL"
+RL_STEP0 = "RL step 0"  # the learned policy's own untrained actor (its step-0 checkpoint), kind "rl"
 ITERATIVE_DEEPENING, SUPERVISED, ORACLE = "iterative deepening", "supervised", "oracle"  # policy labels
 VF_PAIR, BEST_VF_PAIR, ROLLOUT = "vf pair", "best vf pair", "rollout"  # policy labels of kind HEADROOM
 WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy", BASELINES: "evaluate_baselines",
@@ -93,6 +94,11 @@ def rl_labels(seed: int, episode_set: str = "test") -> dict[str, Any]:
     """``LABELS`` (without ``vf``) of the RL policy of run ``seed`` on ``episode_set``."""
     return {"policy": RL, "kind": "rl", "N_fixed": -1, "seed": seed, "replicate": -1, "set": episode_set}
 
+
+
+def rl_step0_labels(seed: int, episode_set: str = "evaluation") -> dict[str, Any]:
+    """``LABELS`` (without ``vf``) of run ``seed``'s step-0 checkpoint (the untrained actor) on ``episode_set``."""
+    return {**rl_labels(seed, episode_set), "policy": RL_STEP0}
 
 
 def baseline_labels(policy: str, vf_N: int, replicate: int, episode_set: str) -> dict[str, Any]:
@@ -374,6 +380,21 @@ class Records:
 
     def model_rl_value_function(self, system: str, seed: int) -> Path:
         return self.model_rl_dir(system) / f"seed{seed}" / "value_function.json"
+
+    def model_rl_checkpoint(self, system: str, seed: int, checkpoint: str) -> Path:
+        """The folder of a kept checkpoint of run ``seed`` (``chosen``: the seed's folder itself;
+        ``step0``: its untrained actor), with ``actor.safetensors``, ``value_function.json`` and,
+        if the run normalised its observations, ``normalization.json``."""
+        folder = self.model_rl_dir(system) / f"seed{seed}"
+        return folder if checkpoint == "chosen" else folder / checkpoint
+
+    def model_rl_learner(self, system: str, seed: int) -> Path:
+        """How run ``seed`` acts (``N*`` of a residual action) and which checkpoint it kept."""
+        return self.model_rl_dir(system) / f"seed{seed}" / "learner.json"
+
+    def validation_curve(self, system: str) -> Path:
+        """Validation-set cost of every checkpoint of every seed (what the checkpoint is chosen on)."""
+        return self.reports / "rl" / f"{system}_validation_curve.csv"
 
     def model_supervised(self, system: str) -> Path:
         return self.models / system / "supervised.safetensors"

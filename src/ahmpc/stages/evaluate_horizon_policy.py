@@ -1,23 +1,28 @@
-"""Stage ``evaluate_horizon_policy``: the final SAC policy of every seed on every episode set.
+"""Stage ``evaluate_horizon_policy``: the kept SAC policy of every seed on every episode set.
 
-With and without its jointly learned value function, through the same rollout code and
+The checkpoint ``learner.checkpoint`` kept (policy ``RL``), with and without its value function,
+on every set, and the seed's step-0 checkpoint (policy ``RL step 0``, the untrained actor with
+the value function of that moment) on the evaluation set, through the same rollout code and
 record format as the fixed horizons: ``data/eval/<system>/rl_steps.parquet``,
 ``reports/eval/<system>_rl_episodes.csv`` (columns ``set`` and ``seed``), recordings of the
-test-set episodes under ``data/recordings/<system>/rl``. The actors and value functions are read
-from ``models/<system>/rl/seed<s>/`` (what ``train_horizon_policy`` keeps in git). Every episode
-set, model and value function is checked before anything is written; each output is replaced whole. A job is
-(set, system, seed, vf); finished jobs are kept in ``data/eval/<system>/rl_jobs.partial/`` and
-not rerun after an interruption (same config, inputs and code).
+test-set episodes under ``data/recordings/<system>/rl``. The actors, value functions and
+``learner.json`` (``N*``) are read from ``models/<system>/rl/seed<s>/`` (what
+``train_horizon_policy`` keeps in git); each acts with the observation and action of
+``learner``. Every episode set, model and value function is checked before anything is
+written; each output is replaced whole. A job is (set, system, seed, checkpoint, vf); finished
+jobs are kept in ``data/eval/<system>/rl_jobs.partial/`` and not rerun after an interruption
+(same config, inputs and code).
 """
 
 from __future__ import annotations
 
+import json
 from functools import partial
 from pathlib import Path
 
 from ahmpc.config import Config
-from ahmpc.rollout.records import rl_labels
-from ahmpc.runtime.cli import cli, start
+from ahmpc.rollout.records import rl_labels, rl_step0_labels
+from ahmpc.runtime.cli import InputError, cli, start
 from ahmpc.runtime.pool import scratch_job
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import run_evaluation
@@ -25,16 +30,25 @@ from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import check_models, check_value_function, read_episode_sets
 
 
-def _evaluate(folder: Path, cfg: Config, system: str, seed: int, use_vf: bool, episode_set: str, episodes: list,
-              record: bool, inputs: Path):
+def _evaluate(folder: Path, cfg: Config, system: str, seed: int, checkpoint: str, use_vf: bool, episode_set: str,
+              episodes: list, record: bool, inputs: Path):
+    import numpy as np
 
     from ahmpc.agents.sac import SACHorizon, load_sac
     from ahmpc.rollout.jobs import evaluate_job
 
-    policy = SACHorizon(load_sac(inputs / "actor.safetensors", cfg.sac.backend, cfg, system), cfg.mpc.horizon_max)
-    return evaluate_job(cfg, system, policy, str(inputs / "value_function.json"), use_vf, episodes,
-                        rl_labels(seed, episode_set), str(folder) if record else None,
-                        progress=f"{system} {episode_set} RL seed={seed}")
+    actor = load_sac(inputs / "actor.safetensors", cfg.sac.backend, cfg, system)
+    norm = inputs / "normalization.json"
+    normalizer = None
+    if norm.is_file():
+        n = json.loads(norm.read_text())
+        normalizer = (np.asarray(n["mean"]), np.asarray(n["var"]), float(n["clip"]))
+    N_star = json.loads((inputs / "learner.json").read_text())["N_star"]
+    labels = rl_labels(seed, episode_set) if checkpoint == "chosen" else rl_step0_labels(seed, episode_set)
+    return evaluate_job(cfg, system, lambda env: SACHorizon(actor, cfg.mpc.horizon_max, env=env, normalizer=normalizer),
+                        str(inputs / "value_function.json"), use_vf, episodes, labels,
+                        str(folder) if record else None, progress=f"{system} {episode_set} {labels['policy']} seed={seed}",
+                        learner=cfg.learner, N_star=N_star)
 
 
 _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch folders
@@ -44,16 +58,26 @@ def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) ->
     """The ``(name, job)`` pairs of ``system`` on the episode sets ``sets`` (name -> episodes), in
     the order the stage runs them, and the actor and value-function files they read (checked
     first: a bad model fails before any job runs)."""
-    check_models(cfg, [(system, records.model_rl_actor(system, s)) for s in cfg.sac.seeds])
+    checkpoints = {"chosen": None, "step0": "evaluation"}  # checkpoint -> the one set it is scored on (None: all)
+    check_models(cfg, [(system, records.model_rl_checkpoint(system, s, c) / "actor.safetensors")
+                       for s in cfg.sac.seeds for c in checkpoints])
     files, inputs = {}, []
     for s in cfg.sac.seeds:
-        actor, vf = records.model_rl_actor(system, s), records.model_rl_value_function(system, s)
-        check_value_function(cfg, system, vf, "train_horizon_policy")
-        files[s] = {"actor.safetensors": actor.read_bytes(), "value_function.json": vf.read_bytes()}
-        inputs += [actor, vf]
-    jobs = [(f"{name}/seed{s}/{'vf' if use_vf else 'novf'}",
-             (cfg, system, s, use_vf, name, episodes, cfg.recordings.rerun and name == "test", files[s]))
-            for name, episodes in sets.items() for s in cfg.sac.seeds for use_vf in (True, False)]
+        learner = records.model_rl_learner(system, s)
+        if not learner.is_file():
+            raise InputError(f"{learner} not found; run `dvc repro train_horizon_policy`")
+        for c in checkpoints:
+            folder = records.model_rl_checkpoint(system, s, c)
+            check_value_function(cfg, system, folder / "value_function.json", "train_horizon_policy")
+            paths = [folder / n for n in ("actor.safetensors", "value_function.json", "normalization.json")
+                     if (folder / n).is_file()] + [learner]
+            files[s, c] = {p.name: p.read_bytes() for p in paths}
+            inputs += paths
+    jobs = [(f"{name}/seed{s}/{c}/{'vf' if use_vf else 'novf'}".replace("/chosen/", "/"),
+             (cfg, system, s, c, use_vf, name, episodes, cfg.recordings.rerun and name == "test" and c == "chosen",
+              files[s, c]))
+            for c, only in checkpoints.items() for name, episodes in sets.items() if only in (None, name)
+            for s in cfg.sac.seeds for use_vf in ((True, False) if c == "chosen" else (True,))]
     return jobs, inputs
 
 
@@ -69,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
                                 fingerprint(cfg, inputs, "evaluate_horizon_policy"))
         for system, eps in tables.items():
             print(system)
-            print(eps.groupby(["set", "seed", "vf"])[["performance", "computation", "constraint", "total",
+            print(eps.groupby(["set", "policy", "seed", "vf"])[["performance", "computation", "constraint", "total",
                                                       "mean_N"]].mean().to_string())
 
 

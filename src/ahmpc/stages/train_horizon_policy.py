@@ -1,9 +1,14 @@
-"""Stage ``train_horizon_policy``: SAC horizon policies with joint value functions, every seed.
+"""Stage ``train_horizon_policy``: SAC horizon policies with the options of ``learner``, every seed.
 
-Writes ``data/rl/<system>/seed<s>/{model.safetensors, value_function.json, curve.csv, provenance.json}``
-and ``reports/rl/<system>_curve.csv`` (test-set cost every ``sac.eval_every`` steps,
-all seeds); the actor's weights (:func:`ahmpc.agents.sac.save_actor`) and the value function of
-every seed again under ``models/<system>/rl/seed<s>/`` (kept in git: what the evaluations read). All (system, seed) runs share one pool of ``sac.workers`` processes (or Ray
+Writes ``data/rl/<system>/seed<s>/`` (:func:`ahmpc.train.train_horizon_policy`'s files and
+``provenance.json``), ``reports/rl/<system>_curve.csv`` (test-set cost every ``sac.eval_every``
+steps, all seeds: for reporting only) and ``reports/rl/<system>_validation_curve.csv`` (the
+validation-set cost the checkpoint is chosen on, ``learner.checkpoint``); under
+``models/<system>/rl/seed<s>/`` (kept in git: what the evaluations read) the chosen checkpoint's
+actor and value function, the step-0 checkpoint in ``step0/`` and ``learner.json`` (``N*``, the
+chosen step). ``N*``, the best fixed horizon on the validation set (the results page's rule,
+:func:`ahmpc.analysis.intervals.best_fixed_horizon`), is read from the fixed-horizon records
+when ``learner`` needs it (a residual action, the frozen value function of its collection). All (system, seed) runs share one pool of ``sac.workers`` processes (or Ray
 tasks, ``workers.backend``), one thread each, longest runs first: dvc runs stages one at a
 time, so a per-system stage would leave a core idle while its third seed trains. Each
 finished run is kept in ``data/rl/<system>.partial/`` and not retrained by a rerun with the
@@ -13,27 +18,59 @@ same config, test set and code.
 from __future__ import annotations
 
 import json
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
 from ahmpc.config import Config
-from ahmpc.rollout.records import Records
-from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.rollout.records import Records, load_episodes
+from ahmpc.runtime.cli import InputError, cli, load, parser
 from ahmpc.runtime.files import atomic_file, in_scratch, replace_dir_with_files, write_json
 from ahmpc.runtime.pool import run_pool
 from ahmpc.runtime.provenance import fingerprint, write_provenance
 from ahmpc.runtime.resume import Partial
 from ahmpc.runtime.signals import pin_threads
 from ahmpc.runtime.timing import Timer
-from ahmpc.stages.inputs import read_episode_set
+from ahmpc.stages.inputs import check_value_function, read_episode_set
 
 
-def _train(folder: Path, cfg: Config, system: str, seed: int, episodes: list) -> dict:
+def best_fixed(cfg: Config, root: Path, system: str) -> int:
+    """``N*``: the fixed horizon (with value function) of the lowest mean validation total."""
+    from ahmpc.analysis.intervals import best_fixed_horizon
+
+    try:
+        validation = load_episodes(root, system, kinds=("fixed",), episode_set="validation")
+    except (FileNotFoundError, ValueError) as exc:
+        raise InputError(f"learner needs N* ({exc})") from None
+    validation = validation[validation.vf & validation.N_fixed.isin(cfg.collect.horizons)]
+    if validation.empty:
+        raise InputError(f"learner needs N*: {Records(root).episodes(system, 'fixed')} has no validation rows "
+                         f"with value function; run `dvc repro evaluate_fixed_horizons@{system}`")
+    return best_fixed_horizon(validation, run="replicate")
+
+
+def learner_inputs(cfg: Config, root: Path, system: str) -> tuple[int | None, bytes | None, list[Path]]:
+    """``N*`` (``None`` unless ``learner`` needs it), the frozen value function's bytes (``None``
+    unless ``learner.value_function: frozen``) and the files they were read from."""
+    if not cfg.learner.needs_best_fixed:
+        return None, None, []
+    records = Records(root)
+    N_star = best_fixed(cfg, root, system)
+    files = [records.episodes(system, "fixed")]
+    if cfg.learner.value_function != "frozen":
+        return N_star, None, files
+    path = records.model_fixed_value_function(system, N_star, 0)
+    check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
+    return N_star, path.read_bytes(), files + [path]
+
+
+def _train(folder: Path, cfg: Config, system: str, seed: int, sets: dict, N_star: int | None,
+           frozen_vf: bytes | None) -> dict:
     from ahmpc.train import train_horizon_policy  # torch is imported in the worker only
+    from ahmpc.value_function import QuadraticValueFunction
 
-    summary = train_horizon_policy(cfg, system, seed, episodes, folder)
+    vf = QuadraticValueFunction.from_dict(json.loads(frozen_vf)) if frozen_vf is not None else None
+    summary = train_horizon_policy(cfg, system, seed, sets, folder, N_star=N_star, frozen_vf=vf)
     write_provenance(folder, cfg, {"summary": summary})
     print(f"[train {system}] seed {seed}: {summary}", flush=True)
     return summary
@@ -44,16 +81,19 @@ def _job(*args) -> tuple[dict, dict[str, bytes]]:
     return in_scratch(_train, *args)
 
 
-def _publish_artifacts(records: Records, system: str, seeds) -> None:
-    """Every seed's actor and value function under ``models/<system>/rl`` (replaced whole)."""
-    from ahmpc.agents.sac import save_actor
-
+def _publish_artifacts(records: Records, system: str, seeds, summaries: list[dict]) -> None:
+    """Every seed's kept checkpoints and ``learner.json`` under ``models/<system>/rl`` (replaced whole)."""
     files = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for s in seeds:
-            actor = save_actor(records.rl_model(system, s), Path(tmp) / f"seed{s}.safetensors")
-            files[f"seed{s}/actor.safetensors"] = actor.read_bytes()
-            files[f"seed{s}/value_function.json"] = (records.rl_seed_dir(system, s) / "value_function.json").read_bytes()
+    for s, summary in zip(seeds, summaries):
+        run = records.rl_seed_dir(system, s)
+        for checkpoint in ("chosen", "step0"):
+            target = records.model_rl_checkpoint(system, s, checkpoint).relative_to(records.model_rl_dir(system))
+            for name in ("actor.safetensors", "value_function.json", "normalization.json"):
+                if (run / checkpoint / name).is_file():
+                    files[f"{target}/{name}"] = (run / checkpoint / name).read_bytes()
+        keep = {k: summary[k] for k in ("N_star", "checkpoint", "chosen_step", "chosen_validation_total",
+                                        "step0_validation_total")}
+        files[f"seed{s}/learner.json"] = (json.dumps(keep, indent=1) + "\n").encode()
     replace_dir_with_files(records.model_rl_dir(system), [files])
 
 
@@ -63,17 +103,19 @@ def main(argv: list[str] | None = None) -> None:
     records = Records(args.root)
     jobs, partials = [], {}
     for system in args.systems:
-        episodes = read_episode_set(cfg, args.root, system, "test")  # the training curve
-        stamp = fingerprint(cfg, [records.test_set(system)], "train_horizon_policy")
+        # validation: the checkpoint's choice; test: the training curve
+        sets = {name: read_episode_set(cfg, args.root, system, name) for name in ("validation", "test")}
+        N_star, frozen_vf, inputs = learner_inputs(cfg, args.root, system)
+        stamp = fingerprint(cfg, [records.episode_set(system, name) for name in sets] + inputs, "train_horizon_policy")
         partials[system] = Partial(records.rl_dir(system), stamp)
         kept = [s for s in cfg.sac.seeds if partials[system].done(f"seed{s}")]
         if kept:
             print(f"[train {system}] resuming: seeds {kept} kept in {partials[system].path}")
-        jobs += [(cfg, system, s, episodes) for s in cfg.sac.seeds if s not in kept]
+        jobs += [(cfg, system, s, sets, N_star, frozen_vf) for s in cfg.sac.seeds if s not in kept]
     jobs.sort(key=lambda job: job[1] != "collision_avoidance")  # collision avoidance first: its runs take longest
 
     def store(i: int, result: tuple[dict, dict[str, bytes]]) -> None:
-        _, system, seed, _ = jobs[i]
+        _, system, seed = jobs[i][:3]
         partials[system].finish(f"seed{seed}", result[1])
 
     with Timer(args.root, "train_horizon_policy"):
@@ -82,11 +124,13 @@ def main(argv: list[str] | None = None) -> None:
             summaries = [json.loads((partial.job(f"seed{s}") / "provenance.json").read_text())["summary"]
                          for s in cfg.sac.seeds]
             partial.publish()  # nothing half-written left behind
-            _publish_artifacts(records, system, cfg.sac.seeds)
+            _publish_artifacts(records, system, cfg.sac.seeds, summaries)
             out = records.rl_dir(system)
-            curves = pd.concat([pd.read_csv(out / f"seed{s}" / "curve.csv") for s in cfg.sac.seeds], ignore_index=True)
-            with atomic_file(records.training_curve(system)) as tmp:
-                curves.to_csv(tmp, index=False)
+            for name, path in (("curve.csv", records.training_curve(system)),
+                               ("validation_curve.csv", records.validation_curve(system))):
+                curves = pd.concat([pd.read_csv(out / f"seed{s}" / name) for s in cfg.sac.seeds], ignore_index=True)
+                with atomic_file(path) as tmp:
+                    curves.to_csv(tmp, index=False)
             write_json(records.training_summary(system), summaries)
 
 
