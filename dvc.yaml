@@ -190,6 +190,9 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
+      - src/ahmpc/analysis/__init__.py
+      - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/analysis/rliable_import.py
       - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -212,6 +215,10 @@ stages:
       - src/ahmpc/train.py
       - src/ahmpc/value_function.py
       - data/episode_sets
+      - models/cart_pendulum/fixed
+      - models/collision_avoidance/fixed
+      - reports/eval/cart_pendulum_fixed_episodes.csv
+      - reports/eval/collision_avoidance_fixed_episodes.csv
     params:
       - cart_pendulum
       - collision_avoidance
@@ -219,6 +226,8 @@ stages:
       - value_function
       - horizon_policy
       - sac
+      - learner
+      - collect.horizons
     outs:
       - data/rl/cart_pendulum:
           persist: true
@@ -268,6 +277,8 @@ stages:
       - mpc
       - horizon_policy
       - sac.seeds
+      - sac.backend
+      - learner
       - recordings
     outs:
       - data/eval/cart_pendulum/rl_steps.parquet:

@@ -60,6 +60,7 @@ import pandas as pd
 
 from ahmpc.agents import FixedHorizon, HorizonPolicy
 from ahmpc.artifacts import ArtifactError, read_tensors, write_tensors
+from ahmpc.envs.horizon import decrease_margin  # the test on one solve, also a learner's observation
 from ahmpc.mpc import MPC, SolveRecord, WarmStart
 from ahmpc.value_function import QuadraticValueFunction
 
@@ -98,41 +99,6 @@ def _check_grid(horizons: Sequence[int], horizon_max: int) -> tuple[int, ...]:
     if grid[0] < 1 or grid[-1] > horizon_max:
         raise ValueError(f"horizons must lie in [1, {horizon_max}], got {list(horizons)}")
     return grid
-
-
-def decrease_margin(mpc: MPC, record: SolveRecord, P_stage: np.ndarray, theta: np.ndarray, alpha: float,
-                    terminal_feedback: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-                    extra_steps: int = 1) -> float:
-    """Smallest ``V(z_k) - gamma V(z_{k+1}) - alpha l(x_k, u_k, p_k)`` over the checked steps.
-
-    The test passes when the margin is ``>= 0``. Without ``terminal_feedback`` the checked
-    step is the solution's last one; with it, ``extra_steps`` steps of
-    ``u = clip(kappa(x, p_N))`` from ``x_N`` (Krener's test). See the module docstring.
-    """
-    model, gamma = mpc.model, mpc.gamma
-    V = QuadraticValueFunction.from_theta(theta, model.nz)
-    N = record.N
-
-    def value(x: np.ndarray, p: np.ndarray) -> float:
-        return V(np.asarray(model.z(x, p)).ravel())
-
-    def stage(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> float:
-        return float(model.stage_cost(x, u, p))
-
-    if terminal_feedback is None:
-        x, u, x_next = record.x_pred[N - 1], record.u_pred[N - 1], record.x_pred[N]
-        p, p_next = P_stage[N - 1], P_stage[N]
-        return value(x, p) - gamma * value(x_next, p_next) - alpha * stage(x, u, p)
-    F = model.discrete(1)
-    p = P_stage[N]
-    x = np.asarray(record.x_pred[N], dtype=float)
-    margins = []
-    for _ in range(extra_steps):
-        u = np.clip(np.asarray(terminal_feedback(x, p), dtype=float).reshape(model.nu), model.u_lb, model.u_ub)
-        x_next = np.asarray(F(x, u)).ravel()
-        margins.append(value(x, p) - gamma * value(x_next, p) - alpha * stage(x, u, p))
-        x = x_next
-    return float(min(margins))
 
 
 def iterative_deepening(mpc: MPC, x0: np.ndarray, u_prev: np.ndarray, stage_parameters: Callable[[int], np.ndarray],

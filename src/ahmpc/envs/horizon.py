@@ -6,6 +6,7 @@ collection, SAC training and test-set evaluation all step a :class:`HorizonEnv`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -14,7 +15,7 @@ import numpy as np
 from ahmpc.config import Config, HorizonCostConfig, LearnerConfig, load_config
 from ahmpc.envs import make_plant
 from ahmpc.envs.plant import PlantEnv
-from ahmpc.mpc import MPC, WarmStart, make_mpc
+from ahmpc.mpc import MPC, SolveRecord, WarmStart, make_mpc
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 
@@ -57,6 +58,41 @@ def horizon_cost(R_P: float, violation: bool, t_after: int, t_max: int, N: int, 
     computation = cost.lambda_N * N
     return {"cost_performance": performance, "cost_constraint": constraint, "cost_computation": computation,
             "cost_total": performance + constraint + computation}
+
+
+def decrease_margin(mpc: MPC, record: SolveRecord, P_stage: np.ndarray, theta: np.ndarray, alpha: float,
+                    terminal_feedback: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                    extra_steps: int = 1) -> float:
+    """Smallest ``V(z_k) - gamma V(z_{k+1}) - alpha l(x_k, u_k, p_k)`` over the checked steps.
+
+    The test passes when the margin is ``>= 0``. Without ``terminal_feedback`` the checked
+    step is the solution's last one; with it, ``extra_steps`` steps of
+    ``u = clip(kappa(x, p_N))`` from ``x_N`` (Krener's test). See :mod:`ahmpc.agents.baselines`.
+    """
+    model, gamma = mpc.model, mpc.gamma
+    V = QuadraticValueFunction.from_theta(theta, model.nz)
+    N = record.N
+
+    def value(x: np.ndarray, p: np.ndarray) -> float:
+        return V(np.asarray(model.z(x, p)).ravel())
+
+    def stage(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> float:
+        return float(model.stage_cost(x, u, p))
+
+    if terminal_feedback is None:
+        x, u, x_next = record.x_pred[N - 1], record.u_pred[N - 1], record.x_pred[N]
+        p, p_next = P_stage[N - 1], P_stage[N]
+        return value(x, p) - gamma * value(x_next, p_next) - alpha * stage(x, u, p)
+    F = model.discrete(1)
+    p = P_stage[N]
+    x = np.asarray(record.x_pred[N], dtype=float)
+    margins = []
+    for _ in range(extra_steps):
+        u = np.clip(np.asarray(terminal_feedback(x, p), dtype=float).reshape(model.nu), model.u_lb, model.u_ub)
+        x_next = np.asarray(F(x, u)).ravel()
+        margins.append(value(x, p) - gamma * value(x_next, p) - alpha * stage(x, u, p))
+        x = x_next
+    return float(min(margins))
 
 
 TerminalCost = QuadraticValueFunction | ValueFunctionLearner | None
@@ -195,8 +231,6 @@ class HorizonEnv(gym.Env):
         if "decrease_margin" in o.observations:
             margin = 0.0
             if ok and theta is not None and record.N >= 1:
-                from ahmpc.agents.baselines import decrease_margin  # agents import this module
-
                 margin = signed_log(decrease_margin(self.mpc, record, P_stage, theta, o.margin_alpha))
             out.append(margin)
         if "obstacles" in o.observations and hasattr(plant, "projected_obstacles"):
