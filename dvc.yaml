@@ -183,6 +183,63 @@ stages:
           cache: false
           persist: true
 
+  learner_ablations:
+    # the learner's options (ablations.learner_*), each trained with ablations.learner_seeds and scored on validation
+    cmd: python -m ahmpc.stages.learner_ablations
+    deps:
+      - src/ahmpc/__init__.py
+      - src/ahmpc/agents/__init__.py
+      - src/ahmpc/agents/sac.py
+      - src/ahmpc/analysis/__init__.py
+      - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/analysis/rliable_import.py
+      - src/ahmpc/artifacts.py
+      - src/ahmpc/collect.py
+      - src/ahmpc/config.py
+      - src/ahmpc/envs
+      - src/ahmpc/errors.py
+      - src/ahmpc/logging
+      - src/ahmpc/mpc
+      - src/ahmpc/registration.py
+      - src/ahmpc/rollout
+      - src/ahmpc/runtime
+      - src/ahmpc/seeding.py
+      - src/ahmpc/stages/__init__.py
+      - src/ahmpc/stages/ablations.py
+      - src/ahmpc/stages/inputs.py
+      - src/ahmpc/stages/learner_ablations.py
+      - src/ahmpc/stages/train_horizon_policy.py
+      - src/ahmpc/supervise.py
+      - src/ahmpc/systems
+      - src/ahmpc/train.py
+      - src/ahmpc/value_function.py
+      - data/episode_sets
+      - models/cart_pendulum/fixed
+      - models/collision_avoidance/fixed
+      - reports/eval/cart_pendulum_fixed_episodes.csv
+      - reports/eval/collision_avoidance_fixed_episodes.csv
+    params:
+      - cart_pendulum
+      - collision_avoidance
+      - mpc
+      - value_function
+      - horizon_policy
+      - sac
+      - learner
+      - collect.horizons
+      - ablations
+      - validation
+    outs:
+      - reports/ablations/cart_pendulum_learner_episodes.csv:
+          cache: false
+          persist: true
+      - reports/ablations/collision_avoidance_learner_episodes.csv:
+          cache: false
+          persist: true
+      - reports/timings/learner_ablations.json:
+          cache: false
+          persist: true
+
   train_horizon_policy:
     # one stage for both systems: its 6 runs share both cores (see the stage docstring)
     cmd: python -m ahmpc.stages.train_horizon_policy
@@ -583,6 +640,8 @@ stages:
       - value_function.polyak
       - value_function.violation
       - value_function.lower_bound
+      - learner
+      - sac.total_steps
       - statistics
     outs:
       - reports/figures:
@@ -639,6 +698,12 @@ stages:
       - reports/timings/evaluate_headroom.json
       - reports/ablations/collision_avoidance_episodes.csv
       - reports/bench/mpc.json
+      - reports/rl/cart_pendulum_training.json
+      - reports/rl/collision_avoidance_training.json
+      - data/eval/cart_pendulum/rl_steps.parquet
+      - data/eval/collision_avoidance/rl_steps.parquet
+      - reports/ablations/cart_pendulum_learner_episodes.csv
+      - reports/ablations/collision_avoidance_learner_episodes.csv
     params:
       - statistics
       - horizon_policy.cart_pendulum.lambda_N
@@ -653,6 +718,9 @@ stages:
       - value_function.violation
       - value_function.lower_bound
       - ablations.steps
+      - ablations.episode_set
+      - learner
+      - sac.total_steps
     outs:
       - reports/results.md:
           cache: false

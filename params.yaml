@@ -204,6 +204,20 @@ ablations:
   polyak: [1.0, 0.5]                                          # value_function.polyak
   violation: [none, penalty]                                  # value_function.violation
   lower_bound: [none, zero]                                   # value_function.lower_bound
+# The learner's options (stage learner_ablations, both systems): each variant, varied alone from
+# the defaults, trains one SAC run per learner_seeds and is scored by its kept checkpoint's
+# episodes of episode_set (replicate = seed: paired by seed and episode)
+  learner_seeds: [0, 1, 2]
+  learner_checkpoint: [validation, last]                      # learner.checkpoint
+  learner_action: [absolute, residual]                        # learner.action
+  learner_hold: [1, 10]                                       # learner.hold
+  learner_change_penalty: [0.0, 0.01]                         # learner.change_penalty
+  learner_previous_N: [false, true]                           # learner.previous_N
+  learner_observations: [[], [time, predicted_cost, terminal_value, decrease_margin, obstacles]]  # learner.observations
+  learner_normalize: [false, true]                            # learner.normalize
+  learner_value_function: [joint, frozen]                     # learner.value_function
+  learner_buffer: [keep, prune]                               # learner.buffer
+  learner_total_steps: [30000, 100000]                        # sac.total_steps
 
 # Where the jobs of a stage run; never changes a result (docs/cluster.md).
 workers:

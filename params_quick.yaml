@@ -17,6 +17,17 @@ ablations:
   horizons: [5]
   steps: 200
   replicates: 2
+  learner_seeds: [0]
+  learner_checkpoint: [validation]
+  learner_action: [absolute, residual]
+  learner_hold: [1]
+  learner_change_penalty: [0.0]
+  learner_previous_N: [false]
+  learner_observations: [[]]
+  learner_normalize: [false]
+  learner_value_function: [joint]
+  learner_buffer: [keep]
+  learner_total_steps: [300]
 mpc:  # CasADi's VM: the quick profile (CI) compiles nothing; tests/test_compiled.py checks both agree
   cart_pendulum:
     jit: false

@@ -59,14 +59,16 @@ def two_runs(tiny, tmp_path_factory):
     out = []
     for name in ("a", "b"):  # in one process: the second run must not depend on the first
         d = tmp_path_factory.mktemp(f"sac_{name}")
-        summary = train_horizon_policy(tiny, "cart_pendulum", 0, episodes, d, total_steps=TOTAL_STEPS, progress=False)
+        summary = train_horizon_policy(tiny, "cart_pendulum", 0, {"validation": episodes, "test": episodes}, d,
+                                       total_steps=TOTAL_STEPS, progress=False)
         out.append((d, summary))
     return out, episodes
 
 
 def test_training_runs_end_to_end(tiny, two_runs):
     (d, summary), episodes = two_runs[0][0], two_runs[1]
-    for name in ("model.safetensors", "value_function.json", "curve.csv"):
+    for name in ("model.safetensors", "value_function.json", "curve.csv", "validation_curve.csv",
+                 "validation_episodes.csv", "step0/actor.safetensors", "chosen/actor.safetensors"):
         assert (d / name).is_file(), name
     assert summary["steps"] == TOTAL_STEPS and summary["vf_fits"] == 3  # at 50, 100, 150 transitions
     curve = pd.read_csv(d / "curve.csv")
@@ -115,12 +117,16 @@ def test_sbx_training_is_reproducible(tiny, two_runs, tmp_path):
     dirs = [tmp_path / "a", tmp_path / "b"]
     for d in dirs:
         _clear_fit_cache()
-        train_horizon_policy(c, "cart_pendulum", 0, episodes, d, total_steps=TOTAL_STEPS, progress=False)
+        train_horizon_policy(c, "cart_pendulum", 0, {"validation": episodes, "test": episodes}, d,
+                             total_steps=TOTAL_STEPS, progress=False)
     ca, cb = (pd.read_csv(d / "curve.csv") for d in dirs)
     pd.testing.assert_frame_equal(ca.drop(columns=["wall_s"]), cb.drop(columns=["wall_s"]))
     assert ca.gradient_steps.iloc[-1] == TOTAL_STEPS - c.sac.learning_starts
     assert (dirs[0] / "value_function.json").read_text() == (dirs[1] / "value_function.json").read_text()
     assert (dirs[0] / "model.safetensors").read_bytes() == (dirs[1] / "model.safetensors").read_bytes()
+    for checkpoint in ("step0", "chosen"):  # the kept checkpoints too
+        for name in ("actor.safetensors", "value_function.json"):
+            assert (dirs[0] / checkpoint / name).read_bytes() == (dirs[1] / checkpoint / name).read_bytes()
     load_sac(dirs[0] / "model.safetensors", "sbx", c, "cart_pendulum")  # checks it was saved by sbx
     counters = read_tensors(dirs[0] / "model.safetensors", SAC_KIND, SAC_VERSION)[1]["counters"]
     assert counters == {"num_timesteps": TOTAL_STEPS, "n_updates": int(ca.gradient_steps.iloc[-1])}

@@ -461,8 +461,9 @@ class WorkersConfig:
 
 @dataclass(frozen=True)
 class Ablation:
-    """One design choice of the unicycle MPC that the stage ``ablations`` varies, the one place
-    an ablation is declared (its variants are the list ``ablations.<option>`` of ``params.yaml``).
+    """One design choice that a stage varies, the one place an ablation is declared (its variants
+    are the list ``ablations.<option>`` of ``params.yaml``): of the unicycle MPC (stage
+    ``ablations``) or of the horizon policy's learner (stage ``learner_ablations``, both systems).
 
     The fields of :class:`AblationsConfig`, the variant configurations
     (``ahmpc.stages.ablations.variant_config``), the defaults and titles of the report's
@@ -475,8 +476,10 @@ class Ablation:
     title: str  # what the report's table and figure call it
     uses_value_function: bool  # scored with a value function learned for the variant; else
     #                            without one, so that only the NLP's solution differs
+    stage: str = "ablations"  # the stage that scores it: ablations (MPC design) or learner_ablations
 
 
+LEARNER_ABLATIONS = "learner_ablations"  # the stage of the learner's options
 # the ablations, in the order of the report's table
 ABLATIONS = (
     Ablation("solvers", "solver", "mpc.collision_avoidance.solver", "NLP solver, without value function", False),
@@ -490,8 +493,26 @@ ABLATIONS = (
     Ablation("polyak", "polyak", "value_function.polyak", "Polyak rate of the refits", True),
     Ablation("violation", "violation", "value_function.violation", "Targets after a violation", True),
     Ablation("lower_bound", "lower_bound", "value_function.lower_bound", "Lower bound of V", True),
+    # the learner's options: each variant trains ablations.learner_seeds SAC runs and is scored by
+    # its kept checkpoint's validation episodes
+    *(Ablation(f"learner_{name}", f"learner_{name}", path, title, True, LEARNER_ABLATIONS) for name, path, title in (
+        ("checkpoint", "learner.checkpoint", "Checkpoint kept"),
+        ("action", "learner.action", "Action: absolute horizon or residual around N*"),
+        ("hold", "learner.hold", "Steps a chosen horizon is held"),
+        ("change_penalty", "learner.change_penalty", "Training penalty on |delta N|"),
+        ("previous_N", "learner.previous_N", "Previous horizon in the observation"),
+        ("observations", "learner.observations", "Decision-relevant observations"),
+        ("normalize", "learner.normalize", "Observation and reward normalisation"),
+        ("value_function", "learner.value_function", "Terminal value function during training"),
+        ("buffer", "learner.buffer", "Replay buffer under joint refits"),
+        ("total_steps", "sac.total_steps", "Training steps"))),
 )
 ABLATION_OPTIONS = tuple(a.option for a in ABLATIONS)
+def ablations_of(stage: str) -> tuple[Ablation, ...]:
+    """The ablations the stage ``stage`` scores (``ablations`` or ``learner_ablations``)."""
+    return tuple(a for a in ABLATIONS if a.stage == stage)
+
+
 # the ablations (as the records label them) of MPC options, compared without a value function
 ABLATIONS_WITHOUT_VALUE_FUNCTION = tuple(a.label for a in ABLATIONS if not a.uses_value_function)
 
@@ -563,6 +584,11 @@ class Config:
                           ("headroom.rollout.horizons", self.headroom.rollout.horizons)):
             check(all(1 <= N <= self.mpc.horizon_max for N in grid), key,
                   f"horizons in [1, mpc.horizon_max={self.mpc.horizon_max}]", list(grid))
+        for a in ablations_of(LEARNER_ABLATIONS):  # every learner variant a valid configuration
+            for v in getattr(self.ablations, a.option):
+                variant = replaced_at(self, a.path, v)
+                for section in ("learner", "sac"):
+                    getattr(variant, section).validate(f"ablations.{a.option} ({v!r}): {section}")
         for key, needed in (("baselines.iterative_deepening.vf_horizons", self.baselines.iterative_deepening.vf_horizons),
                             ("baselines.supervised.horizons", self.baselines.supervised.horizons[-1:])):
             check(all(N in self.collect.horizons for N in needed), key,
@@ -578,9 +604,10 @@ class _AblationsSettings:
     steps: int  # closed-loop steps of value-function data per (variant, horizon)
     replicates: int  # independent collections per (variant, horizon), seeded as collect.replicates
     episode_set: Literal["validation", "test", "evaluation"]  # stored episodes the variants are scored on
+    learner_seeds: tuple[int, ...]  # SAC seeds per learner variant (stage learner_ablations)
 
     def validate(self, key: str) -> None:
-        for name in ("horizons", *ABLATION_OPTIONS):
+        for name in ("horizons", "learner_seeds", *ABLATION_OPTIONS):
             values = list(getattr(self, name))
             check(len(values) > 0, f"{key}.{name}", "a non-empty list", values)
             check(len(set(values)) == len(values), f"{key}.{name}", "without duplicates", values)

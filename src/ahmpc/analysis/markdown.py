@@ -380,6 +380,82 @@ def protocol_section(protocols: dict[str, Any], confidence: float, missing: dict
     return out
 
 
+def learner_section(metrics: dict[str, dict], protocols: dict[str, Any]) -> list[str]:
+    """The learner's diagnostics per system (evaluation set): RL's kept checkpoint against its own
+    step-0 policy, the share of the rollout headroom it captures, the distribution of its chosen
+    horizons and their Spearman correlation with the state (``metrics.json``: ``rl``)."""
+    out: list[str] = []
+    for system, pr in protocols.items():
+        rl = metrics.get(system, {}).get("rl")
+        if rl is None:
+            continue
+        if not out:
+            out = ["## The learner (evaluation set)", "",
+                   "RL's kept checkpoint against its own step-0 checkpoint (the untrained actor, with the value "
+                   "function of that moment), paired by episode and seed; the share of the rollout bound's headroom "
+                   "over N* it captures; the horizons it chose and how they follow the state (Spearman's rho per "
+                   "seed over its evaluation steps).", ""]
+        c, g = pr.rl_vs_step0, pr.rollout_gap
+        out += [f"### {SYSTEM_TITLES[system]}", "",
+                f"- Checkpoint chosen on: **{rl.get('checkpoint_set')}**; kept step per seed: "
+                + ", ".join(f"seed {k}: {v}" for k, v in rl.get("chosen_steps", {}).items()) + "."]
+        if c is not None:
+            out.append(f"- RL against its step-0 policy: gain {fmt(c.gain)} {interval(*c.gain_ci)}, "
+                       f"{whole_runs(c)}.")
+        if g is not None and math.isfinite(g.share):
+            out.append(f"- Share of the rollout headroom RL captures: {pct(100 * g.share)} "
+                       f"{interval(100 * g.ci[0], 100 * g.ci[1])} (in %).")
+        dist = rl.get("horizon_distribution")
+        if dist:
+            out += ["", f"Chosen horizons (N* = {rl['N_star']}):", "",
+                    "| seed | steps | mean | 5 % | 25 % | median | 75 % | 95 % | below N* | at N* | above N* |",
+                    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            out += [f"| {r['seed']} | {r['steps']} | {fmt(r['mean'])} | {fmt(r['q05'])} | {fmt(r['q25'])} | "
+                    f"{fmt(r['q50'])} | {fmt(r['q75'])} | {fmt(r['q95'])} | {pct(100 * r['share_below_N_star'])} | "
+                    f"{pct(100 * r['share_at_N_star'])} | {pct(100 * r['share_above_N_star'])} |" for r in dist]
+        rho = rl.get("horizon_state_spearman")
+        if rho:
+            out += ["", "Spearman's rho between the chosen N and the state:", "",
+                    "| feature | mean over seeds | smallest | largest |", "|---|---:|---:|---:|"]
+            out += [f"| {r['feature']} | {fmt(r['mean_rho'])} | {fmt(r['min_rho'])} | {fmt(r['max_rho'])} |"
+                    for r in rho]
+        out.append("")
+    return out
+
+
+def learner_ablations_section(metrics: dict[str, dict], confidence: float) -> list[str]:
+    """The learner's options by the selection rule (``metrics.json``: ``learner_ablations``): per
+    system every variant's validation mean with its interval, its paired gain over the default, and
+    the recipe the rule picks."""
+    out: list[str] = []
+    level = f"{100 * confidence:.0f} %"
+    for system, m in metrics.items():
+        la = m.get("learner_ablations")
+        if la is None:
+            continue
+        if not out:
+            out = ["## Learner options (validation set)", "",
+                   f"Stage `learner_ablations`: each option varied alone from the defaults, one SAC run per "
+                   f"screening seed, scored by the kept checkpoint's `{la['episode_set']}` episodes (the set the "
+                   f"checkpoint is chosen on). Means with {level} intervals (runs: seeds); a variant replaces the "
+                   f"default only if its paired gain (by seed and episode) has its {level} interval above 0.", ""]
+        gains = {(r["ablation"], str(r["variant"])): r for r in la["comparisons"]}
+        out += [f"### {SYSTEM_TITLES[system]} (seeds {la['seeds']})", "",
+                "| option | variant | mean total [CI] | gain over the default [CI] | verdict |", "|---|---|---:|---:|---|"]
+        for r in la["means"]:
+            g = gains.get((r["ablation"], str(r["variant"])))
+            title = ABLATION_TITLES.get(r["ablation"], (r["ablation"], ""))[0]
+            default = str(r["variant"]) == str(la["defaults"].get(r["ablation"]))
+            cell = "default" if default else ("–" if g is None else f"{fmt(g['gain'])} {interval(g['gain_lo'], g['gain_hi'])}")
+            out.append(f"| {title} | `{r['variant']}` | {fmt(r['mean'])} {interval(r['mean_lo'], r['mean_hi'])} | "
+                       f"{cell} | {'' if g is None else g['verdict']} |")
+        changed = {k: v for k, v in la["recipe"].items() if str(v) != str(la["defaults"].get(k))}
+        out += ["", "Recipe by the rule: " + (", ".join(f"`{ABLATION_TITLES[k][1]}: {v}`" for k, v in changed.items())
+                                              if changed else "the defaults (no variant's gain is above 0 at "
+                                              f"{level})") + ".", ""]
+    return out
+
+
 def rollout_sentence(pr: Any) -> str:
     """The rollout bound's headroom over ``N*`` and the share of it RL closes (empty without records)."""
     c, g = pr.baselines_vs_best.get(ROLLOUT), pr.rollout_gap
@@ -491,6 +567,8 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
                                                  else "not converged")
                 + f" (final test cost {fmt(m['final_training_cost'])}, mean of the last two evaluations).",
                 "- Late training curve: " + late_jumps(m["curve_late_jumps"]) + ".", ""]
+    out += learner_section(metrics, protocols or {})
+    out += learner_ablations_section(metrics, cfg.statistics.confidence)
     out += design_choices(cfg, load_ablations(root))
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
             timings_table(load_timings(root)), ""]

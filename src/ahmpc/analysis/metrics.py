@@ -9,6 +9,7 @@ horizon chosen on the validation set, everything else on the evaluation set, by
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,8 +19,9 @@ import numpy as np
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, StatisticsConfig
-from ahmpc.rollout.records import (BASELINES, BEST_VF_PAIR, HEADROOM, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, ROLLOUT, RUN,
-                                   SUPERVISED, WRITER, Records, horizon_of, load_curve, load_episodes, policy_order)
+from ahmpc.rollout.records import (BASELINES, BEST_VF_PAIR, HEADROOM, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RL_STEP0,
+                                   ROLLOUT, RUN, SUPERVISED, WRITER, Records, horizon_of, load_curve, load_episodes,
+                                   policy_order)
 from ahmpc.analysis.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, per_replicate,
                                          policy_stats, ranked_fixed, short_long_split, vf_improvement, vf_lowers_fixed)
 
@@ -132,6 +134,9 @@ def compute(root: Path, systems=SYSTEMS, statistics: StatisticsConfig | None = N
             if why is None:
                 protocols[system] = protocol(root, system, statistics)
                 metrics[system].update(protocol_metrics(protocols[system], statistics))  # its keys are new ones
+                diagnostics = learner_diagnostics(root, system, protocols[system].best_N)
+                if diagnostics is not None and "rl" in metrics[system]:
+                    metrics[system]["rl"].update(diagnostics)
             else:
                 metrics[system]["protocol_not_computed"] = why
     return metrics, stats, protocols
@@ -150,7 +155,10 @@ class Protocol:
     horizon, ``vf_effect`` per fixed horizon and RL the paired comparison with against without
     value function, ``gap`` the share of the oracle's headroom RL closes, ``rl_vs`` RL against the
     other references (the best value-function pair, iterative deepening), ``rollout_gap`` the share of
-    the rollout bound's headroom over the best fixed horizon that RL closes. A study whose RL or
+    the rollout bound's headroom over the best fixed horizon that RL closes, ``rl_vs_step0`` RL's
+    kept checkpoint against its own step-0 checkpoint (the untrained actor; paired by episode and
+    seed; ``None`` without its records), ``checkpoint_set`` the set the checkpoint was chosen on
+    (:func:`checkpoint_set`). A study whose RL or
     baseline stages have not run yet gets the rest: ``rl`` and ``gap`` are ``None`` without RL
     records, ``baselines_vs_best`` holds only the policies that have records (:attr:`complete`).
     """
@@ -166,6 +174,8 @@ class Protocol:
     validation_means: dict[int, float]
     rl_vs: dict[str, Any]
     rollout_gap: Any
+    rl_vs_step0: Any = None
+    checkpoint_set: str | None = None
 
     @property
     def complete(self) -> bool:
@@ -260,7 +270,31 @@ def protocol(root: Path, system: str, cfg: StatisticsConfig, episode_set: str = 
                  for p in policy_order(k.rsplit("/", 1)[0] for k in scores)
                  if f"{p}/vf" in scores and f"{p}/novf" in scores and p != ORACLE}
     return Protocol(episode_set, best_N, scores, table, rl, gap, baselines, vf_effect, validation_means, rl_vs,
-                    rollout_gap)
+                    rollout_gap, rl_vs_step0(scores, boot), checkpoint_set(root, system))
+
+
+def rl_vs_step0(scores: dict[str, np.ndarray], boot: dict[str, Any]) -> Any:
+    """RL's kept checkpoint against its own step-0 checkpoint (:func:`score_matrices_of` keys
+    ``RL/vf``, ``RL step 0/vf``), paired by episode and by seed (run ``r`` of both is seed ``r``:
+    whole seeds drawn together); ``None`` without both."""
+    from ahmpc.analysis import intervals as st
+
+    if f"{RL}/vf" not in scores or f"{RL_STEP0}/vf" not in scores:
+        return None
+    return st.paired_comparison(scores[f"{RL}/vf"], scores[f"{RL_STEP0}/vf"], **boot, paired_runs=True)
+
+
+def checkpoint_set(root: Path, system: str) -> str | None:
+    """The episode set RL's kept checkpoint was chosen on, from the training summaries
+    (``learner.checkpoint``): ``validation``, or ``none`` (the last checkpoint); ``None`` without
+    summaries, or ``mixed`` if the seeds differ."""
+    path = Records(root).training_summary(system)
+    if not path.is_file():
+        return None
+    rules = {s.get("checkpoint", "last") for s in json.loads(path.read_text())}
+    if len(rules) != 1:
+        return "mixed"
+    return "validation" if rules == {"validation"} else "none"
 
 
 def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
@@ -288,6 +322,8 @@ def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
         "rl_vs_best_vf_pair": pr.rl_vs[BEST_VF_PAIR].as_dict(),
         "rl_vs_iterative_deepening": pr.rl_vs[ITERATIVE_DEEPENING].as_dict(),
         "rollout_headroom_closed": pr.rollout_gap.as_dict(),
+        "rl": {"checkpoint_set": pr.checkpoint_set,
+               "vs_step0": pr.rl_vs_step0.as_dict() if pr.rl_vs_step0 is not None else None},
         "baselines": {"oracle_per_episode": estimate(f"{ORACLE}/vf"),
                       "iterative_deepening": estimate(f"{ITERATIVE_DEEPENING}/vf"),
                       "supervised": estimate(f"{SUPERVISED}/vf"),
@@ -298,3 +334,92 @@ def protocol_metrics(pr: Protocol, cfg: StatisticsConfig) -> dict[str, Any]:
         "vf_effect": {p: c.as_dict() for p, c in pr.vf_effect.items()},
         "bootstrap": {"seed": cfg.seed, "reps": cfg.reps, "confidence": cfg.confidence},
     }
+
+
+# --------------------------------------------------------------------------- the learner's diagnostics
+def state_features(steps: pd.DataFrame) -> list[str]:
+    """The step-row columns that describe the state a horizon was chosen in: time, the state
+    ``x<i>`` and the plant's diagnostics (reference, clearance, goal distance) where present."""
+    xs = sorted((c for c in steps.columns if c.startswith("x") and c[1:].isdigit()), key=lambda c: int(c[1:]))
+    return ["t", *xs, *(c for c in ("reference", "clearance", "goal_distance") if c in steps.columns)]
+
+
+def horizon_distribution(steps: pd.DataFrame, N_star: int, quantiles=(0.05, 0.25, 0.5, 0.75, 0.95)) -> pd.DataFrame:
+    """Per seed (and ``all``) the distribution of the horizons RL chose (its step rows, policy
+    ``RL`` with value function): quantiles, mean, the share of steps below, at and above ``N*``."""
+    d = steps[(steps.policy == RL) & steps.vf]
+    groups = [(str(int(s)), g) for s, g in d.groupby("seed")] + [("all", d)]
+    rows = []
+    for name, g in groups:
+        N = g.N.to_numpy(dtype=float)
+        row: dict[str, Any] = {"seed": name, "steps": int(N.size), "mean": float(N.mean()) if N.size else math.nan}
+        row.update({f"q{int(round(100 * q)):02d}": float(np.quantile(N, q)) if N.size else math.nan for q in quantiles})
+        for key, mask in (("below", N < N_star), ("at", N == N_star), ("above", N > N_star)):
+            row[f"share_{key}_N_star"] = float(mask.mean()) if N.size else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def horizon_state_correlation(steps: pd.DataFrame, features: list[str] | None = None) -> pd.DataFrame:
+    """Spearman's rho between RL's chosen horizon and each state feature (:func:`state_features`),
+    per seed over its step rows (policy ``RL`` with value function): one row per feature with the
+    mean, smallest and largest rho over seeds and the rho of every seed (NaN where a seed's
+    horizon or the feature is constant)."""
+    from scipy.stats import spearmanr
+
+    d = steps[(steps.policy == RL) & steps.vf]
+    features = state_features(d) if features is None else features
+    rows = []
+    for f in features:
+        per_seed = {}
+        for seed, g in d.groupby("seed"):
+            a, b = g.N.to_numpy(dtype=float), g[f].to_numpy(dtype=float)
+            constant = np.ptp(a) == 0 or np.ptp(b) == 0 if a.size else True
+            per_seed[int(seed)] = math.nan if constant else float(spearmanr(a, b).statistic)
+        rho = np.array([v for v in per_seed.values() if np.isfinite(v)])
+        rows.append({"feature": f, "mean_rho": float(rho.mean()) if rho.size else math.nan,
+                     "min_rho": float(rho.min()) if rho.size else math.nan,
+                     "max_rho": float(rho.max()) if rho.size else math.nan, "per_seed": per_seed})
+    return pd.DataFrame(rows, columns=["feature", "mean_rho", "min_rho", "max_rho", "per_seed"])
+
+
+def learner_diagnostics(root: Path, system: str, N_star: int) -> dict[str, Any] | None:
+    """RL's chosen horizons on the evaluation set (its step rows): their distribution per seed
+    (:func:`horizon_distribution`, against the best fixed horizon ``N_star``) and their Spearman
+    correlation with the state (:func:`horizon_state_correlation`); ``None`` without step rows."""
+    from ahmpc.rollout.records import load_steps
+
+    if not Records(root).steps(system, "rl").is_file():
+        return None
+    steps = load_steps(root, system, kinds=("rl",), episode_set="evaluation")
+    summary = Records(root).training_summary(system)
+    chosen = ({str(r["seed"]): r.get("chosen_step") for r in json.loads(summary.read_text())}
+              if summary.is_file() else {})
+    return {"N_star": N_star, "chosen_steps": chosen, "horizon_distribution": horizon_distribution(steps, N_star).to_dict("records"),
+            "horizon_state_spearman": horizon_state_correlation(steps).to_dict("records")}
+
+
+def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any] | None:
+    """The learner's options (stage ``learner_ablations``) of ``system`` by the selection rule:
+    every variant's mean with its interval (runs: seeds), its paired gain over the default
+    (:func:`ahmpc.analysis.intervals.ablation_comparisons`) and the recipe
+    (:func:`ahmpc.analysis.statistics.chosen_recipe`); ``None`` without the stage's records."""
+    from ahmpc.analysis import intervals as st
+    from ahmpc.analysis.statistics import ablation_defaults, chosen_recipe
+    from ahmpc.config import LEARNER_ABLATIONS, ablations_of
+    from ahmpc.rollout.records import load_learner_ablations
+
+    if not Records(root).learner_ablation_episodes(system).is_file():
+        return None
+    eps = load_learner_ablations(root, system)
+    labels = [a.label for a in ablations_of(LEARNER_ABLATIONS)]
+    defaults = {k: v for k, v in ablation_defaults(cfg).items() if k in labels}
+    s = cfg.statistics
+    boot = {"seed": s.seed, "reps": s.reps, "confidence": s.confidence}
+    cmp = st.ablation_comparisons(eps, defaults, **boot)
+    scores = st.score_matrices(eps.assign(variant=eps.variant.astype(str)), run="replicate", by=("ablation", "variant"))
+    means = st.interval_estimates(scores, **boot)
+    means[["ablation", "variant"]] = means.policy.str.split("/", n=1, expand=True)
+    return {"episode_set": cfg.ablations.episode_set, "seeds": sorted(int(r) for r in eps.replicate.unique()),
+            "defaults": defaults, "means": means.drop(columns="policy").to_dict("records"),
+            "comparisons": cmp.to_dict("records"), "recipe": chosen_recipe(cmp, defaults)}

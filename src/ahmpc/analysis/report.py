@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 
 from ahmpc.analysis.markdown import render_results
-from ahmpc.analysis.metrics import clean, compute
+from ahmpc.analysis.metrics import clean, compute, learner_ablation_results
 from ahmpc.config import Config
 from ahmpc.rollout.records import Records
 
@@ -32,6 +32,10 @@ def write_report(cfg: Config, root: Path) -> tuple[Path, Path]:
     """Write ``reports/metrics.json`` and ``reports/results.md``; returns both paths."""
     rec = Records(root)
     metrics, stats, protocols = compute(rec.root, statistics=cfg.statistics)
+    for system in metrics:
+        learner = learner_ablation_results(rec.root, system, cfg)
+        if learner is not None:
+            metrics[system]["learner_ablations"] = learner
     rec.reports.mkdir(parents=True, exist_ok=True)
     rec.metrics.write_text(json.dumps(clean(metrics), indent=1, allow_nan=False) + "\n")
     rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats, protocols))

@@ -211,3 +211,15 @@ def ablation_stats(df: pd.DataFrame) -> pd.DataFrame:
     return g.agg(total=("total", "mean"), total_sd=("total", sd), violations=("violation", "sum"),
                  goals=("goal_reached", "sum"), solve_ms=("mean_solve_time_ms", "mean"),
                  episodes=("total", "size")).reset_index()
+
+
+def chosen_recipe(comparisons: pd.DataFrame, defaults: dict[str, str]) -> dict[str, str]:
+    """The selection rule on a table of :func:`ahmpc.analysis.intervals.ablation_comparisons`: per
+    ablation of ``defaults``, the variant whose paired gain over the default has its interval above
+    0 (``gain_lo > 0``; of several, the largest gain), else the default."""
+    recipe = dict(defaults)
+    for ablation, rows in comparisons.groupby("ablation", sort=False):
+        better = rows[rows.gain_lo > 0]
+        if not better.empty:
+            recipe[ablation] = str(better.sort_values("gain", ascending=False, kind="stable").variant.iloc[0])
+    return recipe

@@ -207,6 +207,12 @@ def load_ablations(root: str | Path, system: str = "collision_avoidance") -> pd.
     return _typed(pd.read_csv(require(Records(root).ablation_episodes(system), "ablations")), EPISODE_FLAGS)
 
 
+def load_learner_ablations(root: str | Path, system: str) -> pd.DataFrame:
+    """The episode rows of the stage ``learner_ablations`` for ``system`` (flags as bool)."""
+    path = require(Records(root).learner_ablation_episodes(system), "learner_ablations")
+    return _typed(pd.read_csv(path), EPISODE_FLAGS)
+
+
 def load_timings(root: str | Path) -> list[dict[str, Any]]:
     """``{"stage", "wall_s"}`` of every stage's ``reports/timings/<stage>.json`` (unreadable files
     and the side files of interrupted runs skipped); ``wall_s`` includes the interrupted runs of a
@@ -357,6 +363,10 @@ class Records:
     # ablations (stage ablations)
     def ablation_dir(self, system: str) -> Path:
         return self.data / "ablations" / system
+
+    def learner_ablation_episodes(self, system: str) -> Path:
+        """The learner's options (stage ``learner_ablations``): kept checkpoints' validation episodes."""
+        return self.reports / "ablations" / f"{system}_learner_episodes.csv"
 
     def ablation_episodes(self, system: str) -> Path:
         return self.reports / "ablations" / f"{system}_episodes.csv"

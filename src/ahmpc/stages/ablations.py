@@ -39,7 +39,7 @@ import pandas as pd
 
 from ahmpc.agents import FixedHorizon
 from ahmpc.collect import collect_fixed_horizon, replicate_config
-from ahmpc.config import ABLATIONS, Config, ablation_named, replaced_at, to_dict, value_at
+from ahmpc.config import Config, ablation_named, ablations_of, replaced_at, to_dict, value_at
 from ahmpc.rollout.jobs import evaluate_job
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import cli, load, parser
@@ -74,9 +74,10 @@ def variant_key(cfg: Config, ablation: str, variant: str | float) -> str:
     return f"{'default' if same else f'{ablation}={variant}'}{'' if uses_value_function(ablation) else '-novf'}"
 
 
-def variants(cfg: Config) -> list[tuple[str, str | float]]:
-    """Every (ablation, variant) of ``cfg.ablations``, in the order of the report's table."""
-    return [(a.label, v) for a in ABLATIONS for v in getattr(cfg.ablations, a.option)]
+def variants(cfg: Config, stage: str = "ablations") -> list[tuple[str, str | float]]:
+    """Every (ablation, variant) of ``cfg.ablations`` that ``stage`` scores (this one: the MPC's
+    design; ``learner_ablations``: the learner's options), in the order of the report's table."""
+    return [(a.label, v) for a in ablations_of(stage) for v in getattr(cfg.ablations, a.option)]
 
 
 def replicates_of(cfg: Config, ablation: str) -> list[int]:

@@ -1,0 +1,275 @@
+"""The learner's options (``learner`` in params.yaml): residual action, hold, observation extras,
+the value-function-aged replay buffer, checkpoint selection, RL against its step-0 policy, the
+horizon diagnostics, and the learner ablations' plan and selection rule."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+from gymnasium import spaces
+
+from ahmpc.agents.sac import (SACHorizon, horizon_observation_shape, make_sac, value_function_aged_buffer,
+                              zero_mean_layer)
+from ahmpc.analysis.intervals import ablation_comparisons
+from ahmpc.analysis.metrics import horizon_distribution, horizon_state_correlation, score_matrices_of, rl_vs_step0
+from ahmpc.analysis.statistics import ablation_defaults, chosen_recipe
+from ahmpc.config import LEARNER_ABLATIONS, ablations_of, replaced_at
+from ahmpc.envs.horizon import make_horizon_env, residual_horizon
+from ahmpc.rollout.episode_sets import draw_test_set
+from ahmpc.rollout.evaluate import evaluate_policy
+from ahmpc.rollout.records import RL, RL_STEP0
+from ahmpc.stages.learner_ablations import plan
+from ahmpc.train import chosen_checkpoint, train_horizon_policy
+
+pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
+              pytest.mark.filterwarnings("ignore:Solution may be inaccurate:UserWarning"),
+              pytest.mark.filterwarnings("ignore:value function fit:RuntimeWarning")]
+H_MAX = 10
+
+
+@pytest.fixture(scope="module")
+def small(cfg):
+    """The study's settings with a short horizon range (few NLPs to build) and tiny SAC budgets."""
+    return dataclasses.replace(
+        cfg, mpc=dataclasses.replace(cfg.mpc, horizon_max=H_MAX),
+        sac=dataclasses.replace(cfg.sac, learning_starts=30, eval_every=60, backend="sbx"),
+        value_function=dataclasses.replace(cfg.value_function, refit_every=40, min_samples=30))
+
+
+def with_learner(cfg, **changes):
+    return dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, **changes))
+
+
+# ------------------------------------------------------------------------------ residual action
+@pytest.mark.parametrize("N_star", [1, 4, 10])
+@pytest.mark.parametrize("delta", [0.4, 3.0, 25.0])
+def test_residual_action_starts_at_N_star_and_stays_in_bounds(N_star, delta):
+    assert residual_horizon(0.0, N_star, delta, H_MAX) == N_star
+    grid = np.linspace(-1.5, 1.5, 301)  # beyond [-1, 1]: clipped first
+    Ns = [residual_horizon(a, N_star, delta, H_MAX) for a in grid]
+    assert all(1 <= N <= H_MAX for N in Ns)
+    assert all(b >= a for a, b in zip(Ns, Ns[1:]))  # monotone in the action
+    assert residual_horizon(7.0, N_star, delta, H_MAX) == residual_horizon(1.0, N_star, delta, H_MAX)
+
+
+def test_residual_action_known_values_and_clipping():
+    assert [residual_horizon(a, 4, 3.0, H_MAX) for a in (-1.0, -0.5, 0.0, 0.5, 1.0)] == [1, 3, 4, 6, 7]
+    assert residual_horizon(1.0, 8, 30.0, H_MAX) == H_MAX
+    assert residual_horizon(-1.0, 3, 30.0, H_MAX) == 1
+
+
+@pytest.mark.parametrize("backend", ["sbx", "sb3"])
+def test_zero_mean_layer_makes_the_untrained_policy_choose_N_star(small, backend):
+    c = with_learner(dataclasses.replace(small, sac=dataclasses.replace(small.sac, backend=backend)),
+                     action="residual")
+    env = make_horizon_env(c, "cart_pendulum", learner=c.learner, N_star=6)
+    model = make_sac(c, env, 0, "cart_pendulum")
+    zero_mean_layer(model)
+    policy = SACHorizon(model, H_MAX, env=env)
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for o in [obs, *rng.normal(0, 3, (20, obs.size)).astype(np.float32)]:
+        assert policy.horizon(o) == 6
+
+
+def test_a_residual_env_needs_N_star(small):
+    c = with_learner(small, action="residual")
+    with pytest.raises(ValueError, match="N\\*"):
+        make_horizon_env(c, "cart_pendulum", learner=c.learner, N_star=None)
+
+
+# ------------------------------------------------------------------------------------- hold
+class ScriptedModel:
+    """A stand-in for a SAC model: a new action from ``rng`` at every call of ``predict``."""
+
+    def __init__(self, seed: int):
+        self.rng, self.calls = np.random.default_rng(seed), 0
+
+    def predict(self, obs, deterministic=True):
+        self.calls += 1
+        return np.array([self.rng.uniform(-1, 1)], dtype=np.float32), None
+
+
+@pytest.mark.parametrize("hold", [1, 3, 7])
+def test_hold_keeps_the_horizon_for_k_steps(small, hold):
+    c = with_learner(small, hold=hold)
+    env = make_horizon_env(c, "cart_pendulum", learner=c.learner)
+    episodes = draw_test_set(c, "cart_pendulum")[:1]
+    model = ScriptedModel(1)
+    steps, _ = evaluate_policy(env, SACHorizon(model, H_MAX, env=env), episodes, {"seed": 0})
+    N, t = steps.N.to_numpy(), steps.t.to_numpy()
+    decisions = np.flatnonzero(np.r_[True, (t[1:] % hold) == 0])
+    assert model.calls == len(decisions) == int(np.ceil(len(t) / hold))
+    for start, end in zip(decisions, list(decisions[1:]) + [len(N)]):
+        assert (N[start:end] == N[start]).all() and end - start <= hold
+
+
+def test_a_training_step_applies_its_horizon_for_k_steps(small):
+    c = with_learner(small, hold=4)
+    env = make_horizon_env(c, "cart_pendulum", learner=c.learner)
+    env.reset(seed=5)
+    seen = []
+    step = env.step_horizon
+    env.step_horizon = lambda N: (seen.append(N), step(N))[1]
+    _, reward, terminated, truncated, _ = env.step(np.array([0.3]))
+    assert env.plant.t == 4 or terminated or truncated
+    assert len(seen) == env.plant.t and len(set(seen)) == 1 and env.decides_now()
+
+
+# ------------------------------------------------------------------------- observation extras
+def test_the_observation_extras_have_the_declared_size_and_values(small):
+    c = with_learner(small, previous_N=True, observations=("time", "predicted_cost", "terminal_value",
+                                                           "decrease_margin", "obstacles"))
+    for system in ("cart_pendulum", "collision_avoidance"):
+        env = make_horizon_env(c, system, learner=c.learner)
+        obs, _ = env.reset(seed=2)
+        assert obs.shape == env.observation_space.shape == horizon_observation_shape(c, system)
+        assert np.all(env.extras()[:2] == 0)  # no previous horizon, t = 0
+        obs, *_ = env.step_horizon(7)
+        extras = env.extras()
+        assert extras[0] == pytest.approx(7 / H_MAX) and extras[1] == pytest.approx(1 / env.plant.max_steps)
+        assert np.all(np.isfinite(obs))
+    plain = make_horizon_env(small, "cart_pendulum")  # no learner: the paper's observation
+    assert plain.observation_space.shape[0] + 1 + 4 == horizon_observation_shape(c, "cart_pendulum")[0]
+
+
+# ----------------------------------------------------------------------------- replay buffer
+def test_the_aged_buffer_drops_exactly_the_transitions_older_than_the_value_function():
+    Buffer = value_function_aged_buffer()
+    buf = Buffer(100, spaces.Box(-np.inf, np.inf, (1,), np.float32), spaces.Box(-1, 1, (1,), np.float32), device="cpu")
+    versions = [0, 0, 0, 1, 1, 1, 1, 3, 3, 5]
+    for i, v in enumerate(versions):
+        o = np.array([[float(i)]], dtype=np.float32)
+        buf.add(o, o, np.zeros((1, 1), np.float32), np.zeros(1), np.zeros(1), [{"vf_version": v}])
+        kept = [j for j, w in enumerate(versions[:i + 1]) if w == v]  # the transitions of the current version
+        assert buf.size() == len(kept)
+        assert buf.observations[:buf.size(), 0, 0].tolist() == [float(j) for j in kept]
+    assert buf.dropped == len(versions) - 1  # everything but the last transition was dropped at some point
+
+
+# ---------------------------------------------------------------------- checkpoint selection
+@pytest.mark.parametrize("totals, expected", [
+    ([5.0, 6.0, 7.0], 0),  # the untrained actor is best
+    ([9.0, 4.0, 6.0, 4.5], 2000),
+    ([9.0, 4.0, 4.0, 8.0], 2000),  # ties: the earlier step
+    ([9.0, 8.0, 7.0, 1.0], 6000),
+])
+def test_checkpoint_selection_picks_the_best_validation_mean(totals, expected):
+    curve = pd.DataFrame({"step": [2000 * i for i in range(len(totals))], "total": totals})
+    assert chosen_checkpoint(curve, "validation") == expected
+    assert chosen_checkpoint(curve.sample(frac=1, random_state=0), "validation") == expected  # order-free
+    assert chosen_checkpoint(curve, "last") == 2000 * (len(totals) - 1)
+
+
+def test_a_short_run_keeps_the_checkpoint_the_rule_picks_and_is_reproducible(small, tmp_path):
+    c = with_learner(small, action="residual", hold=2, previous_N=True, buffer="prune", change_penalty=0.01)
+    episodes = draw_test_set(c, "cart_pendulum")[:2]
+    sets = {"validation": episodes, "test": episodes[:1]}
+    runs = [train_horizon_policy(c, "cart_pendulum", 0, sets, tmp_path / d, total_steps=120, progress=False,
+                                 N_star=5) for d in "ab"]
+    assert runs[0]["buffer_dropped"] > 0
+    curve = pd.read_csv(tmp_path / "a" / "validation_curve.csv")
+    assert curve.step.tolist() == [0, 60, 120]
+    assert runs[0]["chosen_step"] == chosen_checkpoint(curve, "validation")
+    assert runs[0]["step0_validation_total"] == curve.total.iloc[0]
+    chosen = pd.read_csv(tmp_path / "a" / "validation_episodes.csv")
+    assert chosen.total.mean() == pytest.approx(curve.set_index("step").total[runs[0]["chosen_step"]])
+    for name in ("curve.csv", "validation_curve.csv", "validation_episodes.csv"):
+        a, b = (pd.read_csv(tmp_path / d / name) for d in "ab")
+        measured = ["wall_s", "mean_solve_time_ms"]  # wall-clock times, the rest is deterministic
+        pd.testing.assert_frame_equal(a.drop(columns=measured, errors="ignore"), b.drop(columns=measured, errors="ignore"))
+    for name in ("step0/actor.safetensors", "chosen/actor.safetensors", "model.safetensors", "value_function.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    assert {k: v for k, v in runs[0].items() if k != "wall_s"} == {k: v for k, v in runs[1].items() if k != "wall_s"}
+
+
+# ------------------------------------------------------------------------- RL against step 0
+def _rl_rows(policy: str, totals: np.ndarray) -> pd.DataFrame:
+    """Episode rows of kind rl: ``totals`` (seeds, episodes)."""
+    seeds, episodes = np.meshgrid(range(totals.shape[0]), range(totals.shape[1]), indexing="ij")
+    return pd.DataFrame({"policy": policy, "kind": "rl", "vf": True, "seed": seeds.ravel(), "replicate": -1,
+                         "episode": episodes.ravel(), "total": totals.ravel()})
+
+
+def test_rl_against_step0_is_paired_by_seed_and_episode(cfg):
+    rng = np.random.default_rng(0)
+    step0 = rng.uniform(50, 150, (3, 12))
+    seed_effect = np.array([[1.0], [4.0], [-2.0]])  # per seed: how much training changed the policy
+    chosen = step0 - seed_effect
+    eps = pd.concat([_rl_rows(RL_STEP0, step0), _rl_rows(RL, chosen)]).sample(frac=1, random_state=1)
+    boot = {"seed": cfg.statistics.seed, "reps": 200, "confidence": 0.95}
+    c = rl_vs_step0(score_matrices_of(eps), boot)
+    assert c.gain == pytest.approx(seed_effect.mean())
+    assert c.paired_runs  # seed s of both sides drawn together
+    # the episodes' spread cancels in the pairing: the interval only reflects the seeds' spread
+    lo, hi = c.gain_ci_whole_runs
+    assert seed_effect.min() - 1e-9 <= lo <= c.gain <= hi <= seed_effect.max() + 1e-9
+    assert np.allclose(c.episode_gain, seed_effect.mean())
+    assert rl_vs_step0({f"{RL}/vf": chosen}, boot) is None  # no step-0 records: no comparison
+
+
+# ----------------------------------------------------------------------------- diagnostics
+def test_horizon_diagnostics_on_hand_made_steps():
+    rows = []
+    for seed, sign in ((0, 1), (1, -1)):
+        for t in range(40):
+            x0 = t / 10
+            rows.append({"policy": RL, "vf": True, "seed": seed, "t": t, "x0": x0, "x1": 1.0,
+                         "N": 1 + t if sign > 0 else 40 - t})
+    rows.append({"policy": "N=5", "vf": True, "seed": -1, "t": 0, "x0": 0.0, "x1": 1.0, "N": 5})  # not RL
+    steps = pd.DataFrame(rows)
+    rho = horizon_state_correlation(steps).set_index("feature")
+    assert rho.loc["x0", "per_seed"] == {0: pytest.approx(1.0), 1: pytest.approx(-1.0)}
+    assert rho.loc["x0", "mean_rho"] == pytest.approx(0.0) and rho.loc["x0", "min_rho"] == pytest.approx(-1.0)
+    assert np.isnan(rho.loc["x1", "mean_rho"])  # a constant feature has no rank correlation
+    dist = horizon_distribution(steps, N_star=10).set_index("seed")
+    assert dist.loc["all", "steps"] == 80
+    for seed in ("0", "1", "all"):  # horizons 1..40 in every seed
+        assert dist.loc[seed, "share_below_N_star"] == pytest.approx(9 / 40)
+        assert dist.loc[seed, "share_at_N_star"] == pytest.approx(1 / 40)
+        assert dist.loc[seed, "share_above_N_star"] == pytest.approx(30 / 40)
+        assert dist.loc[seed, "q50"] == 20.5 and dist.loc[seed, "mean"] == 20.5
+
+
+# ---------------------------------------------------------------------------- learner ablations
+def test_the_learner_ablations_share_the_default_run_and_vary_one_option(cfg):
+    jobs, rows = plan(cfg, ["cart_pendulum"])
+    seeds = cfg.ablations.learner_seeds
+    options = ablations_of(LEARNER_ABLATIONS)
+    variants = sum(len(getattr(cfg.ablations, a.option)) for a in options)
+    assert len(rows) == variants * len(seeds)
+    distinct = {key for key, _, _ in jobs}
+    assert "default" in distinct and len(distinct) == 1 + variants - len(options)  # one default for all
+    for key, _, seed in jobs:
+        vcfg = jobs[key, "cart_pendulum", seed][0]
+        changed = [a.path for a in options if str(ablation_defaults(vcfg)[a.label]) != str(ablation_defaults(cfg)[a.label])]
+        assert len(changed) == (0 if key == "default" else 1)
+
+
+def test_the_rule_replaces_a_default_only_by_a_variant_above_zero(cfg):
+    rng = np.random.default_rng(2)
+    base = rng.uniform(10, 20, (3, 20))
+    rows = []
+    for ablation, variant, shift in (("learner_action", "absolute", 0.0), ("learner_action", "residual", -2.0),
+                                     ("learner_hold", "1", 0.0), ("learner_hold", "10", 0.0),
+                                     ("learner_buffer", "keep", 0.0), ("learner_buffer", "prune", 3.0)):
+        noise = rng.normal(0, 0.01, base.shape) if variant == "10" else 0
+        t = base + shift + noise
+        for s in range(3):
+            rows += [{"ablation": ablation, "variant": variant, "N_fixed": -1, "replicate": s, "episode": e,
+                      "total": t[s, e]} for e in range(20)]
+    defaults = {k: v for k, v in ablation_defaults(cfg).items() if k in ("learner_action", "learner_hold", "learner_buffer")}
+    assert defaults == {"learner_action": "absolute", "learner_hold": "1", "learner_buffer": "keep"}
+    cmp = ablation_comparisons(pd.DataFrame(rows), defaults, seed=0, reps=200)
+    recipe = chosen_recipe(cmp, defaults)
+    assert recipe == {"learner_action": "residual", "learner_hold": "1", "learner_buffer": "keep"}
+    assert cmp.set_index("variant").loc["residual", "gain"] == pytest.approx(2.0)
+
+
+def test_every_learner_variant_is_a_valid_configuration(cfg):
+    for a in ablations_of(LEARNER_ABLATIONS):
+        for v in getattr(cfg.ablations, a.option):
+            replaced_at(cfg, a.path, v).learner.validate("learner")
