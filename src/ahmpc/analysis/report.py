@@ -8,8 +8,10 @@ Computed from the saved records only (written by earlier pipeline stages):
   (set, policy, vf, replicate or seed, episode); the paper's table reads the test set, the
   protocol (:func:`ahmpc.analysis.metrics.protocol`) the validation and evaluation sets;
 * ``reports/rl/<system>_curve.csv`` (stage ``train_horizon_policy``): test-set cost during
-  training;
-* ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``);
+  training; ``reports/rl/<system>_training.json``: the checkpoint each seed kept;
+* ``data/eval/<system>/rl_steps.parquet``: the horizons RL chose on the evaluation set;
+* ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``) and
+  ``reports/ablations/<system>_learner_episodes.csv`` (stage ``learner_ablations``, if present);
 * ``reports/timings/*.json`` (every stage's wall time) and, if present, ``reports/bench/mpc.json``.
 
 Where the parts live: paths, columns and loaders in :mod:`ahmpc.rollout.records`, the
