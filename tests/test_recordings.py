@@ -53,8 +53,11 @@ def _write_models(cfg, rec: Records) -> None:
                 vf(rec.model_fixed_value_function(system, N, r))
         n_obs = horizon_observation_shape(cfg, system)[0]
         for s in cfg.sac.seeds:
-            save_sac(make_sac(cfg, _Shaped(n_obs), s, system), rec.model_rl_actor(system, s), actor_only=True)
-            vf(rec.model_rl_value_function(system, s))
+            for checkpoint in ("chosen", "step0"):
+                folder = rec.model_rl_checkpoint(system, s, checkpoint)
+                save_sac(make_sac(cfg, _Shaped(n_obs), s, system), folder / "actor.safetensors", actor_only=True)
+                vf(folder / "value_function.json")
+            rec.model_rl_learner(system, s).write_text('{"N_star": null, "checkpoint": "validation"}\n')
         X = rng.normal(size=(40, n_obs))
         frame = pd.DataFrame(X, columns=[f"obs_{j}" for j in range(n_obs)]).assign(
             N_best=np.where(X[:, 0] > 0, 10, 5))

@@ -60,7 +60,7 @@ def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) ->
     first: a bad model fails before any job runs)."""
     checkpoints = {"chosen": None, "step0": "evaluation"}  # checkpoint -> the one set it is scored on (None: all)
     check_models(cfg, [(system, records.model_rl_checkpoint(system, s, c) / "actor.safetensors")
-                       for s in cfg.sac.seeds for c in checkpoints])
+                       for c in checkpoints for s in cfg.sac.seeds])
     files, inputs = {}, []
     for s in cfg.sac.seeds:
         learner = records.model_rl_learner(system, s)
