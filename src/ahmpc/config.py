@@ -499,7 +499,7 @@ ABLATIONS = (
         ("checkpoint", "learner.checkpoint", "Checkpoint kept"),
         ("action", "learner.action", "Action: absolute horizon or residual around N*"),
         ("hold", "learner.hold", "Steps a chosen horizon is held"),
-        ("change_penalty", "learner.change_penalty", "Training penalty on |delta N|"),
+        ("change_penalty", "learner.change_penalty", "Training penalty on a change of horizon"),
         ("previous_N", "learner.previous_N", "Previous horizon in the observation"),
         ("observations", "learner.observations", "Decision-relevant observations"),
         ("normalize", "learner.normalize", "Observation and reward normalisation"),

@@ -420,6 +420,11 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
     scores = st.score_matrices(eps.assign(variant=eps.variant.astype(str)), run="replicate", by=("ablation", "variant"))
     means = st.interval_estimates(scores, **boot)
     means[["ablation", "variant"]] = means.policy.str.split("/", n=1, expand=True)
+    # the registry's order of the options, each option's variants in the order of the records
+    order = {k: i for i, k in enumerate(dict.fromkeys(zip(eps.ablation, eps.variant.astype(str))))}
+    rank = {label: i for i, label in enumerate(labels)}
+    means = means.assign(_o=[(rank.get(a, len(rank)), order.get((a, v), 0)) for a, v in zip(means.ablation, means.variant)])
+    means = means.sort_values("_o", kind="stable").drop(columns="_o")
     return {"episode_set": cfg.ablations.episode_set, "seeds": sorted(int(r) for r in eps.replicate.unique()),
             "defaults": defaults, "means": means.drop(columns="policy").to_dict("records"),
             "comparisons": cmp.to_dict("records"), "recipe": chosen_recipe(cmp, defaults)}
