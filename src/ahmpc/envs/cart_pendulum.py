@@ -11,6 +11,7 @@ from ahmpc.config import CartPendulumConfig
 from ahmpc.envs.plant import PlantEnv
 from ahmpc.logging.scene import C_GREY, C_PLANT, C_PRED, C_REF, Boxes, FrameDrawing, Lines, Scene, finite
 from ahmpc.systems import cart_pendulum
+from ahmpc.systems.numeric import NumericFunction
 
 
 class CartPendulumEnv(PlantEnv):
@@ -47,7 +48,7 @@ class CartPendulumEnv(PlantEnv):
     def __init__(self, cfg: CartPendulumConfig, render_mode: str | None = None):
         super().__init__(cart_pendulum.model(cfg), cfg.plant_substeps, cfg.max_steps, render_mode)
         self.cfg = cfg
-        self._parts = cart_pendulum.cost_parts(cfg)
+        self._parts = NumericFunction(cart_pendulum.cost_parts(cfg))
         self.n_references = -(-cfg.max_steps // cfg.reference_period)
         hi = np.array([np.inf] * 4 + [np.inf, np.inf, 1.0], dtype=np.float32)
         self.observation_space = gym.spaces.Box(-hi, hi, dtype=np.float32)
@@ -89,7 +90,7 @@ class CartPendulumEnv(PlantEnv):
         return np.concatenate([self.x, [ref, nxt, steps_to_switch / period]]).astype(np.float32)
 
     def cost_parts(self, x: np.ndarray, u: np.ndarray, t: int) -> dict[str, float]:
-        e, tr, inp = (float(v) for v in self._parts(x, u, self.reference(t)))
+        e, tr, inp = (float(v[0]) for v in self._parts(x, u, self.reference(t)))
         return {"cost_energy": e, "cost_tracking": tr, "cost_input": inp, "reference": float(self.reference(t))}
 
     # -------------------------------------------------------------- recording

@@ -16,6 +16,7 @@ import numpy as np
 
 from ahmpc.logging.scene import FrameDrawing, Scene
 from ahmpc.systems.base import SystemModel
+from ahmpc.systems.numeric import NumericFunction
 
 
 def spec_to_json(spec: dict[str, Any]) -> dict[str, Any]:
@@ -46,7 +47,10 @@ class PlantEnv(gym.Env):
         self.model = model
         self.max_steps = max_steps
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"], type(self).__name__)
-        self._F = model.discrete(substeps)
+        # the plant's own evaluations on numbers, without a DM conversion per call (ahmpc.systems.numeric)
+        self._F = NumericFunction(model.discrete(substeps))
+        self._stage_cost = NumericFunction(model.stage_cost)
+        self._z = NumericFunction(model.z)
         self.action_space = gym.spaces.Box(model.u_lb.astype(np.float32), model.u_ub.astype(np.float32), dtype=np.float32)
         self.x = np.zeros(model.nx)
         self.t = 0
@@ -90,10 +94,10 @@ class PlantEnv(gym.Env):
 
     def z(self, x: np.ndarray, t: int) -> np.ndarray:
         """Value-function input at state ``x`` and time ``t``."""
-        return np.asarray(self.model.z(x, self.stage_parameters(t, 1)[0])).ravel()
+        return self._z(x, self.stage_parameters(t, 1)[0])[0]
 
     def stage_cost(self, x: np.ndarray, u: np.ndarray, t: int) -> float:
-        return float(self.model.stage_cost(x, u, self.stage_parameters(t, 1)[0]))
+        return float(self._stage_cost(x, u, self.stage_parameters(t, 1)[0])[0][0])
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -115,10 +119,9 @@ class PlantEnv(gym.Env):
     def step(self, action):
         u = np.clip(np.asarray(action, dtype=float).reshape(self.model.nu), self.model.u_lb, self.model.u_ub)
         x, t = self.x, self.t
-        m = self.model
         p_t = self.stage_parameters(t, 1)[0]
-        label = float(m.stage_cost(x, u, p_t))  # l(x_t, u_t, p_t): the value-function label
-        x_next = np.asarray(self._F(x, u)).ravel()
+        label = float(self._stage_cost(x, u, p_t)[0][0])  # l(x_t, u_t, p_t): the value-function label
+        x_next = self._F(x, u)[0]
         violation, goal = self.events(x_next)
         self.x, self.t = x_next, t + 1
         self.trajectory.append(x_next.copy())
@@ -129,9 +132,9 @@ class PlantEnv(gym.Env):
             "x": x, "u": u, "x_next": x_next, "t": t,
             "stage_cost": label,
             # the horizon policy's performance cost R_P(s'): stage cost after the step
-            "stage_cost_next": float(m.stage_cost(x_next, u, p_next)),
+            "stage_cost_next": float(self._stage_cost(x_next, u, p_next)[0][0]),
             "violation": violation, "goal_reached": goal,
-            "z": np.asarray(m.z(x, p_t)).ravel(), "z_next": np.asarray(m.z(x_next, p_next)).ravel(),
+            "z": self._z(x, p_t)[0], "z_next": self._z(x_next, p_next)[0],
         }
         info.update(self.cost_parts(x, u, t))
         info.update(self.diagnostics(x_next))

@@ -31,6 +31,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ahmpc.systems.numeric import bound_buffer
+
 _CUMULATIVE = ("n_call_", "t_wall_", "t_proc_")
 
 
@@ -81,13 +83,7 @@ class BufferedSolver:
                  hard_limit_s: float | None = None, label: str | None = None):
         self.function = function
         self.hard_limit_s, self.label = hard_limit_s, label or function.name()
-        self._buffer, self._evaluate = function.buffer()
-        self._in = {function.name_in(i): np.zeros(function.nnz_in(i)) for i in range(function.n_in())}
-        self._out = {function.name_out(i): np.zeros(function.nnz_out(i)) for i in range(function.n_out())}
-        for i, a in enumerate(self._in.values()):
-            self._buffer.set_arg(i, memoryview(a))
-        for i, a in enumerate(self._out.values()):
-            self._buffer.set_res(i, memoryview(a))
+        self._buffer, self._evaluate, self._in, self._out = bound_buffer(function)
         for name, value in (("lbx", lbx), ("ubx", ubx), ("lbg", lbg), ("ubg", ubg)):
             self._set(name, value)
         self._totals: dict[str, float] = {}  # the memory is fresh: its counters start at zero
