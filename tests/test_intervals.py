@@ -280,6 +280,15 @@ def test_performance_profile_counts_costs_at_most_tau():
     assert ci["p"].shape == (2, 3)
 
 
+def test_fraction_at_most_is_the_mean_of_the_comparisons_bit_for_bit():
+    rng = np.random.default_rng(11)
+    for shape in [(1, 7), (3, 40), (5, 641)]:
+        s = np.round(rng.gamma(2.0, 10.0, size=shape), 1)  # ties, and thresholds equal to scores
+        taus = np.concatenate([np.geomspace(s.min() * 0.95, s.max() * 1.05, 50), s.ravel()[:10], [0.0, np.inf]])
+        want = np.array([np.mean(s <= t) for t in taus])
+        assert np.array_equal(st.fraction_at_most(s, taus), want)
+
+
 def test_performance_profile_figure_writes_png(tmp_path):
     rng = np.random.default_rng(10)
     scores = {"RL/vf": rng.gamma(2.0, 10.0, size=(3, 12)), "N=10/vf": rng.gamma(2.0, 12.0, size=(1, 12))}

@@ -461,6 +461,15 @@ def gap_closed(scores: np.ndarray, best_fixed: np.ndarray, oracle: np.ndarray, s
 
 
 # --------------------------------------------------------------------------- performance profile
+def fraction_at_most(s: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """``[mean(s <= t) for t in taus]``: one sort and a binary search per threshold instead of a
+    comparison of every score per threshold (the profile runs once per bootstrap draw). The
+    count of scores ``<= t`` over their number is the same division as the mean of the booleans,
+    so the fractions are the same bit for bit."""
+    ordered = np.sort(np.ravel(s))
+    return np.searchsorted(ordered, taus, side="right") / ordered.size
+
+
 def performance_profile(scores: Mapping[str, np.ndarray], tau: np.ndarray, seed: int, reps: int,
                         confidence: float = CONFIDENCE) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Fraction of run x episode costs ``<= tau`` per policy, with stratified-bootstrap CIs.
@@ -473,7 +482,7 @@ def performance_profile(scores: Mapping[str, np.ndarray], tau: np.ndarray, seed:
     tau = np.asarray(tau, dtype=float)
 
     def at_most(s: np.ndarray, taus: np.ndarray) -> np.ndarray:
-        return np.array([np.mean(s <= t) for t in taus])
+        return fraction_at_most(s, taus)
 
     with _seeded_global_rng(seed):
         return rly.create_performance_profile(checked, tau, custom_profile_func=at_most, task_bootstrap=True,
