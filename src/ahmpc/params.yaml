@@ -70,10 +70,9 @@ mpc:
     # no episode total, at 3.3x the CPU time of N = 5-15 (docs/design_choices.md)
     fallback: none        # fatrop | ipopt | none: a second solver after the primary's failure
     input_change_weight: 0.0   # [D]
-    # 30: no successful solve on validation took more than 26 iterations, a failed step applies the shifted plan
-    # whatever the failed iterate, so every validation result equals max_iter 200's, at 42 % less time in failed
-    # solves (docs/design_choices.md)
-    max_iter: 30
+    # 200: 30 gave every fixed-horizon and switching validation step the same outcome at 42 % less time in failed
+    # solves, but changed an iterative-deepening episode (docs/design_choices.md)
+    max_iter: 200
     tol: 1.0e-6
     jit: true             # compiled NLP functions (gcc, cached per machine: `make compile`; docs/performance.md): one
     #                       library per system for every horizon and both solvers (53 s for both, empty cache)
