@@ -23,12 +23,14 @@ stages:
       - src/ahmpc/runtime/__init__.py
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/floor.py
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/make_episode_sets.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
     params:
       - cart_pendulum
       - collision_avoidance
@@ -70,6 +72,7 @@ stages:
       - src/ahmpc/stages/collect_fixed_horizon.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
     params:
       - ${item.system}
@@ -112,6 +115,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
       - data/episode_sets/validation/${item.system}.json
       - data/episode_sets/test/${item.system}.json
@@ -154,6 +158,7 @@ stages:
       - src/ahmpc/runtime/__init__.py
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/floor.py
       - src/ahmpc/runtime/pool.py
       - src/ahmpc/runtime/signals.py
       - src/ahmpc/runtime/timing.py
@@ -163,6 +168,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
       - data/episode_sets
     params:
@@ -269,6 +275,7 @@ stages:
       - src/ahmpc/stages/train_horizon_policy.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/train.py
       - src/ahmpc/value_function.py
       - data/episode_sets
@@ -324,6 +331,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
       - data/episode_sets
       - models/cart_pendulum/rl
@@ -378,6 +386,7 @@ stages:
       - src/ahmpc/runtime/__init__.py
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/floor.py
       - src/ahmpc/runtime/pool.py
       - src/ahmpc/runtime/signals.py
       - src/ahmpc/runtime/timing.py
@@ -387,6 +396,7 @@ stages:
       - src/ahmpc/stages/train_supervised_predictor.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
       - models/cart_pendulum/fixed
       - models/collision_avoidance/fixed
@@ -440,6 +450,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
       - data/episode_sets
       - models/cart_pendulum/fixed
@@ -505,6 +516,7 @@ stages:
       - src/ahmpc/stages/inputs.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/value_function.py
       - data/episode_sets
       - models/cart_pendulum/fixed
@@ -555,10 +567,12 @@ stages:
       - src/ahmpc/runtime/__init__.py
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/floor.py
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/notebooks.py
       - src/ahmpc/supervise.py
+      - src/ahmpc/tally.py
       - notebooks/vf_ablation.py
       - notebooks/learned_horizon.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
@@ -610,12 +624,14 @@ stages:
       - src/ahmpc/runtime/__init__.py
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/floor.py
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/figures.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv

@@ -481,7 +481,9 @@ def test_timer_of_a_resumed_stage_counts_its_interrupted_runs(tmp_path):
     assert data["wall_s_total"] == pytest.approx(data["wall_s"] + sum(r["wall_s"] for r in side))
     assert data["wall_s_total"] >= 0.15
     assert not timing.with_name("stage.interrupted.json").exists()
-    assert load_timings(tmp_path) == [{"stage": "stage", "wall_s": data["wall_s_total"]}]
+    assert [{k: r[k] for k in ("stage", "wall_s", "floor_s")} for r in load_timings(tmp_path)] == [
+        {"stage": "stage", "wall_s": data["wall_s_total"], "floor_s": None}]  # nothing solved: no floor
+    assert data["floor_reason"].startswith("no MPC calls")
 
 
 def test_a_stage_fingerprint_hashes_the_source_its_dvc_stage_depends_on():

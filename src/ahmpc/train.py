@@ -37,6 +37,7 @@ from ahmpc.config import Config
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.rollout.records import curve_row
+from ahmpc.tally import TALLY
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 CHECKPOINTS = ("step0", "chosen")  # the checkpoints a run keeps (folders of its output)
@@ -163,6 +164,7 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
     env, stepped = training_env(cfg, system, N_star, frozen_vf)
     buffer = value_function_aged_buffer() if lrn.value_function == "joint" and lrn.buffer == "prune" else None
     model = make_sac(cfg, stepped, seed, system, replay_buffer_class=buffer)
+    model.train = TALLY.gradient_steps(model.train, f"{system}/{cfg.sac.backend}")  # ahmpc.tally
     if lrn.action == "residual":
         zero_mean_layer(model)  # training starts at N*
     out_dir = Path(out_dir)

@@ -49,6 +49,7 @@ import cvxpy as cp
 import numpy as np
 
 from ahmpc.config import Config, ValueFunctionConfig
+from ahmpc.tally import TALLY
 
 __all__ = [
     "QuadraticValueFunction",
@@ -807,6 +808,7 @@ class ValueFunctionLearner:
             self.add(arrays["z"][i], arrays["l"][i], arrays["z_next"][i], arrays["terminated"][i],
                      arrays["episode_end"][i], tv[i], refit=False)
 
+    @TALLY.timed("refits")
     def fit(self) -> QuadraticValueFunction:
         """Run ``cfg.iterations`` fitted-value-iteration sweeps on the whole buffer.
 

@@ -499,11 +499,13 @@ def _hms(seconds: float) -> str:
 def timings_table(rows: list[dict[str, Any]]) -> str:
     if not rows:
         return "_No stage timings found in `reports/timings/`._"
-    lines = ["| stage | wall time (s) | h:mm:ss |", "|---|---:|---:|"]
+    lines = ["| stage | wall time (s) | h:mm:ss | floor (s) | wall / floor |", "|---|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['stage']} | {r['wall_s']:.1f} | {_hms(r['wall_s'])} |")
+        floor, ratio = r.get("floor_s"), r.get("ratio")
+        lines.append(f"| {r['stage']} | {r['wall_s']:.1f} | {_hms(r['wall_s'])} | "
+                     f"{'–' if floor is None else f'{floor:.1f}'} | {'–' if ratio is None else f'{ratio:.2f}'} |")
     total = sum(r["wall_s"] for r in rows if math.isfinite(r["wall_s"]))
-    lines.append(f"| **total** | **{total:.1f}** | **{_hms(total)}** |")
+    lines.append(f"| **total** | **{total:.1f}** | **{_hms(total)}** | | |")
     return "\n".join(lines)
 
 
@@ -570,7 +572,9 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
     out += learner_section(metrics, protocols or {})
     out += learner_ablations_section(metrics, cfg.statistics.confidence)
     out += design_choices(cfg, load_ablations(root))
-    out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`).", "",
+    out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`); the floor is the "
+            "stage's MPC calls and SAC gradient steps at the benchmark's median times over its workers "
+            "(`python -m ahmpc.tools.floor`, which also splits the time).", "",
             timings_table(load_timings(root)), ""]
     bench = bench_table(Records(root).bench)
     if bench:

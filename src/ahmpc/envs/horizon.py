@@ -16,6 +16,7 @@ from ahmpc.config import Config, HorizonCostConfig, LearnerConfig, load_config
 from ahmpc.envs import make_plant
 from ahmpc.envs.plant import PlantEnv
 from ahmpc.mpc import MPC, SolveRecord, WarmStart, make_mpc
+from ahmpc.tally import TALLY
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 
@@ -289,6 +290,7 @@ class HorizonEnv(gym.Env):
         self.mpc.ocp(N)  # validates N before any parameter is computed
         P_stage = self.P_stage = plant.mpc_parameters(N)
         record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
+        TALLY.step(plant.model.name, N)
         self.last_record = record
         self._solve = (record, P_stage, self.theta)
         obs, _, terminated, truncated, pinfo = plant.step(record.u0)

@@ -21,6 +21,7 @@ from ahmpc.mpc.buffered import BufferedSolver
 from ahmpc.mpc.compiled import functions_library, load_external
 from ahmpc.mpc.multistart import extra_starts, stalled
 from ahmpc.mpc.ocp import OCP, build_ocp, solver_options
+from ahmpc.tally import TALLY
 from ahmpc.systems.base import SystemModel
 
 
@@ -70,14 +71,21 @@ class _Candidate:
 
 
 def _solve_once(solver: BufferedSolver, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray,
-                lam_g0: np.ndarray) -> _Candidate:
+                lam_g0: np.ndarray, tally: tuple[str, int, str]) -> _Candidate:
+    """One solver run; its wall and CPU time go to the process's tally (``tally``: solver kind,
+    horizon, role: ``primary`` (counted as a successful or failed solve), ``fallback``, ``extra_starts``)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     sol = solver(x0=w0, p=p, lam_x0=lam_x0, lam_g0=lam_g0)
     stats = solver.stats()
     w = sol["x"]
-    return _Candidate(w, sol["lam_g"], sol["lam_x"], float(sol["f"]),
-                      bool(stats.get("success", False)) and bool(np.all(np.isfinite(w))),
-                      str(stats.get("return_status", stats.get("success"))), int(stats.get("iter_count", 0)),
-                      float(stats["t_wall_total"]))
+    candidate = _Candidate(w, sol["lam_g"], sol["lam_x"], float(sol["f"]),
+                           bool(stats.get("success", False)) and bool(np.all(np.isfinite(w))),
+                           str(stats.get("return_status", stats.get("success"))), int(stats.get("iter_count", 0)),
+                           float(stats["t_wall_total"]))
+    kind, N, role = tally
+    part = ("solver_ok" if candidate.success else "solver_failed") if role == "primary" else role
+    TALLY.solver_run(kind, N, part, time.perf_counter() - t0, time.process_time() - c0)
+    return candidate
 
 
 @dataclass
@@ -178,6 +186,7 @@ class MPC:
         self._ocps: dict[int, OCP] = {}
         self._stage_library: Path | None = None  # with jit: the system's library (every horizon)
         self._externals: dict[str, ca.Function] = {}  # its loaded functions, by symbol
+        self.tally_kind = f"{model.name}/{cfg.solver}/{'jit' if cfg.jit else 'vm'}"  # ahmpc.tally
 
     # ------------------------------------------------------------------ building
     def ocp(self, N: int) -> OCP:
@@ -283,6 +292,7 @@ class MPC:
         if P_stage.shape[0] < N + 1:
             raise ValueError(f"P_stage has {P_stage.shape[0]} rows, horizon {N} needs {N + 1}")
         check_inputs(self.model, N, x0=x0, u_prev=u_prev, P_stage=P_stage[: N + 1], theta=theta)
+        TALLY.call(self.tally_kind, N)
         t_start = time.perf_counter()
         x0 = np.asarray(x0, dtype=float)
         if theta is None:
@@ -306,7 +316,7 @@ class MPC:
                 t_build = time.perf_counter()
                 solver = self.fallback_solver(ocp)
                 t_start += time.perf_counter() - t_build  # a first-use build is not solve time
-            candidate = _solve_once(solver, w_init, p, lx, lg)
+            candidate = _solve_once(solver, w_init, p, lx, lg, (self.tally_kind, N, role))
             status, iterations, solver_time = candidate.status, iterations + candidate.iterations, candidate.solver_time
             if candidate.success:
                 best = candidate
@@ -315,7 +325,8 @@ class MPC:
         starts_tried = 1
         if self.cfg.starts > 1 and (self.cfg.starts_mode == "always" or best is None or stalled(self.model, self.cfg, best.w, ocp)):
             for name, w_init in extra_starts(self.model, ocp, x0, P_stage, cold, warm is not None)[: self.cfg.starts - 1]:
-                candidate = _solve_once(ocp.solvers["primary"], w_init, p, np.zeros(ocp.nw), np.zeros(ocp.ng))
+                candidate = _solve_once(ocp.solvers["primary"], w_init, p, np.zeros(ocp.nw), np.zeros(ocp.ng),
+                                        (self.tally_kind, N, "extra_starts"))
                 starts_tried += 1
                 iterations += candidate.iterations
                 if candidate.success and (best is None or candidate.f < best.f):

@@ -214,9 +214,11 @@ def load_learner_ablations(root: str | Path, system: str) -> pd.DataFrame:
 
 
 def load_timings(root: str | Path) -> list[dict[str, Any]]:
-    """``{"stage", "wall_s"}`` of every stage's ``reports/timings/<stage>.json`` (unreadable files
-    and the side files of interrupted runs skipped); ``wall_s`` includes the interrupted runs of a
-    resumed stage (``wall_s_total``)."""
+    """``{"stage", "wall_s", "floor_s", "ratio", "data"}`` of every stage's
+    ``reports/timings/<stage>.json`` (unreadable files and the side files of interrupted runs
+    skipped); ``wall_s`` includes the interrupted runs of a resumed stage (``wall_s_total``),
+    ``floor_s`` and ``ratio`` are ``None`` where the file has no floor (:mod:`ahmpc.runtime.floor`),
+    ``data`` is the whole file."""
     rows = []
     for path in sorted(Records(root).timings_dir.glob("*.json")):
         if path.name.endswith(".interrupted.json"):
@@ -226,7 +228,10 @@ def load_timings(root: str | Path) -> list[dict[str, Any]]:
         except (OSError, json.JSONDecodeError):
             continue
         wall = data.get("wall_s_total", data.get("wall_s", math.nan))
-        rows.append({"stage": data.get("stage", path.stem), "wall_s": float(wall)})
+        if not isinstance(data, dict):
+            continue
+        rows.append({"stage": data.get("stage", path.stem), "wall_s": float(wall), "floor_s": data.get("floor_s"),
+                     "ratio": data.get("ratio"), "data": data})
     return rows
 
 

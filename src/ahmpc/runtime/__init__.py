@@ -8,5 +8,7 @@
   local processes or Ray tasks;
 * :mod:`~ahmpc.runtime.resume`: finished jobs kept across runs (``<out>.partial``);
 * :mod:`~ahmpc.runtime.provenance`: the fingerprint of config, inputs and code, versions;
-* :mod:`~ahmpc.runtime.timing`: a stage's wall time (``reports/timings/<stage>.json``).
+* :mod:`~ahmpc.runtime.timing`: a stage's wall time and floor (``reports/timings/<stage>.json``);
+* :mod:`~ahmpc.runtime.floor`: a stage's floor from the tally of its jobs (:mod:`ahmpc.tally`, which
+  the MPC, the env, the value-function learner and SAC training feed, so it sits below them all).
 """

@@ -4,6 +4,7 @@ reads and writes files only through scratch folders."""
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 import signal
@@ -15,6 +16,7 @@ import ahmpc
 from ahmpc.runtime.files import in_scratch
 from ahmpc.errors import StageFailure
 from ahmpc.runtime.signals import Interrupted, Signals, interruptible, pin_threads, stop_children, worker_init
+from ahmpc.tally import TALLY, job_tally
 
 
 def scratch_job(fn: Callable[..., Any], *args: Any) -> tuple[Any, dict[str, bytes]]:
@@ -43,16 +45,34 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     process (``on_done`` on a full disk), does the same and raises
     :class:`~ahmpc.errors.StageFailure` with one line saying what failed; jobs that finished
     before are stored by then (``on_done``).
+
+    Every job returns the tally of its work (:mod:`ahmpc.tally`) beside its result; the
+    tallies of the finished jobs are added to the stage process's :data:`~ahmpc.tally.TALLY`
+    (one entry for this pool) as they arrive, before ``on_done``.
     """
     jobs = list(jobs)
-    on_done = on_done or (lambda i, result: None)
-    if backend == "ray":
-        return _run_ray(fn, jobs, workers, label, on_done)
-    if backend != "process":
+    if backend not in ("process", "ray"):
         raise ValueError(f"unknown backend {backend!r}; expected 'process' or 'ray'")
-    t0 = time.perf_counter()
     if not jobs:
         return []
+    pool = TALLY.add_pool(label, len(jobs), workers)
+    user_done = on_done or (lambda i, result: None)
+
+    def done(i: int, tallied: tuple[Any, dict]) -> None:
+        TALLY.add_job(pool, tallied[1])
+        user_done(i, tallied[0])
+
+    t0 = time.perf_counter()
+    try:
+        run = _run_ray if backend == "ray" else _run_processes
+        return [result for result, _ in run(functools.partial(job_tally, fn), jobs, workers, label, done)]
+    finally:
+        pool["wall_s"] = time.perf_counter() - t0
+
+
+def _run_processes(fn: Callable, jobs: list[tuple], workers: int, label: str,
+                   on_done: Callable[[int, Any], None]) -> list[Any]:
+    t0 = time.perf_counter()
     # jobs always run in worker processes, also with one worker: the stage process only waits
     # and stores, so a signal reaches it in Python code (raised inside a C extension such as
     # a CasADi call it would become a SystemError) and stopping the workers stops the work

@@ -46,10 +46,17 @@ from ahmpc.config import SYSTEMS, Config, load_config, with_solver_options
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
 from ahmpc.rollout.runner import RandomHorizon, closed_loop
 from ahmpc.runtime.provenance import versions
+from ahmpc.runtime.timing import cpu_info
 from ahmpc.seeding import episode_seeds, seed_sequence
 
-FIXED_HORIZONS = (5, 10, 20, 30, 50)
 DEFAULT_EPISODES = 5
+
+
+def bench_horizons(cfg: Config) -> tuple[int, ...]:
+    """The fixed horizons measured by default: ``N = 1`` and the grid ``collect.horizons``, so that
+    a stage's floor (:mod:`ahmpc.runtime.floor`) interpolates every ``N`` in ``1..N_max`` between
+    measured horizons."""
+    return tuple(sorted({1, *cfg.collect.horizons}))
 
 
 def bench_seeds(seed: int, system: str, episodes: int) -> tuple[list[int], np.random.Generator]:
@@ -60,22 +67,8 @@ def bench_seeds(seed: int, system: str, episodes: int) -> tuple[list[int], np.ra
             np.random.default_rng(seed_sequence(seed, "bench-switching", system)))
 
 
-def _cpuinfo() -> tuple[str | None, list[str]]:
-    """The CPU model and its SIMD flags that move floating-point results (Linux ``/proc/cpuinfo``;
-    the same fields as the Makefile's ``make_study.jsonl`` lines)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return None, []
-    fields: dict[str, str] = {}
-    for key, _, value in (line.partition(":") for line in text.splitlines() if ":" in line):
-        fields.setdefault(key.strip(), value.strip())  # the first processor's
-    flags = set(fields.get("flags", "").split())
-    return fields.get("model name"), sorted(flags & {"fma", "avx2", "avx512f"})
-
-
 def machine_info() -> dict[str, Any]:
-    cpu_model, cpu_simd = _cpuinfo()
+    cpu_model, cpu_simd = cpu_info()
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -173,10 +166,12 @@ def summarise(system: str, mode: str, N: int | None, episodes: int, s: dict[str,
 
 
 def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int | None = None,
-        horizons: tuple[int, ...] = FIXED_HORIZONS, systems: tuple[str, ...] = SYSTEMS,
+        horizons: tuple[int, ...] | None = None, systems: tuple[str, ...] = SYSTEMS,
         log=print) -> dict[str, Any]:
     """The whole benchmark; returns the JSON-able result (``seed``: default ``cfg.test.seed``)."""
     seed = cfg.test.seed if seed is None else seed
+    horizons = bench_horizons(cfg) if horizons is None else tuple(horizons)
+    load_before = os.getloadavg()  # a shared machine's load inflates every median
     rows, build_s = [], {}
     for system in systems:
         env = make_horizon_env(cfg, system)
@@ -192,7 +187,7 @@ def run(cfg: Config, episodes: int = DEFAULT_EPISODES, seed: int | None = None,
         rows.append(summarise(system, "switching", None, episodes, run_episodes(env, seeds, None, rng)))
         log(_format_row(rows[-1]))
     return {
-        "machine": machine_info(),
+        "machine": machine_info() | {"loadavg_before": load_before, "loadavg_after": os.getloadavg()},
         "versions": versions(),
         "settings": {"episodes": episodes, "seed": seed, "horizons": list(horizons),
                      "switching": f"N ~ U{{1..{cfg.mpc.horizon_max}}} every step",
@@ -237,6 +232,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jit", action=argparse.BooleanOptionalAction, default=None,
                     help="compiled NLP functions on both systems (--jit) or CasADi's VM (--no-jit) instead "
                          "of params.yaml's mpc.<system>.jit; build_s includes compiling uncached horizons")
+    ap.add_argument("--horizons", nargs="+", type=int, default=None,
+                    help="fixed horizons to measure (default: 1 and collect.horizons of the params file)")
     ap.add_argument("--systems", nargs="+", choices=SYSTEMS, default=list(SYSTEMS), help="systems to benchmark")
     ap.add_argument("--solver", choices=("fatrop", "ipopt"), default=None,
                     help="primary solver of both systems instead of params.yaml's")
@@ -244,6 +241,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
     cfg = load_config(args.params)
+    if args.horizons and not all(1 <= N <= cfg.mpc.horizon_max for N in args.horizons):
+        ap.error(f"--horizons must lie in 1..{cfg.mpc.horizon_max} (mpc.horizon_max of {args.params})")
     override = {} if args.jit is None else {"jit": args.jit}
     if args.solver:
         override["solver"] = args.solver
@@ -254,7 +253,7 @@ def main(argv: list[str] | None = None) -> None:
                               ([] if args.jit is None else ["jit" if args.jit else "vm"]))
             args.out = Path(f"reports/bench/mpc_{suffix}.json")
     t0 = time.perf_counter()
-    result = run(cfg, episodes=args.episodes, seed=args.seed, systems=tuple(args.systems),
+    result = run(cfg, episodes=args.episodes, seed=args.seed, systems=tuple(args.systems), horizons=args.horizons,
                  log=lambda s: print(s, flush=True))
     result["total_s"] = time.perf_counter() - t0
     print()
