@@ -217,6 +217,7 @@ stages:
       - src/ahmpc/stages/train_horizon_policy.py
       - src/ahmpc/supervise.py
       - src/ahmpc/systems
+      - src/ahmpc/tally.py
       - src/ahmpc/train.py
       - src/ahmpc/value_function.py
       - data/episode_sets
