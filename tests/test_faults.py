@@ -1008,3 +1008,25 @@ def test_signal_to_make_quick_stops_the_pipeline(tmp_path):
     assert proc.returncode != 0
     assert "[quick] stopped by SIGTERM" in err and "Traceback" not in err
     assert _left_after(proc) == []
+
+
+def test_a_group_of_zombies_is_gone():
+    """A stopped group whose processes wait to be reaped (an init that reaps late) is gone: the
+    wrappers do not wait their whole grace time for it."""
+    from ahmpc.supervise import _group_alive
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"], process_group=0)
+    deadline = time.monotonic() + HANG_S
+    while psutil.Process(child.pid).status() != psutil.STATUS_ZOMBIE:  # ended, not reaped: a zombie of ours
+        assert time.monotonic() < deadline, "the child never ended"
+        time.sleep(0.05)
+    try:
+        assert not _group_alive(child.pid)
+    finally:
+        child.wait()
+    running = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], process_group=0)
+    try:
+        assert _group_alive(running.pid)
+    finally:
+        running.kill()
+        running.wait()

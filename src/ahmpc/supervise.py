@@ -50,13 +50,22 @@ def set_parent_death_signal(signum: int = signal.SIGTERM) -> bool:
 
 
 def _group_alive(pgid: int) -> bool:
+    """Whether a process of group ``pgid`` still runs. A zombie does not count: an orphan that
+    ended waits for its new parent to reap it, and an init that reaps late (a container's or a
+    VM's agent) would keep a stopped group alive for the whole grace time."""
     try:
         os.killpg(pgid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    for proc in psutil.process_iter(["status"]):
+        try:
+            if os.getpgid(proc.pid) == pgid and proc.info["status"] != psutil.STATUS_ZOMBIE:
+                return True
+        except (ProcessLookupError, psutil.Error):
+            pass
+    return False
 
 
 def _stop_group(pgid: int, signum: int, grace_s: float) -> None:
