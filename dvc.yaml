@@ -193,6 +193,7 @@ stages:
       - src/ahmpc/analysis/__init__.py
       - src/ahmpc/analysis/intervals.py
       - src/ahmpc/analysis/rliable_import.py
+      - src/ahmpc/analysis/statistics.py
       - src/ahmpc/artifacts.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
@@ -200,6 +201,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout
       - src/ahmpc/runtime
@@ -225,15 +227,32 @@ stages:
       - value_function
       - horizon_policy
       - sac
-      - learner
+      - learner.checkpoint
+      - learner.action
+      - learner.delta
+      - learner.hold
+      - learner.change_penalty
+      - learner.previous_N
+      - learner.observations
+      - learner.margin_alpha
+      - learner.normalize
+      - learner.value_function
+      - learner.buffer
       - collect.horizons
       - ablations
+      - statistics
       - validation
     outs:
       - reports/ablations/cart_pendulum_learner_episodes.csv:
           cache: false
           persist: true
       - reports/ablations/collision_avoidance_learner_episodes.csv:
+          cache: false
+          persist: true
+      - reports/ablations/cart_pendulum_learner_recipe.json:
+          cache: false
+          persist: true
+      - reports/ablations/collision_avoidance_learner_recipe.json:
           cache: false
           persist: true
       - reports/timings/learner_ablations.json:
@@ -256,6 +275,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout/__init__.py
       - src/ahmpc/rollout/episode_sets.py
@@ -276,6 +296,8 @@ stages:
       - models/collision_avoidance/fixed
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv
+      - reports/ablations/cart_pendulum_learner_recipe.json
+      - reports/ablations/collision_avoidance_learner_recipe.json
     params:
       - cart_pendulum
       - collision_avoidance
@@ -315,6 +337,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout
       - src/ahmpc/runtime
@@ -328,6 +351,8 @@ stages:
       - data/episode_sets
       - models/cart_pendulum/rl
       - models/collision_avoidance/rl
+      - reports/ablations/cart_pendulum_learner_recipe.json
+      - reports/ablations/collision_avoidance_learner_recipe.json
     params:
       - cart_pendulum
       - collision_avoidance

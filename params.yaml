@@ -166,6 +166,9 @@ learner:
   normalize: false        # running observation and reward normalisation (VecNormalize)
   value_function: joint   # joint: refitted under the agent every value_function.refit_every steps; frozen: the N* collection's
   buffer: keep            # joint: keep every transition, or prune those made under an older value function
+  recipe: screened        # what train/evaluate_horizon_policy use: screened: these options overridden by
+                          # reports/ablations/<system>_learner_recipe.json (chosen on validation by
+                          # learner_ablations); defaults: these options as they are
 
 # The stored episode sets (stage make_episode_sets), each from its own seed stream
 # (docs/protocol.md: which set decides what). validation: every design choice, tuning and the

@@ -18,7 +18,7 @@ ablations:
   steps: 200
   replicates: 2
   learner_seeds: [0]
-  learner_checkpoint: [validation]
+  learner_checkpoint: [validation, last]  # scored from the default runs: no training of its own
   learner_action: [absolute, residual]
   learner_hold: [1]
   learner_change_penalty: [0.0]

@@ -22,7 +22,7 @@ from ahmpc.rollout.episode_sets import draw_test_set
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.rollout.records import RL, RL_STEP0
 from ahmpc.stages.learner_ablations import plan
-from ahmpc.train import chosen_checkpoint, train_horizon_policy
+from ahmpc.train import CHECKPOINT_RULES, chosen_checkpoint, rule_episodes_file, train_horizon_policy
 
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
               pytest.mark.filterwarnings("ignore:Solution may be inaccurate:UserWarning"),
@@ -177,6 +177,13 @@ def test_a_short_run_keeps_the_checkpoint_the_rule_picks_and_is_reproducible(sma
     assert runs[0]["step0_validation_total"] == curve.total.iloc[0]
     chosen = pd.read_csv(tmp_path / "a" / "validation_episodes.csv")
     assert chosen.total.mean() == pytest.approx(curve.set_index("step").total[runs[0]["chosen_step"]])
+    # the rows of every rule's checkpoint from the one run: the kept one, and the last one
+    for rule in CHECKPOINT_RULES:
+        kept = pd.read_csv(tmp_path / "a" / rule_episodes_file(rule))
+        step = chosen_checkpoint(curve, rule)
+        assert kept.step.unique().tolist() == [step]
+        assert kept.total.mean() == pytest.approx(curve.set_index("step").total[step])
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / rule_episodes_file("validation")), chosen)
     for name in ("curve.csv", "validation_curve.csv", "validation_episodes.csv"):
         a, b = (pd.read_csv(tmp_path / d / name) for d in "ab")
         measured = ["wall_s", "mean_solve_time_ms"]  # wall-clock times, the rest is deterministic
@@ -242,7 +249,9 @@ def test_the_learner_ablations_share_the_default_run_and_vary_one_option(cfg):
     variants = sum(len(getattr(cfg.ablations, a.option)) for a in options)
     assert len(rows) == variants * len(seeds)
     distinct = {key for key, _, _ in jobs}
-    assert "default" in distinct and len(distinct) == 1 + variants - len(options)  # one default for all
+    # one default for all; a checkpoint rule alone is scored from the default runs
+    free = len(cfg.ablations.learner_checkpoint) - 1
+    assert "default" in distinct and len(distinct) == 1 + variants - len(options) - free
     for key, _, seed in jobs:
         vcfg = jobs[key, "cart_pendulum", seed][0]
         changed = [a.path for a in options if str(ablation_defaults(vcfg)[a.label]) != str(ablation_defaults(cfg)[a.label])]

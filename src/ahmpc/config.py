@@ -307,7 +307,11 @@ class LearnerConfig:
     ``normalize``: running observation and reward normalisation (SB3's ``VecNormalize``).
     ``value_function``: ``joint`` (refitted under the agent) or ``frozen`` (the ``N*``
     collection's, replicate 0). ``buffer``: with joint refits, ``keep`` every transition or
-    ``prune`` those made under an older value function.
+    ``prune`` those made under an older value function. ``recipe``: what the stages
+    ``train_horizon_policy`` and ``evaluate_horizon_policy`` use, ``screened`` these options
+    overridden by the recipe the stage ``learner_ablations`` chose on the validation set
+    (:mod:`ahmpc.recipe`), or ``defaults`` these options as they are (the screen itself always
+    varies these).
     """
 
     checkpoint: Literal["validation", "last"]
@@ -321,6 +325,7 @@ class LearnerConfig:
     normalize: bool
     value_function: Literal["joint", "frozen"]
     buffer: Literal["keep", "prune"]
+    recipe: Literal["screened", "defaults"]
 
     def validate(self, key: str) -> None:
         check(self.delta > 0, f"{key}.delta", "> 0", self.delta)

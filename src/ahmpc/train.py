@@ -33,13 +33,19 @@ import pandas as pd
 from stable_baselines3.common.callbacks import BaseCallback
 
 from ahmpc.agents.sac import SACHorizon, make_sac, save_sac, value_function_aged_buffer, zero_mean_layer
-from ahmpc.config import Config
+from ahmpc.config import Config, to_dict
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.rollout.records import curve_row
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
 CHECKPOINTS = ("step0", "chosen")  # the checkpoints a run keeps (folders of its output)
+CHECKPOINT_RULES = ("validation", "last")  # learner.checkpoint: training is the same under both
+
+
+def rule_episodes_file(rule: str) -> str:
+    """The file of a run's validation episode rows of the checkpoint ``rule`` keeps."""
+    return f"validation_episodes_{rule}.csv"
 
 
 def chosen_checkpoint(validation: pd.DataFrame, rule: str) -> int:
@@ -50,8 +56,8 @@ def chosen_checkpoint(validation: pd.DataFrame, rule: str) -> int:
         raise ValueError("no checkpoint was scored")
     if rule == "last":
         return int(validation.step.max())
-    if rule != "validation":
-        raise ValueError(f"learner.checkpoint must be validation or last, got {rule!r}")
+    if rule not in CHECKPOINT_RULES:
+        raise ValueError(f"learner.checkpoint must be one of {CHECKPOINT_RULES}, got {rule!r}")
     means = validation.groupby("step").total.mean().sort_index()
     return int(means.index[int(np.argmin(means.to_numpy()))])  # argmin: the first of equal minima
 
@@ -77,7 +83,9 @@ class Checkpoints(BaseCallback):
     calls the callback at the last environment step *before* the last gradient step, so an
     evaluation there would score a policy one update older than the one saved. Every scored
     checkpoint that :func:`chosen_checkpoint` would keep so far is saved under ``out_dir/chosen``
-    (replacing the earlier one), step 0 also under ``out_dir/step0``.
+    (replacing the earlier one), step 0 also under ``out_dir/step0``. The validation episode rows
+    of the checkpoint every rule of :data:`CHECKPOINT_RULES` keeps are kept (:attr:`rule_episodes`):
+    the rule only picks a checkpoint, it never changes the training, so one run scores every rule.
     """
 
     def __init__(self, cfg: Config, system: str, env: HorizonEnv, sets: dict[str, list[dict]], every: int, total: int,
@@ -88,7 +96,7 @@ class Checkpoints(BaseCallback):
         # the evaluation env shares the (stateless) MPC, so no solver is built twice
         self.eval_env = make_horizon_env(cfg, system, mpc=env.mpc, learner=cfg.learner, N_star=env.N_star)
         self.rows: dict[str, list[dict[str, Any]]] = {name: [] for name in sets}
-        self.chosen_episodes: pd.DataFrame | None = None
+        self.rule_episodes: dict[str, pd.DataFrame] = {}  # rule -> its kept checkpoint's validation rows
         self.t0 = time.perf_counter()
 
     def _save(self, name: str, vf: QuadraticValueFunction | None, normalizer) -> None:
@@ -120,9 +128,12 @@ class Checkpoints(BaseCallback):
                       f"(mean N {row['mean_N']:.1f}, violations {row['violations']}, {row['wall_s']:.0f} s)", flush=True)
         if self.num_timesteps == 0:
             self._save("step0", vf, normalizer)
-        if chosen_checkpoint(pd.DataFrame(self.rows["validation"]), self.cfg.learner.checkpoint) == self.num_timesteps:
+        curve = pd.DataFrame(self.rows["validation"])
+        for rule in CHECKPOINT_RULES:
+            if chosen_checkpoint(curve, rule) == self.num_timesteps:
+                self.rule_episodes[rule] = validation_eps.assign(step=self.num_timesteps)
+        if chosen_checkpoint(curve, self.cfg.learner.checkpoint) == self.num_timesteps:
             self._save("chosen", vf, normalizer)
-            self.chosen_episodes = validation_eps.assign(step=self.num_timesteps)
 
     def _on_training_start(self) -> None:
         self.evaluate()
@@ -155,8 +166,9 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
     """Train one SAC run with the options of ``cfg.learner``; ``sets`` the ``validation`` and
     ``test`` episodes. Writes ``model.safetensors`` (the final training state),
     ``value_function.json`` (the final one), ``curve.csv`` (test set), ``validation_curve.csv``,
-    ``validation_episodes.csv`` (the chosen checkpoint's episode rows) and the checkpoints
-    ``step0/`` and ``chosen/`` (``actor.safetensors``, ``value_function.json``)."""
+    ``validation_episodes.csv`` (the chosen checkpoint's episode rows), per rule of
+    :data:`CHECKPOINT_RULES` the rows of the checkpoint it keeps (:func:`rule_episodes_file`) and
+    the checkpoints ``step0/`` and ``chosen/`` (``actor.safetensors``, ``value_function.json``)."""
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
     lrn = cfg.learner
@@ -175,12 +187,14 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
     pd.DataFrame(checkpoints.rows["test"]).to_csv(out_dir / "curve.csv", index=False)
     validation = pd.DataFrame(checkpoints.rows["validation"])
     validation.to_csv(out_dir / "validation_curve.csv", index=False)
-    checkpoints.chosen_episodes.to_csv(out_dir / "validation_episodes.csv", index=False)
+    checkpoints.rule_episodes[lrn.checkpoint].to_csv(out_dir / "validation_episodes.csv", index=False)
+    for rule, eps in checkpoints.rule_episodes.items():
+        eps.to_csv(out_dir / rule_episodes_file(rule), index=False)
     chosen = chosen_checkpoint(validation, lrn.checkpoint)
     at = validation.set_index("step").total
     learner = env.learner
     return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits if learner else 0,
             "final_test_total": checkpoints.rows["test"][-1]["total"], "checkpoint": lrn.checkpoint,
             "chosen_step": chosen, "chosen_validation_total": float(at[chosen]),
-            "step0_validation_total": float(at[0]), "N_star": N_star,
+            "step0_validation_total": float(at[0]), "N_star": N_star, "learner": to_dict(lrn),
             "buffer_dropped": int(getattr(model.replay_buffer, "dropped", 0)), "wall_s": time.perf_counter() - t0}

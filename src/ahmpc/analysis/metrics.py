@@ -405,7 +405,7 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
     (:func:`ahmpc.analysis.intervals.ablation_comparisons`) and the recipe
     (:func:`ahmpc.analysis.statistics.chosen_recipe`); ``None`` without the stage's records."""
     from ahmpc.analysis import intervals as st
-    from ahmpc.analysis.statistics import ablation_defaults, chosen_recipe
+    from ahmpc.analysis.statistics import learner_recipe
     from ahmpc.config import LEARNER_ABLATIONS, ablations_of
     from ahmpc.rollout.records import load_learner_ablations
 
@@ -413,10 +413,9 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
         return None
     eps = load_learner_ablations(root, system)
     labels = [a.label for a in ablations_of(LEARNER_ABLATIONS)]
-    defaults = {k: v for k, v in ablation_defaults(cfg).items() if k in labels}
+    defaults, cmp, recipe = learner_recipe(eps, cfg)
     s = cfg.statistics
     boot = {"seed": s.seed, "reps": s.reps, "confidence": s.confidence}
-    cmp = st.ablation_comparisons(eps, defaults, **boot)
     scores = st.score_matrices(eps.assign(variant=eps.variant.astype(str)), run="replicate", by=("ablation", "variant"))
     means = st.interval_estimates(scores, **boot)
     means[["ablation", "variant"]] = means.policy.str.split("/", n=1, expand=True)
@@ -427,4 +426,4 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
     means = means.sort_values("_o", kind="stable").drop(columns="_o")
     return {"episode_set": cfg.ablations.episode_set, "seeds": sorted(int(r) for r in eps.replicate.unique()),
             "defaults": defaults, "means": means.drop(columns="policy").to_dict("records"),
-            "comparisons": cmp.to_dict("records"), "recipe": chosen_recipe(cmp, defaults)}
+            "comparisons": cmp.to_dict("records"), "recipe": recipe}

@@ -223,3 +223,19 @@ def chosen_recipe(comparisons: pd.DataFrame, defaults: dict[str, str]) -> dict[s
         if not better.empty:
             recipe[ablation] = str(better.sort_values("gain", ascending=False, kind="stable").variant.iloc[0])
     return recipe
+
+
+def learner_recipe(episodes: pd.DataFrame, cfg: Any) -> tuple[dict[str, str], pd.DataFrame, dict[str, str]]:
+    """The learner's options scored by the selection rule, on the episode table of the stage
+    ``learner_ablations``: the defaults of ``cfg`` (ablation label -> variant as the records spell
+    it), the paired comparisons (:func:`ahmpc.analysis.intervals.ablation_comparisons`, runs:
+    seeds, bootstrap of ``statistics``) and the chosen recipe (:func:`chosen_recipe`). The stage
+    writes its recipe file and the report its table from this one function."""
+    from ahmpc.analysis.intervals import ablation_comparisons
+    from ahmpc.config import LEARNER_ABLATIONS, ablations_of
+
+    labels = [a.label for a in ablations_of(LEARNER_ABLATIONS)]
+    defaults = {k: v for k, v in ablation_defaults(cfg).items() if k in labels}
+    s = cfg.statistics
+    cmp = ablation_comparisons(episodes, defaults, seed=s.seed, reps=s.reps, confidence=s.confidence)
+    return defaults, cmp, chosen_recipe(cmp, defaults)

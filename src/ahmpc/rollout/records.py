@@ -368,6 +368,10 @@ class Records:
         """The learner's options (stage ``learner_ablations``): kept checkpoints' validation episodes."""
         return self.reports / "ablations" / f"{system}_learner_episodes.csv"
 
+    def learner_recipe(self, system: str) -> Path:
+        """The learner's options chosen by the stage ``learner_ablations`` on the validation set (:mod:`ahmpc.recipe`)."""
+        return self.reports / "ablations" / f"{system}_learner_recipe.json"
+
     def ablation_episodes(self, system: str) -> Path:
         return self.reports / "ablations" / f"{system}_episodes.csv"
 

@@ -8,7 +8,7 @@ record format as the fixed horizons: ``data/eval/<system>/rl_steps.parquet``,
 test-set episodes under ``data/recordings/<system>/rl``. The actors, value functions and
 ``learner.json`` (``N*``) are read from ``models/<system>/rl/seed<s>/`` (what
 ``train_horizon_policy`` keeps in git); each acts with the observation and action of
-``learner``. Every episode set, model and value function is checked before anything is
+``learner`` (with ``learner.recipe: screened``, overridden by the recipe it was trained with). Every episode set, model and value function is checked before anything is
 written; each output is replaced whole. A job is (set, system, seed, checkpoint, vf); finished
 jobs are kept in ``data/eval/<system>/rl_jobs.partial/`` and not rerun after an interruption
 (same config, inputs and code).
@@ -21,6 +21,7 @@ from functools import partial
 from pathlib import Path
 
 from ahmpc.config import Config
+from ahmpc.recipe import learner_config
 from ahmpc.rollout.records import rl_labels, rl_step0_labels
 from ahmpc.runtime.cli import InputError, cli, start
 from ahmpc.runtime.pool import scratch_job
@@ -57,11 +58,14 @@ _job = partial(scratch_job, _evaluate)  # one pool job: _evaluate in scratch fol
 def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) -> tuple[list, list[Path]]:
     """The ``(name, job)`` pairs of ``system`` on the episode sets ``sets`` (name -> episodes), in
     the order the stage runs them, and the actor and value-function files they read (checked
-    first: a bad model fails before any job runs)."""
+    first: a bad model fails before any job runs). Each policy is rebuilt with the learner options
+    it was trained with (:func:`ahmpc.recipe.learner_config`: with ``learner.recipe: screened``
+    the recipe file, listed among the files read)."""
+    cfg, recipe = learner_config(cfg, records.root, system)
     checkpoints = {"chosen": None, "step0": "evaluation"}  # checkpoint -> the one set it is scored on (None: all)
     check_models(cfg, [(system, records.model_rl_checkpoint(system, s, c) / "actor.safetensors")
                        for c in checkpoints for s in cfg.sac.seeds])
-    files, inputs = {}, []
+    files, inputs = {}, list(recipe)
     for s in cfg.sac.seeds:
         learner = records.model_rl_learner(system, s)
         if not learner.is_file():

@@ -1,5 +1,10 @@
 """Stage ``train_horizon_policy``: SAC horizon policies with the options of ``learner``, every seed.
 
+With ``learner.recipe: screened`` the options are ``learner``'s (and ``sac.total_steps``)
+overridden by the recipe the stage ``learner_ablations`` chose on the validation set,
+``reports/ablations/<system>_learner_recipe.json`` (:func:`ahmpc.recipe.learner_config`); with
+``defaults`` those of ``params.yaml``.
+
 Writes ``data/rl/<system>/seed<s>/`` (:func:`ahmpc.train.train_horizon_policy`'s files and
 ``provenance.json``), ``reports/rl/<system>_curve.csv`` (test-set cost every ``sac.eval_every``
 steps, all seeds: for reporting only) and ``reports/rl/<system>_validation_curve.csv`` (the
@@ -23,6 +28,7 @@ from pathlib import Path
 import pandas as pd
 
 from ahmpc.config import Config
+from ahmpc.recipe import learner_config
 from ahmpc.rollout.records import Records, load_episodes
 from ahmpc.runtime.cli import InputError, cli, load, parser
 from ahmpc.runtime.files import atomic_file, in_scratch, replace_dir_with_files, write_json
@@ -92,7 +98,7 @@ def _publish_artifacts(records: Records, system: str, seeds, summaries: list[dic
                 if (run / checkpoint / name).is_file():
                     files[f"{target}/{name}"] = (run / checkpoint / name).read_bytes()
         keep = {k: summary[k] for k in ("N_star", "checkpoint", "chosen_step", "chosen_validation_total",
-                                        "step0_validation_total")}
+                                        "step0_validation_total", "steps", "learner")}
         files[f"seed{s}/learner.json"] = (json.dumps(keep, indent=1) + "\n").encode()
     replace_dir_with_files(records.model_rl_dir(system), [files])
 
@@ -105,13 +111,15 @@ def main(argv: list[str] | None = None) -> None:
     for system in args.systems:
         # validation: the checkpoint's choice; test: the training curve
         sets = {name: read_episode_set(cfg, args.root, system, name) for name in ("validation", "test")}
-        N_star, frozen_vf, inputs = learner_inputs(cfg, args.root, system)
-        stamp = fingerprint(cfg, [records.episode_set(system, name) for name in sets] + inputs, "train_horizon_policy")
+        scfg, recipe = learner_config(cfg, args.root, system)
+        N_star, frozen_vf, inputs = learner_inputs(scfg, args.root, system)
+        stamp = fingerprint(scfg, [records.episode_set(system, name) for name in sets] + inputs + recipe,
+                            "train_horizon_policy")
         partials[system] = Partial(records.rl_dir(system), stamp)
         kept = [s for s in cfg.sac.seeds if partials[system].done(f"seed{s}")]
         if kept:
             print(f"[train {system}] resuming: seeds {kept} kept in {partials[system].path}")
-        jobs += [(cfg, system, s, sets, N_star, frozen_vf) for s in cfg.sac.seeds if s not in kept]
+        jobs += [(scfg, system, s, sets, N_star, frozen_vf) for s in cfg.sac.seeds if s not in kept]
     jobs.sort(key=lambda job: job[1] != "collision_avoidance")  # collision avoidance first: its runs take longest
 
     def store(i: int, result: tuple[dict, dict[str, bytes]]) -> None:
