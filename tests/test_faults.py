@@ -57,6 +57,7 @@ TINY = {
     "test": {"episodes": 1},
     "evaluation": {"episodes": 1},
     "sac": {"seeds": [0, 1]},
+    "learner": {"recipe": "defaults"},  # no screen runs here; a missing or bad recipe: tests/test_recipe.py
     "mpc": {s: {"jit": False} for s in SYSTEMS},
     "baselines": {"iterative_deepening": {"horizons": [5, 10], "vf_horizons": [10]},  # collected horizons only
                   "supervised": {"horizons": [5, 10], "episodes": 1, "max_iter": 100}},
