@@ -201,7 +201,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
-      - src/ahmpc/recipe.py
+      - src/ahmpc/stages/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout
       - src/ahmpc/runtime
@@ -275,7 +275,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
-      - src/ahmpc/recipe.py
+      - src/ahmpc/stages/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout/__init__.py
       - src/ahmpc/rollout/episode_sets.py
@@ -337,7 +337,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
-      - src/ahmpc/recipe.py
+      - src/ahmpc/stages/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout
       - src/ahmpc/runtime

@@ -11,7 +11,7 @@ import pytest
 
 from ahmpc.analysis.statistics import chosen_recipe, learner_recipe
 from ahmpc.config import LEARNER_ABLATIONS, ablations_of, replaced_at, value_at
-from ahmpc.recipe import learner_config, read_recipe, recipe_document
+from ahmpc.stages.recipe import learner_config, read_recipe, recipe_document
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import InputError
 from ahmpc.stages.learner_ablations import episode_table, plan

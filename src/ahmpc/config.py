@@ -310,7 +310,7 @@ class LearnerConfig:
     ``prune`` those made under an older value function. ``recipe``: what the stages
     ``train_horizon_policy`` and ``evaluate_horizon_policy`` use, ``screened`` these options
     overridden by the recipe the stage ``learner_ablations`` chose on the validation set
-    (:mod:`ahmpc.recipe`), or ``defaults`` these options as they are (the screen itself always
+    (:mod:`ahmpc.stages.recipe`), or ``defaults`` these options as they are (the screen itself always
     varies these).
     """
 

@@ -369,7 +369,7 @@ class Records:
         return self.reports / "ablations" / f"{system}_learner_episodes.csv"
 
     def learner_recipe(self, system: str) -> Path:
-        """The learner's options chosen by the stage ``learner_ablations`` on the validation set (:mod:`ahmpc.recipe`)."""
+        """The learner's options chosen by the stage ``learner_ablations`` on the validation set (:mod:`ahmpc.stages.recipe`)."""
         return self.reports / "ablations" / f"{system}_learner_recipe.json"
 
     def ablation_episodes(self, system: str) -> Path:

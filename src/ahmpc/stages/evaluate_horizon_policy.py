@@ -21,7 +21,7 @@ from functools import partial
 from pathlib import Path
 
 from ahmpc.config import Config
-from ahmpc.recipe import learner_config
+from ahmpc.stages.recipe import learner_config
 from ahmpc.rollout.records import rl_labels, rl_step0_labels
 from ahmpc.runtime.cli import InputError, cli, start
 from ahmpc.runtime.pool import scratch_job
@@ -59,7 +59,7 @@ def evaluation_jobs(cfg: Config, records, system: str, sets: dict[str, list]) ->
     """The ``(name, job)`` pairs of ``system`` on the episode sets ``sets`` (name -> episodes), in
     the order the stage runs them, and the actor and value-function files they read (checked
     first: a bad model fails before any job runs). Each policy is rebuilt with the learner options
-    it was trained with (:func:`ahmpc.recipe.learner_config`: with ``learner.recipe: screened``
+    it was trained with (:func:`ahmpc.stages.recipe.learner_config`: with ``learner.recipe: screened``
     the recipe file, listed among the files read)."""
     cfg, recipe = learner_config(cfg, records.root, system)
     checkpoints = {"chosen": None, "step0": "evaluation"}  # checkpoint -> the one set it is scored on (None: all)

@@ -21,7 +21,7 @@ usual episode record). The selection rule of every design choice scores them
 (:func:`ahmpc.analysis.statistics.learner_recipe`: a variant replaces the default only if its
 paired validation gain's interval is above 0), the same function the report's table uses; the
 stage writes the chosen options to ``reports/ablations/<system>_learner_recipe.json``
-(:func:`ahmpc.recipe.recipe_document`), what ``train_horizon_policy`` trains with
+(:func:`ahmpc.stages.recipe.recipe_document`), what ``train_horizon_policy`` trains with
 ``learner.recipe: screened``.
 """
 
@@ -34,7 +34,7 @@ import pandas as pd
 
 from ahmpc.analysis.statistics import learner_recipe
 from ahmpc.config import LEARNER_ABLATIONS, Config, replaced_at
-from ahmpc.recipe import recipe_document
+from ahmpc.stages.recipe import recipe_document
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import cli, load, parser
 from ahmpc.runtime.files import atomic_file, in_scratch, write_json

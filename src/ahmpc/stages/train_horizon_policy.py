@@ -2,7 +2,7 @@
 
 With ``learner.recipe: screened`` the options are ``learner``'s (and ``sac.total_steps``)
 overridden by the recipe the stage ``learner_ablations`` chose on the validation set,
-``reports/ablations/<system>_learner_recipe.json`` (:func:`ahmpc.recipe.learner_config`); with
+``reports/ablations/<system>_learner_recipe.json`` (:func:`ahmpc.stages.recipe.learner_config`); with
 ``defaults`` those of ``params.yaml``.
 
 Writes ``data/rl/<system>/seed<s>/`` (:func:`ahmpc.train.train_horizon_policy`'s files and
@@ -28,7 +28,7 @@ from pathlib import Path
 import pandas as pd
 
 from ahmpc.config import Config
-from ahmpc.recipe import learner_config
+from ahmpc.stages.recipe import learner_config
 from ahmpc.rollout.records import Records, load_episodes
 from ahmpc.runtime.cli import InputError, cli, load, parser
 from ahmpc.runtime.files import atomic_file, in_scratch, replace_dir_with_files, write_json
