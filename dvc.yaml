@@ -199,6 +199,7 @@ stages:
       - src/ahmpc/analysis/__init__.py
       - src/ahmpc/analysis/intervals.py
       - src/ahmpc/analysis/rliable_import.py
+      - src/ahmpc/analysis/statistics.py
       - src/ahmpc/artifacts.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
@@ -206,6 +207,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/stages/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout
       - src/ahmpc/runtime
@@ -232,15 +234,32 @@ stages:
       - value_function
       - horizon_policy
       - sac
-      - learner
+      - learner.checkpoint
+      - learner.action
+      - learner.delta
+      - learner.hold
+      - learner.change_penalty
+      - learner.previous_N
+      - learner.observations
+      - learner.margin_alpha
+      - learner.normalize
+      - learner.value_function
+      - learner.buffer
       - collect.horizons
       - ablations
+      - statistics
       - validation
     outs:
       - reports/ablations/cart_pendulum_learner_episodes.csv:
           cache: false
           persist: true
       - reports/ablations/collision_avoidance_learner_episodes.csv:
+          cache: false
+          persist: true
+      - reports/ablations/cart_pendulum_learner_recipe.json:
+          cache: false
+          persist: true
+      - reports/ablations/collision_avoidance_learner_recipe.json:
           cache: false
           persist: true
       - reports/timings/learner_ablations.json:
@@ -263,6 +282,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/stages/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout/__init__.py
       - src/ahmpc/rollout/episode_sets.py
@@ -284,6 +304,8 @@ stages:
       - models/collision_avoidance/fixed
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv
+      - reports/ablations/cart_pendulum_learner_recipe.json
+      - reports/ablations/collision_avoidance_learner_recipe.json
     params:
       - cart_pendulum
       - collision_avoidance
@@ -323,6 +345,7 @@ stages:
       - src/ahmpc/errors.py
       - src/ahmpc/logging
       - src/ahmpc/mpc
+      - src/ahmpc/stages/recipe.py
       - src/ahmpc/registration.py
       - src/ahmpc/rollout
       - src/ahmpc/runtime
@@ -337,6 +360,8 @@ stages:
       - data/episode_sets
       - models/cart_pendulum/rl
       - models/collision_avoidance/rl
+      - reports/ablations/cart_pendulum_learner_recipe.json
+      - reports/ablations/collision_avoidance_learner_recipe.json
     params:
       - cart_pendulum
       - collision_avoidance
