@@ -876,10 +876,18 @@ def _left_after(proc: subprocess.Popen, wait_s: float = HANG_S) -> list[str]:
     return names
 
 
+def _as_from_a_terminal() -> None:
+    """The stop signals' default actions, as a command typed in a terminal has them (a test run
+    under ``nohup`` would otherwise pass on an ignored SIGHUP to dvc, which then outlives it)."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
+
+
 def _start_tree(cmd: list[str], cwd: Path, pids: Path, env: dict | None = None) -> subprocess.Popen:
-    """``cmd`` in a new session, returned once both pool workers run their jobs."""
-    proc = subprocess.Popen(cmd, cwd=cwd, env=env or TREE_ENV, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    """``cmd`` in a new session, as from a terminal, returned once both pool workers run their jobs."""
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env or TREE_ENV, start_new_session=True, preexec_fn=_as_from_a_terminal,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + START_S
     while len(list(pids.glob("*.pid"))) < 2:
         if proc.poll() is not None or time.monotonic() > deadline:
