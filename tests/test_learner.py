@@ -111,12 +111,23 @@ def test_a_training_step_applies_its_horizon_for_k_steps(small):
     c = with_learner(small, hold=4)
     env = make_horizon_env(c, "cart_pendulum", learner=c.learner)
     env.reset(seed=5)
-    seen = []
+    seen, rewards = [], []
     step = env.step_horizon
-    env.step_horizon = lambda N: (seen.append(N), step(N))[1]
+
+    def recorded(N):
+        out = step(N)
+        seen.append(N)
+        rewards.append(out[1])
+        return out
+
+    env.step_horizon = recorded
     _, reward, terminated, truncated, _ = env.step(np.array([0.3]))
     assert env.plant.t == 4 or terminated or truncated
     assert len(seen) == env.plant.t and len(set(seen)) == 1 and env.decides_now()
+    # the hold's return, discounted per closed-loop step; SAC discounts the decision by gamma^k
+    gamma = c.sac.gamma
+    assert reward == pytest.approx(sum(gamma ** i * r for i, r in enumerate(rewards)))
+    assert make_sac(c, env, 0, "cart_pendulum").gamma == pytest.approx(gamma ** 4)
 
 
 # ------------------------------------------------------------------------- observation extras

@@ -158,7 +158,7 @@ def training_env(cfg: Config, system: str, N_star: int | None, frozen_vf: Quadra
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    return env, VecNormalize(DummyVecEnv([lambda: Monitor(env)]), gamma=cfg.sac.gamma)
+    return env, VecNormalize(DummyVecEnv([lambda: Monitor(env)]), gamma=cfg.sac.gamma ** lrn.hold)
 
 
 def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, list[dict]], out_dir: Path,

@@ -123,7 +123,7 @@ def make_sac(cfg, env, seed: int, system: str, backend: str | None = None,
     return SAC(
         "MlpPolicy", env,
         learning_rate=s.learning_rate, buffer_size=s.buffer_size, learning_starts=s.learning_starts,
-        batch_size=s.batch_size, tau=s.tau, gamma=s.gamma, train_freq=1, gradient_steps=1,
+        batch_size=s.batch_size, tau=s.tau, gamma=s.gamma ** cfg.learner.hold, train_freq=1, gradient_steps=1,
         ent_coef="auto", seed=sac_seed(seed, system), device=device if backend == "sb3" else "cpu", verbose=0,
         policy_kwargs=policy_kwargs, replay_buffer_class=replay_buffer_class,
     )

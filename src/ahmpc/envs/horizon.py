@@ -121,7 +121,8 @@ class HorizonEnv(gym.Env):
     (paper eq. 9), or with ``learner.action: residual`` to ``N*`` plus a bounded change
     (:func:`residual_horizon`); :meth:`step_horizon` takes ``N`` directly. With
     ``learner.hold = k > 1`` one :meth:`step` applies its horizon for ``k`` closed-loop steps
-    (fewer at the episode's end) and returns their summed reward; a policy acting through
+    (fewer at the episode's end) and returns their reward discounted by ``sac.gamma`` per step
+    (SAC then discounts one decision by ``gamma ** k``: :func:`ahmpc.agents.sac.make_sac`); a policy acting through
     :meth:`step_horizon` keeps ``N`` between decisions itself (:meth:`decides_now`).
 
     ## Observation Space
@@ -150,8 +151,9 @@ class HorizonEnv(gym.Env):
     metadata = {"render_modes": PlantEnv.metadata["render_modes"], "render_fps": PlantEnv.metadata["render_fps"]}
 
     def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig, terminal_cost: TerminalCost = None,
-                 learner: LearnerConfig | None = None, N_star: int | None = None):
+                 learner: LearnerConfig | None = None, N_star: int | None = None, gamma: float = 1.0):
         self.plant = plant
+        self.gamma = gamma  # the learner's discount per closed-loop step (inside a held horizon)
         self.mpc = mpc
         self.cost = cost
         self.terminal_cost = terminal_cost
@@ -269,9 +271,11 @@ class HorizonEnv(gym.Env):
         N = self.action_horizon(action)
         version = self.vf_version
         obs, reward, terminated, truncated, info = self.step_horizon(N)
+        discount = 1.0
         while not (terminated or truncated or self.decides_now()):  # the rest of the hold
             obs, r, terminated, truncated, info = self.step_horizon(N)
-            reward += r
+            discount *= self.gamma
+            reward += discount * r  # the return of the hold, discounted as one step at a time
         if self.options is not None:
             info["vf_version"] = version  # the oldest value function this step's solves used
         return obs, reward, terminated, truncated, info
@@ -340,7 +344,7 @@ def make_horizon_env(cfg: Config | None, system: str, mpc: MPC | None = None, te
     cfg = cfg or load_config()
     plant = make_plant(cfg, system, render_mode)
     return HorizonEnv(plant, mpc or make_mpc(cfg, system), getattr(cfg.horizon_policy, system), terminal_cost,
-                      learner, N_star)
+                      learner, N_star, cfg.sac.gamma)
 
 
 # entry points of the registered horizon-env ids (ahmpc.registration)
