@@ -50,8 +50,8 @@ endef
 
 # Install and reproduce every result of the study (paper scale); `make study STAGES=ablations`
 # reproduces up to a stage. The params are checked before dvc runs anything. AHMPC_RERUN_STUDY=1
-# lets the stages run where dvc.lock records outputs this clone does not have (a fresh clone:
-# data/ is not in git); a bare `dvc repro` there stops with one line instead (ahmpc.runtime.cli).
+# lets the stages run where dvc.lock records outputs this clone does not have; a bare
+# `dvc repro` there stops with one line instead (ahmpc.runtime.cli).
 # Single commands are `exec`ed: a signal make sends to the recipe reaches the command itself.
 STAGES ?=
 study: export AHMPC_RERUN_STUDY := 1

@@ -3,6 +3,11 @@
 # dvc runs stages one after another; stages with heavy work use both cores internally.
 # Every output is `persist: true`: DVC would otherwise delete it before the stage runs, i.e.
 # before the stage has checked its inputs; each stage replaces its outputs atomically itself.
+# Every output is in git (`cache: false`): a fresh clone holds the study's records and
+# `dvc status` is clean there, and a study stopped part way resumes on another machine from
+# its finished stages. The bulk a stage also writes under data/ (collections, every episode
+# set's step rows, recordings, SAC training states) is that run's scratch, in neither git nor
+# DVC; `make recordings` rebuilds the test-set recordings from models/.
 stages:
   make_episode_sets:
     cmd: python -m ahmpc.stages.make_episode_sets
@@ -80,8 +85,6 @@ stages:
       - value_function
       - collect
     outs:
-      - data/fixed/${item.system}:
-          persist: true
       - models/${item.system}/fixed:
           cache: false
           persist: true
@@ -129,9 +132,8 @@ stages:
       - collect.replicates
       - recordings
     outs:
-      - data/eval/${item.system}/fixed_steps.parquet:
-          persist: true
-      - data/recordings/${item.system}/fixed:
+      - reports/eval/${item.system}_fixed_steps.parquet:
+          cache: false
           persist: true
       - reports/eval/${item.system}_fixed_episodes.csv:
           cache: false
@@ -180,8 +182,6 @@ stages:
       - ablations
       - validation
     outs:
-      - data/ablations/collision_avoidance:
-          persist: true
       - reports/ablations/collision_avoidance_episodes.csv:
           cache: false
           persist: true
@@ -246,10 +246,14 @@ stages:
       - learner.value_function
       - learner.buffer
       - collect.horizons
+      - collect.replicates
       - ablations
       - statistics
       - validation
     outs:
+      - reports/ablations/learner_runs:
+          cache: false
+          persist: true
       - reports/ablations/cart_pendulum_learner_episodes.csv:
           cache: false
           persist: true
@@ -315,11 +319,8 @@ stages:
       - sac
       - learner
       - collect.horizons
+      - collect.replicates
     outs:
-      - data/rl/cart_pendulum:
-          persist: true
-      - data/rl/collision_avoidance:
-          persist: true
       - models/cart_pendulum/rl:
           cache: false
           persist: true
@@ -372,13 +373,11 @@ stages:
       - learner
       - recordings
     outs:
-      - data/eval/cart_pendulum/rl_steps.parquet:
+      - reports/eval/cart_pendulum_rl_steps.parquet:
+          cache: false
           persist: true
-      - data/eval/collision_avoidance/rl_steps.parquet:
-          persist: true
-      - data/recordings/cart_pendulum/rl:
-          persist: true
-      - data/recordings/collision_avoidance/rl:
+      - reports/eval/collision_avoidance_rl_steps.parquet:
+          cache: false
           persist: true
       - reports/eval/cart_pendulum_rl_episodes.csv:
           cache: false
@@ -433,10 +432,6 @@ stages:
       - horizon_policy
       - baselines.supervised
     outs:
-      - data/baselines/cart_pendulum:
-          persist: true
-      - data/baselines/collision_avoidance:
-          persist: true
       - models/cart_pendulum/supervised.safetensors:
           cache: false
           persist: true
@@ -492,13 +487,11 @@ stages:
       - baselines
       - recordings
     outs:
-      - data/eval/cart_pendulum/baselines_steps.parquet:
+      - reports/eval/cart_pendulum_baselines_steps.parquet:
+          cache: false
           persist: true
-      - data/eval/collision_avoidance/baselines_steps.parquet:
-          persist: true
-      - data/recordings/cart_pendulum/baselines:
-          persist: true
-      - data/recordings/collision_avoidance/baselines:
+      - reports/eval/collision_avoidance_baselines_steps.parquet:
+          cache: false
           persist: true
       - reports/eval/cart_pendulum_baselines_episodes.csv:
           cache: false
@@ -559,13 +552,11 @@ stages:
       - headroom
       - recordings
     outs:
-      - data/eval/cart_pendulum/headroom_steps.parquet:
+      - reports/eval/cart_pendulum_headroom_steps.parquet:
+          cache: false
           persist: true
-      - data/eval/collision_avoidance/headroom_steps.parquet:
-          persist: true
-      - data/recordings/cart_pendulum/headroom:
-          persist: true
-      - data/recordings/collision_avoidance/headroom:
+      - reports/eval/collision_avoidance_headroom_steps.parquet:
+          cache: false
           persist: true
       - reports/eval/cart_pendulum_headroom_episodes.csv:
           cache: false
@@ -605,10 +596,10 @@ stages:
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv
       - reports/eval/collision_avoidance_rl_episodes.csv
-      - data/eval/cart_pendulum/fixed_steps.parquet
-      - data/eval/cart_pendulum/rl_steps.parquet
-      - data/eval/collision_avoidance/fixed_steps.parquet
-      - data/eval/collision_avoidance/rl_steps.parquet
+      - reports/eval/cart_pendulum_fixed_steps.parquet
+      - reports/eval/cart_pendulum_rl_steps.parquet
+      - reports/eval/collision_avoidance_fixed_steps.parquet
+      - reports/eval/collision_avoidance_rl_steps.parquet
       - models/cart_pendulum/fixed
       - models/collision_avoidance/fixed
       - models/cart_pendulum/rl
@@ -664,10 +655,10 @@ stages:
       - reports/eval/collision_avoidance_rl_episodes.csv
       - reports/rl/cart_pendulum_curve.csv
       - reports/rl/collision_avoidance_curve.csv
-      - data/eval/cart_pendulum/fixed_steps.parquet
-      - data/eval/cart_pendulum/rl_steps.parquet
-      - data/eval/collision_avoidance/fixed_steps.parquet
-      - data/eval/collision_avoidance/rl_steps.parquet
+      - reports/eval/cart_pendulum_fixed_steps.parquet
+      - reports/eval/cart_pendulum_rl_steps.parquet
+      - reports/eval/collision_avoidance_fixed_steps.parquet
+      - reports/eval/collision_avoidance_rl_steps.parquet
       - data/episode_sets/test/collision_avoidance.json
       - reports/ablations/collision_avoidance_episodes.csv
       - reports/eval/cart_pendulum_baselines_episodes.csv
@@ -742,8 +733,8 @@ stages:
       - reports/bench/mpc.json
       - reports/rl/cart_pendulum_training.json
       - reports/rl/collision_avoidance_training.json
-      - data/eval/cart_pendulum/rl_steps.parquet
-      - data/eval/collision_avoidance/rl_steps.parquet
+      - reports/eval/cart_pendulum_rl_steps.parquet
+      - reports/eval/collision_avoidance_rl_steps.parquet
       - reports/ablations/cart_pendulum_learner_episodes.csv
       - reports/ablations/collision_avoidance_learner_episodes.csv
     params:

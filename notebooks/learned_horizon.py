@@ -25,7 +25,7 @@
 # 3. a comparison with the fixed horizons on the same episodes: is RL's $N$ shorter or longer than
 #    the fixed horizon that did best?
 #
-# Only pipeline outputs are read: `data/eval/<system>/{rl,fixed}_steps.parquet`,
+# Only pipeline outputs are read: `reports/eval/<system>_{rl,fixed}_steps.parquet`,
 # `reports/eval/<system>_{rl,fixed}_episodes.csv` and `params.yaml` (reference period), found from
 # the project root (the `ROOT` parameter, else the folder above the working directory holding
 # `dvc.yaml`). The Inputs list below says which records are missing and which stage writes them.
@@ -208,7 +208,7 @@ if systems_present:
 # %%
 if fx.empty or fx_ep.empty:
     display(Markdown("**The comparison with the fixed horizons is empty**: it needs the fixed-horizon records "
-                     "(`data/eval/<system>/fixed_steps.parquet`, `reports/eval/<system>_fixed_episodes.csv`, "
+                     "(`reports/eval/<system>_fixed_steps.parquet`, `reports/eval/<system>_fixed_episodes.csv`, "
                      f"with vf={RL_VF}), written by `evaluate_fixed_horizons`; see Inputs above."))
 horizons = sorted(int(n) for n in (fx.N_fixed.unique() if not fx.empty else
                                    fx_ep.N_fixed.unique() if not fx_ep.empty else []))

@@ -31,7 +31,7 @@
 # long horizons.
 #
 # This notebook only reads pipeline outputs (`reports/eval/*_episodes.csv`,
-# `data/eval/<system>/*_steps.parquet`, `models/<system>/{fixed,rl}/*/value_function.json`), found
+# `reports/eval/<system>_*_steps.parquet`, `models/<system>/{fixed,rl}/*/value_function.json`), found
 # from the project root (the `ROOT` parameter, else the folder above the working directory holding
 # `dvc.yaml`). The Inputs list below says which are missing and which stage writes them.
 
@@ -271,7 +271,7 @@ feats = episode_features(steps)
 paired_f = paired.copy()
 if feats.empty:
     display(Markdown("**No per-step features** (minimum clearance, initial state): the step records "
-                     "`data/eval/<system>/{fixed,rl}_steps.parquet` are missing (see Inputs above), so the "
+                     "`reports/eval/<system>_{fixed,rl}_steps.parquet` are missing (see Inputs above), so the "
                      "tables below show the episode costs only."))
 else:
     nov = feats[~feats.vf].drop(columns="vf").add_suffix("_novf").rename(columns={f"{k}_novf": k for k in

@@ -22,7 +22,7 @@ from ahmpc.rollout.episode_sets import draw_test_set
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.rollout.records import RL, RL_STEP0
 from ahmpc.stages.learner_ablations import plan
-from ahmpc.train import CHECKPOINT_RULES, chosen_checkpoint, rule_episodes_file, train_horizon_policy
+from ahmpc.train import CHECKPOINT_ROWS, chosen_checkpoint, train_horizon_policy
 
 pytestmark = [pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning"),
               pytest.mark.filterwarnings("ignore:Solution may be inaccurate:UserWarning"),
@@ -188,13 +188,18 @@ def test_a_short_run_keeps_the_checkpoint_the_rule_picks_and_is_reproducible(sma
     assert runs[0]["step0_validation_total"] == curve.total.iloc[0]
     chosen = pd.read_csv(tmp_path / "a" / "validation_episodes.csv")
     assert chosen.total.mean() == pytest.approx(curve.set_index("step").total[runs[0]["chosen_step"]])
-    # the rows of every rule's checkpoint from the one run: the kept one, and the last one
-    for rule in CHECKPOINT_RULES:
-        kept = pd.read_csv(tmp_path / "a" / rule_episodes_file(rule))
-        step = chosen_checkpoint(curve, rule)
-        assert kept.step.unique().tolist() == [step]
-        assert kept.total.mean() == pytest.approx(curve.set_index("step").total[step])
-    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "a" / rule_episodes_file("validation")), chosen)
+    # every checkpoint's validation rows from the one run (what the screen scores every rule from)
+    rows = pd.read_csv(tmp_path / "a" / CHECKPOINT_ROWS)
+    assert rows.step.unique().tolist() == curve.step.tolist()
+    pd.testing.assert_series_equal(rows.groupby("step").total.mean(), curve.set_index("step").total)
+    pd.testing.assert_frame_equal(rows[rows.step == runs[0]["chosen_step"]].reset_index(drop=True), chosen)
+    # without a test set (the screen) no training curve is scored, and the validation scores are the same
+    alone = train_horizon_policy(c, "cart_pendulum", 0, {"validation": episodes}, tmp_path / "c", total_steps=120,
+                                 progress=False, N_star=5)
+    assert not (tmp_path / "c" / "curve.csv").exists() and alone["final_test_total"] is None
+    measured = ["wall_s", "mean_solve_time_ms"]
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "c" / CHECKPOINT_ROWS).drop(columns=measured, errors="ignore"),
+                                  rows.drop(columns=measured, errors="ignore"))
     for name in ("curve.csv", "validation_curve.csv", "validation_episodes.csv"):
         a, b = (pd.read_csv(tmp_path / d / name) for d in "ab")
         measured = ["wall_s", "mean_solve_time_ms"]  # wall-clock times, the rest is deterministic
@@ -293,3 +298,11 @@ def test_every_learner_variant_is_a_valid_configuration(cfg):
     for a in ablations_of(LEARNER_ABLATIONS):
         for v in getattr(cfg.ablations, a.option):
             replaced_at(cfg, a.path, v).learner.validate("learner")
+
+
+def test_each_seed_trains_with_its_own_collection_replicate_when_frozen():
+    from ahmpc.stages.train_horizon_policy import frozen_of
+
+    replicates = (b"r0", b"r1", b"r2")
+    assert [frozen_of(replicates, s) for s in range(5)] == [b"r0", b"r1", b"r2", b"r0", b"r1"]
+    assert frozen_of(None, 3) is None

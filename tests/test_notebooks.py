@@ -61,7 +61,7 @@ def _vf(path: Path, rng: np.random.Generator, nz: int = 5) -> None:
 
 def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEEDS, episodes: int = EPISODES,
                         steps: tuple[int, int] = (4, 8)) -> Path:
-    """Write a miniature ``data/`` + ``reports/`` tree as the evaluation stages would."""
+    """Write a miniature ``reports/`` tree (and value functions under ``data/``) as the evaluation stages would."""
     rng = np.random.default_rng(seed)
     root.mkdir(parents=True, exist_ok=True)
     shutil.copy(PARAMS, root / "params.yaml")  # the notebooks read the parameters of the records
@@ -82,10 +82,8 @@ def make_synthetic_root(root: Path, seed: int = 0, horizons=HORIZONS, seeds=SEED
                         rows = _steps(system, rng, lab, int(rng.integers(*steps)), N_of_t)
                         step_rows += rows
                         ep_rows.append({**lab, **episode_summary(pd.DataFrame(rows))})
-            out = root / "data" / "eval" / system
-            out.mkdir(parents=True, exist_ok=True)
-            pd.DataFrame(step_rows).to_parquet(out / f"{kind}_steps.parquet")
             (root / "reports" / "eval").mkdir(parents=True, exist_ok=True)
+            pd.DataFrame(step_rows).to_parquet(root / "reports" / "eval" / f"{system}_{kind}_steps.parquet")
             pd.DataFrame(ep_rows).to_csv(root / "reports" / "eval" / f"{system}_{kind}_episodes.csv", index=False)
         for N in horizons:
             _vf(root / "data" / "fixed" / system / "r0" / f"N{N}" / "value_function.json", rng)

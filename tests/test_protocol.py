@@ -69,7 +69,7 @@ def _fake_job(name: str, value: float, log: str):
     process would not see them)."""
     with open(log, "a") as f:
         f.write(name + "\n")
-    steps = pd.DataFrame({"t": [0, 1], "cost_total": [value, value], "name": [name, name]})
+    steps = pd.DataFrame({"t": [0, 1], "cost_total": [value, value], "name": [name, name], "set": ["test", "validation"]})
     eps = pd.DataFrame({"policy": [name], "kind": ["fixed"], "episode": [0], "total": [2 * value]})
     return (steps, eps), {f"{name}.rrd": name.encode()}
 
@@ -93,6 +93,10 @@ def test_kept_jobs_resume_without_rerunning_and_write_in_job_order(tmp_path):
     assert pd.read_csv(rec.episodes("cart_pendulum", "fixed")).policy.tolist() == ["a_x", "b"]
     assert sorted(p.name for p in rec.recordings("cart_pendulum", "fixed").iterdir()) == ["a_x.rrd", "b.rrd"]
     assert not again.partials["cart_pendulum"].path.exists()
+    # every set's step rows in the scratch, the analysed sets' in git
+    assert pd.read_parquet(rec.all_steps("cart_pendulum", "fixed")).name.tolist() == ["a_x", "a_x", "b", "b"]
+    kept = pd.read_parquet(rec.steps("cart_pendulum", "fixed"))
+    assert kept.name.tolist() == ["a_x", "b"] and set(kept["set"]) == {"test"}
     # another stamp (config, inputs or code changed) starts over
     log.write_text("")
     KeptJobs(rec, "fixed", groups, "stamp-2").run(groups, _fake_job, 1, "test", "process")

@@ -15,6 +15,7 @@ from ahmpc.stages.recipe import learner_config, read_recipe, recipe_document
 from ahmpc.rollout.records import Records
 from ahmpc.runtime.cli import InputError
 from ahmpc.stages.learner_ablations import episode_table, plan
+from ahmpc.train import chosen_checkpoint, screened_episodes
 
 SYSTEM = "cart_pendulum"
 
@@ -133,13 +134,33 @@ def test_the_last_checkpoint_is_scored_from_the_default_runs_and_never_trained(q
     last = [r for r in rows if r[:2] == ("learner_checkpoint", "last")]
     assert [job for _, _, job, _ in last] == [("default", SYSTEM, s) for s in cfg.ablations.learner_seeds]
     assert {rule for *_, rule in last} == {"last"}
-    # the table takes the default runs' last-checkpoint rows for it, the kept ones for the rest
-    results = {job: {rule: pd.DataFrame({"episode": [0, 1], "total": [10.0 * i + job[2] + (rule == "last")] * 2})
-                     for rule in ("validation", "last")}
+    # the table takes the default runs' last-checkpoint rows for it, the cross-fitted ones for the rest
+    results = {job: pd.DataFrame({"step": np.repeat([0, 100, 200], 4), "episode": np.tile(range(4), 3),
+                                  "total": 10.0 * i + job[2] + np.arange(12.0) % 5})
                for i, job in enumerate(jobs)}
     eps = episode_table(results, rows, SYSTEM).set_index(["ablation", "variant", "replicate"])
+    assert "step" not in eps.columns
     for s in cfg.ablations.learner_seeds:
         default = results["default", SYSTEM, s]
-        assert eps.loc[("learner_checkpoint", "last", s), "total"].tolist() == default["last"].total.tolist()
-        assert eps.loc[("learner_checkpoint", "validation", s), "total"].tolist() == default["validation"].total.tolist()
-        assert eps.loc[("learner_hold", "1", s), "total"].tolist() == default["validation"].total.tolist()
+        assert eps.loc[("learner_checkpoint", "last", s), "total"].tolist() == screened_episodes(default, "last").total.tolist()
+        kept = screened_episodes(default, "validation").total.tolist()
+        assert eps.loc[("learner_checkpoint", "validation", s), "total"].tolist() == kept
+        assert eps.loc[("learner_hold", "1", s), "total"].tolist() == kept
+
+
+def test_the_screen_scores_each_half_at_the_checkpoint_the_other_half_chose():
+    # episodes 0, 2 (fold 0) are best at step 100, episodes 1, 3 (fold 1) at step 200
+    totals = {0: [5, 6, 5, 6], 100: [1, 9, 1, 9], 200: [8, 2, 8, 2]}
+    rows = pd.DataFrame([{"step": step, "episode": e, "total": float(t)} for step, ts in totals.items()
+                         for e, t in enumerate(ts)])
+    scored = screened_episodes(rows.sample(frac=1, random_state=1), "validation")
+    assert scored.episode.tolist() == [0, 1, 2, 3]
+    # fold 0 at fold 1's choice (200), fold 1 at fold 0's choice (100): each half scored out of sample
+    assert scored.step.tolist() == [200, 100, 200, 100]
+    assert scored.total.tolist() == [8.0, 9.0, 8.0, 9.0]
+    # on all four episodes the in-sample choice (step 100, mean 5.0, tied with 200) would score 5.0
+    assert chosen_checkpoint(rows, "validation") == 100
+    last = screened_episodes(rows, "last")
+    assert last.step.unique().tolist() == [200] and last.total.tolist() == [8.0, 2.0, 8.0, 2.0]
+    with pytest.raises(ValueError, match="at least 2 validation episodes"):
+        screened_episodes(rows[rows.episode == 0], "validation")

@@ -4,8 +4,8 @@
 The tiny study: stored episode sets, committed-style models under ``models/`` (value functions,
 SAC actors, the supervised predictor) and the three evaluate stages run on them. Then
 ``data/eval`` and ``data/recordings`` are deleted, as in a clone, and the tool must rebuild the
-test-set recordings and step tables from ``models/`` alone, equal to what the stages wrote,
-without touching ``reports/`` or ``models/``."""
+test-set recordings from ``models/`` alone, equal to what the stages wrote, without touching
+``reports/`` or ``models/``."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ import pytest
 from test_faults import _Shaped, one_line_error, run_cli, tiny_raw, write_params
 
 from ahmpc.config import SYSTEMS, load_config
-from ahmpc.rollout.records import Records
+from ahmpc.rollout.records import Records, step_sets
 from ahmpc.stages import evaluate_baselines, evaluate_fixed_horizons, evaluate_headroom, evaluate_horizon_policy
 from ahmpc.stages import make_episode_sets as test_set_stage
 from ahmpc.runtime.cli import RERUN_STUDY, cli
@@ -84,8 +84,12 @@ def study(tmp_path_factory):
     evaluate_horizon_policy.main(args)
     evaluate_baselines.main(args)
     evaluate_headroom.main(args)
-    written = {(s, k): (pd.read_parquet(rec.steps(s, k)), sorted(p.name for p in rec.recordings(s, k).iterdir()))
-               for s in SYSTEMS for k in KINDS}
+    written = {(s, k): sorted(p.name for p in rec.recordings(s, k).iterdir()) for s in SYSTEMS for k in KINDS}
+    for s in SYSTEMS:  # the step tables in git hold the sets the analysis reads, the scratch every set
+        for k in KINDS:
+            every, kept = pd.read_parquet(rec.all_steps(s, k)), pd.read_parquet(rec.steps(s, k))
+            assert set(kept["set"]) == set(step_sets(k)) < set(every["set"])
+            pd.testing.assert_frame_equal(kept, every[every["set"].isin(step_sets(k))].reset_index(drop=True))
     return root, params, written
 
 
@@ -101,22 +105,12 @@ def test_recordings_rebuild_the_test_set_records_of_a_clone(study, capsys):
     for system in SYSTEMS:
         for kind in KINDS:
             assert f"{system} {kind}: " in out and f"identical to the test rows of {rec.episodes(system, kind)}" in out
-            steps, names = written[system, kind]
-            want = steps[steps["set"] == "test"].reset_index(drop=True)
-            got = pd.read_parquet(rec.steps(system, kind))
-            wall = [c for c in got.columns if "time" in c or c == "wall_s"]
-            pd.testing.assert_frame_equal(got.drop(columns=wall), want.drop(columns=wall))
+            names = written[system, kind]
             assert sorted(p.name for p in rec.recordings(system, kind).iterdir()) == names and names
             assert not any(" " in name for name in names)
-    assert "iterative_deepening_vf_r0_ep00.rrd" in written["cart_pendulum", "baselines"][1]
+    assert "iterative_deepening_vf_r0_ep00.rrd" in written["cart_pendulum", "baselines"]
     assert {"reports": _md5s(rec.reports), "models": _md5s(rec.models)} == before  # inputs untouched
     assert not (root / recordings.SCRATCH).exists()
-    # the study's own table of every set is kept, not replaced by the test rows
-    full = written["cart_pendulum", "fixed"][0]
-    full.to_parquet(rec.steps("cart_pendulum", "fixed"))
-    recordings.main(["--params", str(params), "--root", str(root)])
-    assert f"{rec.steps('cart_pendulum', 'fixed')}: the study's table of every set, kept" in capsys.readouterr().out
-    assert len(pd.read_parquet(rec.steps("cart_pendulum", "fixed"))) == len(full)
 
 
 def test_a_missing_model_is_one_line_and_nothing_changes(study, capsys):
@@ -134,13 +128,13 @@ def test_a_missing_model_is_one_line_and_nothing_changes(study, capsys):
         actor.write_bytes(saved)
 
 
-def test_dvc_repro_on_a_fresh_clone_says_what_it_needs(tmp_path, monkeypatch, capsys):
+def test_dvc_repro_on_a_clone_without_a_locked_output_says_what_it_needs(tmp_path, monkeypatch, capsys):
     """A stage under dvc whose locked output is neither in the workspace nor in the cache stops
     in one line; with the output present, in the cache, or under ``make study`` it runs."""
-    out = "data/fixed/cart_pendulum"
+    out = "models/cart_pendulum/fixed"
     (tmp_path / "dvc.lock").write_text(f"schema: '2.0'\nstages:\n  collect_fixed_horizon@cart_pendulum:\n"
                                        f"    outs:\n    - path: {out}\n      md5: 0123456789abcdef.dir\n")
-    (tmp_path / out).mkdir(parents=True)  # `dvc pull` without a remote leaves it empty
+    (tmp_path / out).mkdir(parents=True)  # an empty folder is not the output
     monkeypatch.setenv("DVC_ROOT", str(tmp_path))
     monkeypatch.setenv("DVC_STAGE", "collect_fixed_horizon@cart_pendulum")
     monkeypatch.delenv(RERUN_STUDY, raising=False)
@@ -149,7 +143,7 @@ def test_dvc_repro_on_a_fresh_clone_says_what_it_needs(tmp_path, monkeypatch, ca
     with pytest.raises(SystemExit) as exc:
         cli(lambda: ran.append(1))
     assert exc.value.code == 2 and not ran
-    one_line_error(capsys.readouterr().err, str(tmp_path / out), "make recordings", "make study")
+    one_line_error(capsys.readouterr().err, str(tmp_path / out), "git checkout", "make study")
     cache = tmp_path / ".dvc/cache/files/md5/01/23456789abcdef.dir"
     for make_it_run, undo in ((lambda: monkeypatch.setenv(RERUN_STUDY, "1"), lambda: monkeypatch.delenv(RERUN_STUDY)),
                               (lambda: (tmp_path / out / "x").write_text("x"), lambda: (tmp_path / out / "x").unlink()),

@@ -112,10 +112,8 @@ def build_project(tmp_path: Path) -> Path:
         pd.DataFrame(rl).to_csv(tmp_path / "reports" / "eval" / f"{system}_rl_episodes.csv", index=False)
         _curve().to_csv(tmp_path / "reports" / "rl" / f"{system}_curve.csv", index=False)
         steps = _steps(system, episodes)
-        out = tmp_path / "data" / "eval" / system
-        out.mkdir(parents=True)
-        steps[steps.kind == "fixed"].to_parquet(out / "fixed_steps.parquet")
-        steps[steps.kind == "rl"].to_parquet(out / "rl_steps.parquet")
+        steps[steps.kind == "fixed"].to_parquet(records.Records(tmp_path).steps(system, "fixed"))
+        steps[steps.kind == "rl"].to_parquet(records.Records(tmp_path).steps(system, "rl"))
     pd.DataFrame(_ablation_rows()).to_csv(_ablations_path(tmp_path), index=False)
     for stage, wall in (("make_episode_sets", 1.5), ("train_horizon_policy", 100.0)):
         (tmp_path / "reports" / "timings" / f"{stage}.json").write_text(json.dumps({"stage": stage, "wall_s": wall}))

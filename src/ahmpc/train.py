@@ -44,13 +44,33 @@ CHECKPOINTS = ("step0", "chosen")  # the checkpoints a run keeps (folders of its
 CHECKPOINT_RULES = ("validation", "last")  # learner.checkpoint: training is the same under both
 
 
-def rule_episodes_file(rule: str) -> str:
-    """The file of a run's validation episode rows of the checkpoint ``rule`` keeps."""
-    return f"validation_episodes_{rule}.csv"
+CHECKPOINT_ROWS = "validation_checkpoints.csv"  # a run's validation episode rows of every scored checkpoint
+SCREEN_FOLDS = 2  # the screen's cross-fit: validation episodes by index mod SCREEN_FOLDS
+
+
+def screened_episodes(rows: pd.DataFrame, rule: str) -> pd.DataFrame:
+    """A run's validation episode rows as the screen (stage ``learner_ablations``) scores them,
+    from ``rows``, the rows of every scored checkpoint (``step``, ``episode``, ``total``, ...).
+
+    ``last``: the last checkpoint's rows (its choice reads no score). ``validation``:
+    cross-fitted, so no row scores the choice it took part in: the episodes are split into
+    :data:`SCREEN_FOLDS` folds by index, and each fold's rows are those of the checkpoint
+    :func:`chosen_checkpoint` keeps on the other folds' rows. The run itself (the stage
+    ``train_horizon_policy``) chooses on every validation episode; scoring that choice on the
+    same episodes would favour every checkpointed variant by the best of its noisy scores.
+    """
+    if rule == "last":
+        return rows[rows.step == rows.step.max()].reset_index(drop=True)
+    if rows.episode.nunique() < SCREEN_FOLDS:
+        raise ValueError(f"a cross-fitted checkpoint needs at least {SCREEN_FOLDS} validation episodes")
+    fold = rows.episode % SCREEN_FOLDS
+    parts = [rows[(fold == f) & (rows.step == chosen_checkpoint(rows[fold != f], rule))] for f in range(SCREEN_FOLDS)]
+    return pd.concat(parts).sort_values("episode").reset_index(drop=True)
 
 
 def chosen_checkpoint(validation: pd.DataFrame, rule: str) -> int:
-    """The step of the checkpoint ``rule`` keeps, from the validation curve (``step``, ``total``):
+    """The step of the checkpoint ``rule`` keeps, from the validation curve or its episode rows
+    (``step``, ``total``):
     ``validation``: the lowest mean validation total (step 0 included; ties: the earlier step);
     ``last``: the last step."""
     if validation.empty:
@@ -85,8 +105,9 @@ class Checkpoints(BaseCallback):
     evaluation there would score a policy one update older than the one saved. Every scored
     checkpoint that :func:`chosen_checkpoint` would keep so far is saved under ``out_dir/chosen``
     (replacing the earlier one), step 0 also under ``out_dir/step0``. The validation episode rows
-    of the checkpoint every rule of :data:`CHECKPOINT_RULES` keeps are kept (:attr:`rule_episodes`):
-    the rule only picks a checkpoint, it never changes the training, so one run scores every rule.
+    of every checkpoint are kept (:attr:`validation_rows`): a rule of :data:`CHECKPOINT_RULES`
+    only picks a checkpoint, it never changes the training, so one run scores every rule. Without
+    a ``test`` set (the screen) no training curve is scored.
     """
 
     def __init__(self, cfg: Config, system: str, env: HorizonEnv, sets: dict[str, list[dict]], every: int, total: int,
@@ -97,7 +118,7 @@ class Checkpoints(BaseCallback):
         # the evaluation env shares the (stateless) MPC, so no solver is built twice
         self.eval_env = make_horizon_env(cfg, system, mpc=env.mpc, learner=cfg.learner, N_star=env.N_star)
         self.rows: dict[str, list[dict[str, Any]]] = {name: [] for name in sets}
-        self.rule_episodes: dict[str, pd.DataFrame] = {}  # rule -> its kept checkpoint's validation rows
+        self.validation_rows: list[pd.DataFrame] = []  # every checkpoint's validation episode rows, with its step
         self.t0 = time.perf_counter()
 
     def _save(self, name: str, vf: QuadraticValueFunction | None, normalizer) -> None:
@@ -129,11 +150,8 @@ class Checkpoints(BaseCallback):
                       f"(mean N {row['mean_N']:.1f}, violations {row['violations']}, {row['wall_s']:.0f} s)", flush=True)
         if self.num_timesteps == 0:
             self._save("step0", vf, normalizer)
-        curve = pd.DataFrame(self.rows["validation"])
-        for rule in CHECKPOINT_RULES:
-            if chosen_checkpoint(curve, rule) == self.num_timesteps:
-                self.rule_episodes[rule] = validation_eps.assign(step=self.num_timesteps)
-        if chosen_checkpoint(curve, self.cfg.learner.checkpoint) == self.num_timesteps:
+        self.validation_rows.append(validation_eps.assign(step=self.num_timesteps))
+        if chosen_checkpoint(pd.DataFrame(self.rows["validation"]), self.cfg.learner.checkpoint) == self.num_timesteps:
             self._save("chosen", vf, normalizer)
 
     def _on_training_start(self) -> None:
@@ -165,11 +183,11 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
                          total_steps: int | None = None, progress: bool = True, N_star: int | None = None,
                          frozen_vf: QuadraticValueFunction | None = None) -> dict[str, Any]:
     """Train one SAC run with the options of ``cfg.learner``; ``sets`` the ``validation`` and
-    ``test`` episodes. Writes ``model.safetensors`` (the final training state),
-    ``value_function.json`` (the final one), ``curve.csv`` (test set), ``validation_curve.csv``,
-    ``validation_episodes.csv`` (the chosen checkpoint's episode rows), per rule of
-    :data:`CHECKPOINT_RULES` the rows of the checkpoint it keeps (:func:`rule_episodes_file`) and
-    the checkpoints ``step0/`` and ``chosen/`` (``actor.safetensors``, ``value_function.json``)."""
+    (optional) ``test`` episodes. Writes ``model.safetensors`` (the final training state),
+    ``value_function.json`` (the final one), ``curve.csv`` (test set, with a test set),
+    ``validation_curve.csv``, ``validation_episodes.csv`` (the chosen checkpoint's episode rows),
+    :data:`CHECKPOINT_ROWS` (every checkpoint's) and the checkpoints ``step0/`` and ``chosen/``
+    (``actor.safetensors``, ``value_function.json``)."""
     total_steps = cfg.sac.total_steps if total_steps is None else total_steps
     t0 = time.perf_counter()
     lrn = cfg.learner
@@ -186,17 +204,19 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
     checkpoints.evaluate()  # the policy and value function that are saved below
     save_sac(model, out_dir / "model.safetensors")
     (current_value_function(env) or QuadraticValueFunction.zero(env.plant.model.nz)).save(out_dir / "value_function.json")
-    pd.DataFrame(checkpoints.rows["test"]).to_csv(out_dir / "curve.csv", index=False)
+    if "test" in sets:
+        pd.DataFrame(checkpoints.rows["test"]).to_csv(out_dir / "curve.csv", index=False)
     validation = pd.DataFrame(checkpoints.rows["validation"])
     validation.to_csv(out_dir / "validation_curve.csv", index=False)
-    checkpoints.rule_episodes[lrn.checkpoint].to_csv(out_dir / "validation_episodes.csv", index=False)
-    for rule, eps in checkpoints.rule_episodes.items():
-        eps.to_csv(out_dir / rule_episodes_file(rule), index=False)
     chosen = chosen_checkpoint(validation, lrn.checkpoint)
+    rows = pd.concat(checkpoints.validation_rows, ignore_index=True)
+    rows.to_csv(out_dir / CHECKPOINT_ROWS, index=False)
+    rows[rows.step == chosen].to_csv(out_dir / "validation_episodes.csv", index=False)
     at = validation.set_index("step").total
     learner = env.learner
     return {"system": system, "seed": seed, "steps": total_steps, "vf_fits": learner.n_fits if learner else 0,
-            "final_test_total": checkpoints.rows["test"][-1]["total"], "checkpoint": lrn.checkpoint,
+            "final_test_total": checkpoints.rows["test"][-1]["total"] if "test" in sets else None,
+            "checkpoint": lrn.checkpoint,
             "chosen_step": chosen, "chosen_validation_total": float(at[chosen]),
             "step0_validation_total": float(at[0]), "N_star": N_star, "learner": to_dict(lrn),
             "buffer_dropped": int(getattr(model.replay_buffer, "dropped", 0)), "wall_s": time.perf_counter() - t0}

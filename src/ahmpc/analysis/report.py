@@ -9,7 +9,7 @@ Computed from the saved records only (written by earlier pipeline stages):
   protocol (:func:`ahmpc.analysis.metrics.protocol`) the validation and evaluation sets;
 * ``reports/rl/<system>_curve.csv`` (stage ``train_horizon_policy``): test-set cost during
   training; ``reports/rl/<system>_training.json``: the checkpoint each seed kept;
-* ``data/eval/<system>/rl_steps.parquet``: the horizons RL chose on the evaluation set;
+* ``reports/eval/<system>_rl_steps.parquet``: the horizons RL chose on the evaluation set;
 * ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``) and
   ``reports/ablations/<system>_learner_episodes.csv`` (stage ``learner_ablations``, if present);
 * ``reports/timings/*.json`` (every stage's wall time) and, if present, ``reports/bench/mpc.json``.

@@ -27,8 +27,9 @@ from ahmpc.config import EPISODE_SETS, SYSTEMS
 from ahmpc.errors import MissingInput
 
 # ----------------------------------------------------------------------------- schema
-# step rows (data/eval/<system>/<kind>_steps.parquet): "t", STEP_SCALARS, x<i>, u<i>, the
-# plant's OPTIONAL_STEP_COLUMNS, then the labels and "episode"
+# step rows (reports/eval/<system>_<kind>_steps.parquet, the sets of STEP_SETS; every set in
+# data/eval/<system>/<kind>_steps.parquet): "t", STEP_SCALARS, x<i>, u<i>, the plant's
+# OPTIONAL_STEP_COLUMNS, then the labels and "episode"
 STEP_SCALARS = ("N", "stage_cost", "cost_performance", "cost_computation", "cost_constraint", "cost_total",
                 "violation", "goal_reached", "solve_time_s", "iterations", "success", "fallback_used", "plan_reused")
 OPTIONAL_STEP_COLUMNS = ("reference", "clearance", "goal_distance")  # cart_pendulum | collision_avoidance
@@ -51,6 +52,17 @@ RL = "RL"
 RL_STEP0 = "RL step 0"  # the learned policy's own untrained actor (its step-0 checkpoint), kind "rl"
 ITERATIVE_DEEPENING, SUPERVISED, ORACLE = "iterative deepening", "supervised", "oracle"  # policy labels
 VF_PAIR, BEST_VF_PAIR, ROLLOUT = "vf pair", "best vf pair", "rollout"  # policy labels of kind HEADROOM
+# the episode sets whose step rows are kept in git, per kind (the rest: data/eval/, not in git):
+# what figures, report and notebooks read (the learned horizons on the evaluation set: the report's diagnostics)
+STEP_SETS = {"rl": ("test", "evaluation")}
+DEFAULT_STEP_SETS = ("test",)
+
+
+def step_sets(kind: str) -> tuple[str, ...]:
+    """The episode sets of ``kind`` whose step rows :meth:`Records.steps` holds."""
+    return STEP_SETS.get(kind, DEFAULT_STEP_SETS)
+
+
 WRITER = {"fixed": "evaluate_fixed_horizons@{system}", "rl": "evaluate_horizon_policy", BASELINES: "evaluate_baselines",
           HEADROOM: "evaluate_headroom"}
 
@@ -330,6 +342,11 @@ class Records:
 
     # evaluations (stages evaluate_fixed_horizons, evaluate_horizon_policy); kind: fixed | rl
     def steps(self, system: str, kind: str) -> Path:
+        """The step rows of the sets :func:`step_sets` names (in git: what the analysis reads)."""
+        return self.reports / "eval" / f"{system}_{kind}_steps.parquet"
+
+    def all_steps(self, system: str, kind: str) -> Path:
+        """The step rows of every set (scratch of the run that wrote them, in neither git nor DVC)."""
         return self.data / "eval" / system / f"{kind}_steps.parquet"
 
     def episodes(self, system: str, kind: str) -> Path:
@@ -372,6 +389,11 @@ class Records:
     def learner_ablation_episodes(self, system: str) -> Path:
         """The learner's options (stage ``learner_ablations``): kept checkpoints' validation episodes."""
         return self.reports / "ablations" / f"{system}_learner_episodes.csv"
+
+    def learner_runs(self) -> Path:
+        """The learner's screen (stage ``learner_ablations``): every run's validation curve,
+        checkpoint rows and summary, ``<system>/<configuration>/seed<s>/``."""
+        return self.reports / "ablations" / "learner_runs"
 
     def learner_recipe(self, system: str) -> Path:
         """The learner's options chosen by the stage ``learner_ablations`` on the validation set (:mod:`ahmpc.stages.recipe`)."""

@@ -55,10 +55,10 @@ def refuse_rerun_on_a_clone() -> None:
     """Under ``dvc repro`` (``DVC_STAGE``, ``DVC_ROOT``): stop with one line if ``dvc.lock`` records
     an output of this stage that the project has neither in the workspace nor in the DVC cache.
 
-    That is a fresh clone: ``data/`` is not in git and no DVC remote holds it, so dvc would rerun
-    the study from the first stage (hours) where the user most likely wanted the committed
-    results. ``make recordings`` is what rebuilds the test-set records from ``models/``;
-    ``make study`` (which sets :data:`RERUN_STUDY`) reruns the study.
+    Every output is in git, so that is a clone missing a committed output (deleted, or of a
+    ``dvc.lock`` from elsewhere): dvc would rerun the stage and everything after it (hours) where
+    the user most likely wanted the committed results. ``git checkout`` restores a committed
+    output; ``make study`` (which sets :data:`RERUN_STUDY`) reruns the stage.
     """
     stage, root = os.environ.get("DVC_STAGE"), os.environ.get("DVC_ROOT")
     if not stage or not root or os.environ.get(RERUN_STUDY) == "1" or not (Path(root) / "dvc.lock").is_file():
@@ -71,10 +71,9 @@ def refuse_rerun_on_a_clone() -> None:
         present = path.is_file() or (path.is_dir() and any(path.iterdir()))
         cached = md5 and (Path(root) / ".dvc" / "cache" / "files" / "md5" / md5[:2] / md5[2:]).exists()
         if md5 and not present and not cached:
-            raise UserError(f"{path}: recorded in dvc.lock but not in this clone (data/ is not in git, no DVC remote "
-                            f"holds it), so `dvc repro` would rerun the study (hours); `make recordings` rebuilds "
-                            f"the test-set recordings and notebook inputs from models/ in minutes, `make study` "
-                            f"reruns the study")
+            raise UserError(f"{path}: recorded in dvc.lock but not in this clone, so `dvc repro` would rerun "
+                            f"the study from here (hours); `git checkout` restores a committed output, "
+                            f"`make study` reruns the stage")
 
 
 def cli(main: Callable[[], Any]) -> None:

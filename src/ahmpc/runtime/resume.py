@@ -17,13 +17,19 @@ from ahmpc.runtime.pool import run_pool
 
 def write_evaluation(records: Any, system: str, kind: str, results: list) -> Any:
     """Outputs of an evaluate stage from its jobs' ``((steps, episodes), files)``: the step
-    table (parquet), the episode table (CSV) and the recordings folder, each replaced whole."""
+    tables (parquet: every set under ``data/``, the sets the analysis reads under ``reports/``,
+    :func:`ahmpc.rollout.records.step_sets`), the episode table (CSV) and the recordings folder,
+    each replaced whole."""
     import pandas as pd
+
+    from ahmpc.rollout.records import step_sets
 
     steps = pd.concat([r[0][0] for r in results], ignore_index=True)
     eps = pd.concat([r[0][1] for r in results], ignore_index=True)
-    with atomic_file(records.steps(system, kind)) as tmp:
+    with atomic_file(records.all_steps(system, kind)) as tmp:
         steps.to_parquet(tmp)
+    with atomic_file(records.steps(system, kind)) as tmp:
+        steps[steps["set"].isin(step_sets(kind))].reset_index(drop=True).to_parquet(tmp)
     with atomic_file(records.episodes(system, kind)) as tmp:
         eps.to_csv(tmp, index=False)
     replace_dir_with_files(records.recordings(system, kind), [files for _, files in results])

@@ -12,7 +12,7 @@
   with the value functions of its reference horizon (one run per replicate).
 
 Rows like every evaluation's (kind ``baselines``; ``vf_N`` names the value function's horizon):
-``data/eval/<system>/baselines_steps.parquet``, ``reports/eval/<system>_baselines_episodes.csv``,
+``reports/eval/<system>_baselines_steps.parquet`` (one row per step of the sets the analysis reads, :func:`ahmpc.rollout.records.step_sets`; every set's in ``data/``), ``reports/eval/<system>_baselines_episodes.csv``,
 recordings of the test-set episodes under ``data/recordings/<system>/baselines``. Resumable per
 job (:class:`ahmpc.runtime.resume.KeptJobs`).
 """

@@ -5,7 +5,7 @@ Reads the stored episode sets (``validation``, ``test``, ``evaluation``) and
 ``models/<system>/fixed/r<r>/N<N>/value_function.json`` (all checked before anything is written).
 A job is (set, horizon, replicate) with the value function, or (set, horizon) without one (a
 fixed horizon without value function is one deterministic run: ``replicate = -1``). Writes
-``data/eval/<system>/fixed_steps.parquet`` (one row per step), rerun recordings of the test-set
+``reports/eval/<system>_fixed_steps.parquet`` (one row per step of the sets the analysis reads, :func:`ahmpc.rollout.records.step_sets`; every set's in ``data/``), rerun recordings of the test-set
 episodes under ``data/recordings/<system>/fixed/`` (the folder is swapped in whole) and
 ``reports/eval/<system>_fixed_episodes.csv`` (one row per episode; columns ``set`` and
 ``replicate``). Finished jobs are kept in ``data/eval/<system>/fixed_jobs.partial/`` and not

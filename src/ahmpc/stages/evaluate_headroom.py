@@ -15,7 +15,7 @@
   controller could run. Its episode rows carry ``simulated_steps``.
 
 Rows like every evaluation's (kind ``headroom``; ``N_fixed`` the horizon, ``vf_N`` the value
-function's): ``data/eval/<system>/headroom_steps.parquet``, ``reports/eval/<system>_headroom_episodes.csv``,
+function's): ``reports/eval/<system>_headroom_steps.parquet`` (one row per step of the sets the analysis reads, :func:`ahmpc.rollout.records.step_sets`; every set's in ``data/``), ``reports/eval/<system>_headroom_episodes.csv``,
 recordings of the test-set episodes under ``data/recordings/<system>/headroom``. Resumable per
 job (:class:`ahmpc.runtime.resume.KeptJobs`).
 """

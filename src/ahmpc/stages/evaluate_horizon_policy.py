@@ -3,7 +3,7 @@
 The checkpoint ``learner.checkpoint`` kept (policy ``RL``), with and without its value function,
 on every set, and the seed's step-0 checkpoint (policy ``RL step 0``, the untrained actor with
 the value function of that moment) on the evaluation set, through the same rollout code and
-record format as the fixed horizons: ``data/eval/<system>/rl_steps.parquet``,
+record format as the fixed horizons: ``reports/eval/<system>_rl_steps.parquet`` (one row per step of the sets the analysis reads, :func:`ahmpc.rollout.records.step_sets`; every set's in ``data/``),
 ``reports/eval/<system>_rl_episodes.csv`` (columns ``set`` and ``seed``), recordings of the
 test-set episodes under ``data/recordings/<system>/rl``. The actors, value functions and
 ``learner.json`` (``N*``) are read from ``models/<system>/rl/seed<s>/`` (what

@@ -1,7 +1,7 @@
 """Stage ``figures``: every figure of the study from the saved records, PNG and PDF.
 
 Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_curve.csv``,
-``data/eval/<system>/{fixed,rl}_steps.parquet``, ``data/episode_sets/test/collision_avoidance.json`` and
+``reports/eval/<system>_{fixed,rl}_steps.parquet``, ``data/episode_sets/test/collision_avoidance.json`` and
 ``reports/ablations/collision_avoidance_episodes.csv``; writes ``reports/figures/<name>.{png,pdf}``
 for ``test_costs``, ``vf_improvement``, ``training_curves``, ``ca_episode``, ``solve_time``,
 ``rl_horizons`` and ``ablations`` (the test set), ``reports/figures/performance_profile_<system>.png``

@@ -5,14 +5,21 @@ stage ``learner_ablations``: ``learner.<option>`` and ``sac.total_steps``) is va
 the defaults of ``params.yaml``, as the stage ``ablations`` varies the MPC's design
 (:func:`ahmpc.stages.ablations.variants`, :func:`~ahmpc.stages.ablations.variant_config`). Each
 variant trains one SAC run per seed of ``ablations.learner_seeds`` exactly as the stage
-``train_horizon_policy`` does (:func:`ahmpc.train.train_horizon_policy`, its checkpoint kept by
-the variant's ``learner.checkpoint``); the run's score is its kept checkpoint's episode rows on
-``ablations.episode_set`` (the validation set, also the set the checkpoint is chosen on: design
-choices are made there, never on the test or evaluation episodes). A variant equal to the
-default is one configuration for every option, trained once per (system, seed); so is a variant
-of ``learner.checkpoint`` alone (the rule only picks which checkpoint is kept, never changes the
-training): it is scored from its training configuration's rows of the checkpoint its rule keeps
-(:func:`ahmpc.train.rule_episodes_file`).
+``train_horizon_policy`` does (:func:`ahmpc.stages.train_horizon_policy.train_run`, its checkpoint
+kept by the variant's ``learner.checkpoint``), without the test-set training curve. The run's
+score is its kept checkpoint's episode rows on ``ablations.episode_set`` (the validation set:
+design choices are made there, never on the test or evaluation episodes), cross-fitted: each
+half of the episodes is scored at the checkpoint chosen on the other half
+(:func:`ahmpc.train.screened_episodes`), so a rule that reads validation scores is not credited
+with the best of its own noisy scores. A variant equal to the default is one configuration for
+every option, trained once per (system, seed); so is a variant of ``learner.checkpoint`` alone
+(the rule only picks which checkpoint is kept, never changes the training): it is scored from
+its training configuration's checkpoints.
+
+Every run's validation curve, checkpoint rows and summary are kept in
+``reports/ablations/learner_runs/<system>/<configuration>/seed<s>/`` (in git); a finished run
+is not retrained by a rerun with the same config, inputs and code
+(:class:`~ahmpc.runtime.resume.Partial`, ``learner_runs.partial``).
 
 Writes ``reports/ablations/<system>_learner_episodes.csv``: one row per option, variant, seed
 and episode (columns ``ablation``, ``variant``, ``replicate`` (the SAC seed: a variant's seed
@@ -28,6 +35,7 @@ stage writes the chosen options to ``reports/ablations/<system>_learner_recipe.j
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -36,14 +44,16 @@ from ahmpc.analysis.statistics import learner_recipe
 from ahmpc.config import LEARNER_ABLATIONS, Config, replaced_at
 from ahmpc.stages.recipe import recipe_document
 from ahmpc.rollout.records import Records
-from ahmpc.runtime.cli import cli, load, parser
+from ahmpc.runtime.cli import InputError, cli, load, parser
 from ahmpc.runtime.files import atomic_file, in_scratch, write_json
 from ahmpc.runtime.pool import run_pool
+from ahmpc.runtime.provenance import fingerprint
+from ahmpc.runtime.resume import Partial
 from ahmpc.runtime.signals import pin_threads
 from ahmpc.runtime.timing import Timer
 from ahmpc.stages.ablations import variant_config, variant_key, variants
 from ahmpc.stages.inputs import read_episode_set
-from ahmpc.stages.train_horizon_policy import learner_inputs
+from ahmpc.stages.train_horizon_policy import frozen_of, learner_inputs, train_run
 
 
 def folder_name(key: str) -> str:
@@ -75,55 +85,84 @@ def plan(cfg: Config, systems) -> tuple[dict[tuple[str, str, int], tuple], list[
     return jobs, rows
 
 
-def episode_table(results: dict[tuple[str, str, int], dict[str, pd.DataFrame]], rows: list[tuple],
+def job_name(job: tuple[str, str, int]) -> str:
+    """The folder of a run ``(configuration key, system, seed)`` in ``learner_runs``."""
+    key, system, seed = job
+    return f"{system}/{key}/seed{seed}"
+
+
+def episode_table(checkpoint_rows: dict[tuple[str, str, int], pd.DataFrame], rows: list[tuple],
                   system: str) -> pd.DataFrame:
-    """The stage's episode table of ``system``: per row of :func:`plan`, the validation rows of
-    its job's checkpoint that the row's rule keeps (``results``: job -> rule -> rows)."""
-    eps = pd.concat([results[job][rule].assign(ablation=ablation, variant=variant, replicate=job[2], N_fixed=-1)
+    """The stage's episode table of ``system``: per row of :func:`plan`, its job's validation rows
+    as the row's rule keeps them, cross-fitted (:func:`ahmpc.train.screened_episodes`;
+    ``checkpoint_rows``: job -> the rows of every checkpoint of its run)."""
+    from ahmpc.train import screened_episodes
+
+    eps = pd.concat([screened_episodes(checkpoint_rows[job], rule).drop(columns="step")
+                     .assign(ablation=ablation, variant=variant, replicate=job[2], N_fixed=-1)
                      for ablation, variant, job, rule in rows if job[1] == system], ignore_index=True)
     first = ["ablation", "variant", "replicate", "N_fixed"]
     return eps[first + [c for c in eps.columns if c not in first]]
 
 
-def _screen(folder: Path, cfg: Config, system: str, seed: int, sets: dict, N_star: int | None,
-            frozen_vf: bytes | None) -> dict[str, pd.DataFrame]:
-    import json
+def _screen(folder: Path, *args) -> None:
+    from ahmpc.train import CHECKPOINT_ROWS
 
-    from ahmpc.train import CHECKPOINT_RULES, rule_episodes_file, train_horizon_policy
-    from ahmpc.value_function import QuadraticValueFunction
+    summary = train_run(folder / "run", *args, progress=False)
+    for name in (CHECKPOINT_ROWS, "validation_curve.csv"):
+        (folder / "run" / name).rename(folder / name)
+    shutil.rmtree(folder / "run")  # the models: the screen keeps scores only
+    write_json(folder / "summary.json", summary)
+    _, system, seed = args[:3]
+    print(f"[learner_ablations] {system} seed {seed}: kept step {summary['chosen_step']}, validation mean "
+          f"{summary['chosen_validation_total']:.3f} (step 0: {summary['step0_validation_total']:.3f}, "
+          f"{summary['wall_s']:.0f} s)", flush=True)
 
-    vf = QuadraticValueFunction.from_dict(json.loads(frozen_vf)) if frozen_vf is not None else None
-    summary = train_horizon_policy(cfg, system, seed, sets, folder, N_star=N_star, frozen_vf=vf, progress=False)
-    eps = {rule: pd.read_csv(folder / rule_episodes_file(rule)) for rule in CHECKPOINT_RULES}
-    print(f"[learner_ablations] {system} seed {seed}: kept step {summary['chosen_step']}, validation mean total "
-          + ", ".join(f"{eps[rule].total.mean():.3f} ({rule})" for rule in CHECKPOINT_RULES), flush=True)
-    return eps
 
-
-def _job(*args) -> tuple[dict[str, pd.DataFrame], dict[str, bytes]]:
+def _job(*args) -> tuple[None, dict[str, bytes]]:
     pin_threads()
     return in_scratch(_screen, *args)
 
 
 def main(argv: list[str] | None = None) -> None:
+    from ahmpc.train import CHECKPOINT_ROWS, SCREEN_FOLDS
+
     args = parser(__doc__, systems="many").parse_args(argv)
     cfg = load(args)
     records = Records(args.root)
     name = cfg.ablations.episode_set
-    sets = {s: {"validation": read_episode_set(cfg, args.root, s, name),  # the checkpoint's choice and the score
-                "test": read_episode_set(cfg, args.root, s, "test")} for s in args.systems}
+    sets = {s: {"validation": read_episode_set(cfg, args.root, s, name)} for s in args.systems}  # no training curve
+    if len(next(iter(sets.values()))["validation"]) < SCREEN_FOLDS:
+        raise InputError(f"{name}.episodes: the screen's cross-fit needs at least {SCREEN_FOLDS} episodes")
     jobs, rows = plan(cfg, args.systems)
-    inputs = {}  # (key, system) -> N* and the frozen value function of that variant (each read once)
+    inputs, files = {}, []  # (key, system) -> N* and the frozen value functions of that variant (each read once)
     for (key, system, _), (vcfg, _, _) in jobs.items():
         if (key, system) not in inputs:
-            inputs[key, system] = learner_inputs(vcfg, args.root, system)[:2]
-    arguments = [(vcfg, system, seed, sets[system], *inputs[key, system])
-                 for (key, _, _), (vcfg, system, seed) in jobs.items()]
+            N_star, frozen_vfs, read = learner_inputs(vcfg, args.root, system)
+            inputs[key, system] = N_star, frozen_vfs
+            files += [f for f in read if f not in files]
+    stamp = fingerprint(cfg, [records.episode_set(s, name) for s in args.systems] + files, LEARNER_ABLATIONS)
+    partial = Partial(records.learner_runs(), stamp)
+    todo = [job for job in jobs if not partial.done(job_name(job))]
+    if len(todo) < len(jobs):
+        print(f"[{LEARNER_ABLATIONS}] resuming: {len(jobs) - len(todo)} of {len(jobs)} runs kept in {partial.path}")
+    # longest first: the most training steps, collision avoidance before the cart-pendulum
+    todo.sort(key=lambda job: (jobs[job][0].sac.total_steps, job[1] == "collision_avoidance"), reverse=True)
+    arguments = []
+    for job in todo:
+        vcfg, system, seed = jobs[job]
+        N_star, frozen_vfs = inputs[job[0], system]
+        arguments.append((vcfg, system, seed, sets[system], N_star, frozen_of(frozen_vfs, seed)))
+
+    def store(i: int, result: tuple[None, dict[str, bytes]]) -> None:
+        partial.finish(job_name(todo[i]), result[1])
+
     with Timer(args.root, LEARNER_ABLATIONS):
-        done = run_pool(_job, arguments, cfg.sac.workers, LEARNER_ABLATIONS, cfg.workers.backend)
-        results = {job: result[0] for job, result in zip(jobs, done)}
+        run_pool(_job, arguments, cfg.sac.workers, LEARNER_ABLATIONS, cfg.workers.backend, on_done=store)
+        checkpoint_rows = {job: pd.read_csv(partial.job(job_name(job)) / CHECKPOINT_ROWS) for job in jobs}
+        partial.publish()
         for system in args.systems:
-            eps = episode_table(results, rows, system)
+            eps = episode_table(checkpoint_rows, rows, system)
             with atomic_file(records.learner_ablation_episodes(system)) as tmp:
                 eps.to_csv(tmp, index=False)
             print(system)

@@ -55,9 +55,10 @@ def best_fixed(cfg: Config, root: Path, system: str) -> int:
     return best_fixed_horizon(validation, run="replicate")
 
 
-def learner_inputs(cfg: Config, root: Path, system: str) -> tuple[int | None, bytes | None, list[Path]]:
-    """``N*`` (``None`` unless ``learner`` needs it), the frozen value function's bytes (``None``
-    unless ``learner.value_function: frozen``) and the files they were read from."""
+def learner_inputs(cfg: Config, root: Path, system: str) -> tuple[int | None, tuple[bytes, ...] | None, list[Path]]:
+    """``N*`` (``None`` unless ``learner`` needs it), the frozen value functions' bytes, one per
+    collection replicate of ``N*`` (``None`` unless ``learner.value_function: frozen``; seed ``s``
+    trains with replicate ``s mod collect.replicates``, :func:`frozen_of`) and the files they were read from."""
     if not cfg.learner.needs_best_fixed:
         return None, None, []
     records = Records(root)
@@ -65,18 +66,32 @@ def learner_inputs(cfg: Config, root: Path, system: str) -> tuple[int | None, by
     files = [records.episodes(system, "fixed")]
     if cfg.learner.value_function != "frozen":
         return N_star, None, files
-    path = records.model_fixed_value_function(system, N_star, 0)
-    check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
-    return N_star, path.read_bytes(), files + [path]
+    paths = [records.model_fixed_value_function(system, N_star, r) for r in range(cfg.collect.replicates)]
+    for path in paths:
+        check_value_function(cfg, system, path, f"collect_fixed_horizon@{system}")
+    return N_star, tuple(path.read_bytes() for path in paths), files + paths
 
 
-def _train(folder: Path, cfg: Config, system: str, seed: int, sets: dict, N_star: int | None,
-           frozen_vf: bytes | None) -> dict:
+def frozen_of(frozen_vfs: tuple[bytes, ...] | None, seed: int) -> bytes | None:
+    """The frozen value function SAC seed ``seed`` trains with: collection replicate ``seed mod``
+    their number (each seed its own collection, as far as there are replicates)."""
+    return None if frozen_vfs is None else frozen_vfs[seed % len(frozen_vfs)]
+
+
+def train_run(folder: Path, cfg: Config, system: str, seed: int, sets: dict, N_star: int | None,
+              frozen_vf: bytes | None, progress: bool = True) -> dict:
+    """One SAC run (:func:`ahmpc.train.train_horizon_policy`) into ``folder``, the frozen value
+    function given as its file's bytes; returns its summary."""
     from ahmpc.train import train_horizon_policy  # torch is imported in the worker only
     from ahmpc.value_function import QuadraticValueFunction
 
     vf = QuadraticValueFunction.from_dict(json.loads(frozen_vf)) if frozen_vf is not None else None
-    summary = train_horizon_policy(cfg, system, seed, sets, folder, N_star=N_star, frozen_vf=vf)
+    return train_horizon_policy(cfg, system, seed, sets, folder, N_star=N_star, frozen_vf=vf, progress=progress)
+
+
+def _train(folder: Path, cfg: Config, system: str, seed: int, sets: dict, N_star: int | None,
+           frozen_vf: bytes | None) -> dict:
+    summary = train_run(folder, cfg, system, seed, sets, N_star, frozen_vf)
     write_provenance(folder, cfg, {"summary": summary})
     print(f"[train {system}] seed {seed}: {summary}", flush=True)
     return summary
@@ -112,14 +127,14 @@ def main(argv: list[str] | None = None) -> None:
         # validation: the checkpoint's choice; test: the training curve
         sets = {name: read_episode_set(cfg, args.root, system, name) for name in ("validation", "test")}
         scfg, recipe = learner_config(cfg, args.root, system)
-        N_star, frozen_vf, inputs = learner_inputs(scfg, args.root, system)
+        N_star, frozen_vfs, inputs = learner_inputs(scfg, args.root, system)
         stamp = fingerprint(scfg, [records.episode_set(system, name) for name in sets] + inputs + recipe,
                             "train_horizon_policy")
         partials[system] = Partial(records.rl_dir(system), stamp)
         kept = [s for s in cfg.sac.seeds if partials[system].done(f"seed{s}")]
         if kept:
             print(f"[train {system}] resuming: seeds {kept} kept in {partials[system].path}")
-        jobs += [(scfg, system, s, sets, N_star, frozen_vf) for s in cfg.sac.seeds if s not in kept]
+        jobs += [(scfg, system, s, sets, N_star, frozen_of(frozen_vfs, s)) for s in cfg.sac.seeds if s not in kept]
     jobs.sort(key=lambda job: job[1] != "collision_avoidance")  # collision avoidance first: its runs take longest
 
     def store(i: int, result: tuple[dict, dict[str, bytes]]) -> None:

@@ -2,7 +2,7 @@
 
 Compares, file by file, the records two project roots (for instance two quick profiles,
 ``python -m ahmpc.tools.quick --project CHECKOUT --dir ROOT``, of two commits) have in common:
-episode and step tables (``reports/**/*.csv``, ``data/**/*.parquet``) column by column
+episode and step tables (``reports/**/*.csv``, ``reports/**/*.parquet``, ``data/**/*.parquet``) column by column
 and exactly, leaving out measured wall times, and value functions (``data/**/value_function.json``)
 byte for byte. Used to show that a change of code leaves the results untouched (then
 ``dvc commit`` may record the new dependency hashes without rerunning the stages).
@@ -49,7 +49,8 @@ def compare_frames(a: pd.DataFrame, b: pd.DataFrame) -> str | None:
 
 
 def record_files(root: Path) -> list[Path]:
-    files = [*root.glob("reports/**/*.csv"), *root.glob("data/**/*.parquet"), *root.glob("data/**/value_function.json")]
+    files = [*root.glob("reports/**/*.csv"), *root.glob("reports/**/*.parquet"), *root.glob("data/**/*.parquet"),
+             *root.glob("data/**/value_function.json")]
     return sorted(p.relative_to(root) for p in files if not SKIP_DIRS & set(p.relative_to(root).parts))
 
 

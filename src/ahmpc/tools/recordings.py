@@ -8,22 +8,17 @@ iterative deepening with the value functions chosen on validation
 value function) pair (``reports/headroom/<system>_choice.json``) -- with the study's
 own evaluation jobs, from what is in git: ``data/episode_sets``, the value functions, actors
 and predictor under ``models/`` and ``params.yaml``. Nothing is trained and nothing under
-``reports/`` is written. It writes:
-
-* the rerun recordings of the test episodes, ``data/recordings/<system>/<kind>/*.rrd``
-  (replaced whole);
-* the step tables the notebooks read, ``data/eval/<system>/<kind>_steps.parquet``, with the
-  test-set rows, unless the study's own table (every set) is already there: it is kept.
+``reports/`` is written (the step tables the notebooks read are in git,
+``reports/eval/<system>_<kind>_steps.parquet``). It writes the rerun recordings of the test
+episodes, ``data/recordings/<system>/<kind>/*.rrd`` (replaced whole).
 
 Every episode is deterministic, so the recomputed episode rows are checked against the test-set
 rows of the committed ``reports/eval/<system>_<kind>_episodes.csv`` (every column but wall
 times): the tool prints, per table, that they are identical or what differs (floating-point
 results can differ between CPU models). ``--strict`` makes a difference an error.
 
-On a fresh clone ``dvc pull`` has no remote to pull ``data/`` from (it says so, then lists the
-outputs it could not check out), and ``dvc repro`` would rerun the study from its first stage;
-each stage refuses that in one line pointing here (:func:`ahmpc.runtime.cli.refuse_rerun_on_a_clone`). Finished jobs are kept in ``data/.recordings.partial`` and not rerun after an
-interruption; a missing input is one line naming the file.
+Finished jobs are kept in ``data/.recordings.partial`` and not rerun after an interruption; a
+missing input is one line naming the file.
 """
 
 from __future__ import annotations
@@ -131,12 +126,6 @@ def main(argv: list[str] | None = None) -> None:
                      f"identical to the test rows of {records.episodes(system, kind)}"))
             differ += [f"{system} {kind}"] if diff else []
             replace_dir(scratch.recordings(system, kind), records.recordings(system, kind))
-            steps = records.steps(system, kind)
-            if steps.is_file() and set(pd.read_parquet(steps, columns=["set"])["set"]) != {"test"}:
-                print(f"[recordings] {steps}: the study's table of every set, kept")
-            else:
-                steps.parent.mkdir(parents=True, exist_ok=True)
-                scratch.steps(system, kind).replace(steps)
     shutil.rmtree(args.root / SCRATCH)
     print(f"[recordings] recordings under {records.data / 'recordings'}; view one with `rerun <file>.rrd`")
     if differ and args.strict:
