@@ -58,8 +58,6 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/sac.py
-      - src/ahmpc/artifacts.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -102,8 +100,6 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/sac.py
-      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py
@@ -147,8 +143,6 @@ stages:
     deps:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
-      - src/ahmpc/agents/sac.py
-      - src/ahmpc/artifacts.py
       - src/ahmpc/collect.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -396,7 +390,6 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/baselines.py
-      - src/ahmpc/agents/sac.py
       - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -455,7 +448,6 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/baselines.py
-      - src/ahmpc/agents/sac.py
       - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
@@ -516,11 +508,9 @@ stages:
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/headroom.py
-      - src/ahmpc/agents/sac.py
       - src/ahmpc/analysis/__init__.py
       - src/ahmpc/analysis/intervals.py
       - src/ahmpc/analysis/rliable_import.py
-      - src/ahmpc/artifacts.py
       - src/ahmpc/config.py
       - src/ahmpc/envs
       - src/ahmpc/errors.py

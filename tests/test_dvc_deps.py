@@ -138,3 +138,25 @@ def test_the_design_choice_defaults_the_stage_shows_are_its_parameters(stage):
     missing = [key for _, key in ABLATION_TITLES.values()
                if not any(key == p or key.startswith(p + ".") for p in params)]
     assert not missing, f"dvc.yaml stage {stage} lacks the params {missing}"
+
+
+def _covers(deps: list[str], path: str) -> bool:
+    return any(path == d.rstrip("/") or path.startswith(d.rstrip("/") + "/") for d in deps)
+
+
+@pytest.mark.parametrize("stage", sorted(stage_modules()))
+def test_a_stage_depends_on_no_source_it_does_not_import(stage):
+    """No dep file outside the stage's import closure: a change of the learner's code (SAC,
+    ``ahmpc.train``) must not invalidate the collection and the fixed-horizon evaluations."""
+    module, deps = stage_modules()[stage]
+    closure = {str(f.relative_to(ROOT)) for f in import_closure(module)}
+    extra = [d for d in deps if d.startswith("src/") and not any(_covers([d], f) for f in closure)]
+    assert not extra, f"dvc.yaml: stage {stage!r} depends on {extra}, which it does not import"
+
+
+@pytest.mark.parametrize("stage", ["collect_fixed_horizon", "evaluate_fixed_horizons", "ablations",
+                                   "train_supervised_predictor", "evaluate_baselines", "evaluate_headroom"])
+def test_the_stages_without_a_learner_do_not_depend_on_its_code(stage):
+    _, deps = stage_modules()[stage]
+    learner = ["src/ahmpc/agents/sac.py", "src/ahmpc/train.py", "src/ahmpc/stages/recipe.py"]
+    assert not [f for f in learner if _covers(deps, f)]

@@ -253,7 +253,7 @@ def test_check_models_names_the_model_of_the_wrong_system(cfg, runs):
     """``check_models`` accepts a model of the system it is checked for and refuses one of the
     other system with the one-line input error: the file and the stage that remakes it."""
     from ahmpc.runtime.cli import InputError
-    from ahmpc.stages.inputs import check_models
+    from ahmpc.stages.evaluate_horizon_policy import check_models
 
     cfg = _cfg(cfg, "sbx")
     model = runs["sbx"]["a"]  # a cart-pendulum model

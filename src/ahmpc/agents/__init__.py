@@ -1,8 +1,9 @@
-"""Horizon policies behind one interface: fixed horizons and the learned SAC policy.
+"""Horizon policies behind one interface: fixed horizons here, the learned SAC policy in :mod:`ahmpc.agents.sac`.
 
 A policy maps the horizon env's observation to a horizon ``N``; every policy goes
 through the same closed loop (:func:`ahmpc.rollout.runner.closed_loop`) on the same test set.
-The SAC policy (build, save, load, act) lives in :mod:`ahmpc.agents.sac`.
+The SAC policy (build, save, load, act) lives in :mod:`ahmpc.agents.sac`, imported only by what
+learns or runs it, so the fixed-horizon stages do not depend on the learner's code.
 """
 
 from __future__ import annotations
@@ -12,9 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ahmpc.agents.sac import SACHorizon, load_sac, make_sac, sac_seed  # the SAC policy, either backend
-
-__all__ = ["HorizonPolicy", "FixedHorizon", "SACHorizon", "load_sac", "make_sac", "sac_seed"]
+__all__ = ["HorizonPolicy", "FixedHorizon"]
 
 
 class HorizonPolicy(Protocol):

@@ -28,7 +28,22 @@ from ahmpc.runtime.pool import scratch_job
 from ahmpc.runtime.provenance import fingerprint
 from ahmpc.runtime.resume import run_evaluation
 from ahmpc.runtime.timing import Timer
-from ahmpc.stages.inputs import check_models, check_value_function, read_episode_sets
+from ahmpc.stages.inputs import check_value_function, read_episode_sets
+
+
+def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
+    """Every ``(system, path)`` is a saved SAC model of ``cfg.sac.backend`` whose observations are
+    ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both); the
+    first bad model raises. Loading an sbx model here starts JAX in the stage process, which is
+    harmless: :func:`ahmpc.runtime.pool.run_pool` spawns its workers, it does not fork them.
+    """
+    from ahmpc.agents.sac import ModelFileError, load_sac
+
+    for system, path in models:
+        try:
+            load_sac(Path(path), cfg.sac.backend, cfg, system)
+        except ModelFileError as exc:
+            raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
 
 
 def _evaluate(folder: Path, cfg: Config, system: str, seed: int, checkpoint: str, use_vf: bool, episode_set: str,

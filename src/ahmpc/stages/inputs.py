@@ -2,7 +2,7 @@
 
 :func:`read_episode_set` (a stored episode set), :func:`check_value_function` (a stored value
 function of the right size; :func:`read_value_functions` reads every collection replicate's),
-:func:`check_models` (saved SAC models of the right system) raise :class:`ahmpc.runtime.cli.InputError` with one line naming the file and field.
+raise :class:`ahmpc.runtime.cli.InputError` with one line naming the file and field.
 Kept apart from :mod:`ahmpc.runtime` so the stages that read only tables (figures, report)
 do not depend on the envs and the MPC.
 """
@@ -91,22 +91,6 @@ def check_value_function(cfg: Config, system: str, path: Path, stage: str) -> No
     if vf.nz != nz:
         raise InputError(f"{path}: value function of a {vf.nz}-dimensional z, but {system}'s MPC takes "
                          f"nz = {nz}; {remedy}")
-
-
-def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
-    """Every ``(system, path)`` is a saved SAC model of ``cfg.sac.backend`` whose observations are
-    ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both); the
-    first bad model raises. Loading an sbx model here starts JAX in the stage process, which is
-    harmless: :func:`ahmpc.runtime.pool.run_pool` spawns its workers, it does not fork them.
-    """
-    from ahmpc.agents.sac import ModelFileError, load_sac
-
-    for system, path in models:
-        try:
-            load_sac(Path(path), cfg.sac.backend, cfg, system)
-        except ModelFileError as exc:
-            raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
-
 
 
 def read_episode_sets(cfg: Config, root: Path, system: str) -> tuple[dict[str, list[dict]], list[Path]]:

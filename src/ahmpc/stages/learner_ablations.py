@@ -98,7 +98,7 @@ def episode_table(checkpoint_rows: dict[tuple[str, str, int], pd.DataFrame], row
     ``checkpoint_rows``: job -> the rows of every checkpoint of its run)."""
     from ahmpc.train import screened_episodes
 
-    eps = pd.concat([screened_episodes(checkpoint_rows[job], rule).drop(columns="step")
+    eps = pd.concat([screened_episodes(checkpoint_rows[job], rule)
                      .assign(ablation=ablation, variant=variant, replicate=job[2], N_fixed=-1)
                      for ablation, variant, job, rule in rows if job[1] == system], ignore_index=True)
     first = ["ablation", "variant", "replicate", "N_fixed"]
