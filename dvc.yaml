@@ -187,6 +187,8 @@ stages:
     # the learner's options (ablations.learner_*), each trained with ablations.learner_seeds and scored on validation
     cmd: python -m ahmpc.stages.learner_ablations
     deps:
+      - src/ahmpc/agents/learned.py
+      - src/ahmpc/agents/ppo.py
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
@@ -228,6 +230,7 @@ stages:
       - value_function
       - horizon_policy
       - sac
+      - ppo
       - learner.checkpoint
       - learner.action
       - learner.delta
@@ -268,6 +271,8 @@ stages:
     # one stage for both systems: its 6 runs share both cores (see the stage docstring)
     cmd: python -m ahmpc.stages.train_horizon_policy
     deps:
+      - src/ahmpc/agents/learned.py
+      - src/ahmpc/agents/ppo.py
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
@@ -311,6 +316,7 @@ stages:
       - value_function
       - horizon_policy
       - sac
+      - ppo
       - learner
       - collect.horizons
       - collect.replicates
@@ -331,6 +337,8 @@ stages:
   evaluate_horizon_policy:
     cmd: python -m ahmpc.stages.evaluate_horizon_policy
     deps:
+      - src/ahmpc/agents/learned.py
+      - src/ahmpc/agents/ppo.py
       - src/ahmpc/__init__.py
       - src/ahmpc/agents/__init__.py
       - src/ahmpc/agents/sac.py
@@ -365,6 +373,7 @@ stages:
       - sac.seeds
       - sac.backend
       - learner
+      - collect.horizons
       - recordings
     outs:
       - reports/eval/cart_pendulum_rl_steps.parquet:

@@ -6,6 +6,9 @@ collect:
 value_function:
   refit_every: 100
   min_samples: 50
+ppo:
+  n_steps: 100
+  batch_size: 50
 sac:
   seeds: [0, 1]
   total_steps: 300
@@ -19,7 +22,7 @@ ablations:
   replicates: 2
   learner_seeds: [0]
   learner_checkpoint: [validation, last]  # scored from the default runs: no training of its own
-  learner_action: [absolute, residual]
+  learner_action: [absolute, residual, grid]
   learner_hold: [1]
   learner_change_penalty: [0.0]
   learner_previous_N: [false]

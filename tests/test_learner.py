@@ -306,3 +306,53 @@ def test_each_seed_trains_with_its_own_collection_replicate_when_frozen():
     replicates = (b"r0", b"r1", b"r2")
     assert [frozen_of(replicates, s) for s in range(5)] == [b"r0", b"r1", b"r2", b"r0", b"r1"]
     assert frozen_of(None, 3) is None
+
+
+# ------------------------------------------------------------- the categorical policy (PPO)
+def _grid(small):
+    from ahmpc.config import replaced_at as at
+
+    c = at(with_learner(small), "learner.action", "grid")
+    return dataclasses.replace(c, collect=dataclasses.replace(c.collect, horizons=(2, 5, 10)),
+                               ppo=dataclasses.replace(c.ppo, n_steps=40, batch_size=20))
+
+
+def test_the_grid_action_is_a_categorical_choice_among_the_collection_horizons(small):
+    env = make_horizon_env(_grid(small), "cart_pendulum", learner=_grid(small).learner)
+    assert env.action_space.n == 3
+    assert [env.action_horizon(a) for a in (0, 1, 2, np.array([2]))] == [2, 5, 10, 10]
+    with pytest.raises(ValueError, match="grid needs horizons"):
+        make_horizon_env(dataclasses.replace(_grid(small), collect=dataclasses.replace(small.collect, horizons=(5, 50))),
+                         "cart_pendulum", learner=_grid(small).learner)
+
+
+def test_a_ppo_run_saves_a_policy_that_acts_as_trained_and_is_reproducible(small, tmp_path):
+    from ahmpc.agents.learned import load_policy
+    from ahmpc.agents.sac import ModelFileError
+
+    c = _grid(small)
+    episodes = draw_test_set(c, "cart_pendulum")[:2]
+    runs = [train_horizon_policy(c, "cart_pendulum", 0, {"validation": episodes}, tmp_path / d, total_steps=80,
+                                 progress=False) for d in "ab"]
+    rows = pd.read_csv(tmp_path / "a" / CHECKPOINT_ROWS)
+    assert rows.step.unique().tolist() == [0, 60, 80]  # every sac.eval_every steps, and the last
+    for name in ("step0/actor.safetensors", "chosen/actor.safetensors", "model.safetensors"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    assert {k: v for k, v in runs[0].items() if k != "wall_s"} == {k: v for k, v in runs[1].items() if k != "wall_s"}
+    # the step-0 actor file acts as the untrained PPO of the same seed (its most probable horizon)
+    from ahmpc.agents.ppo import make_ppo
+
+    policy = load_policy(tmp_path / "a" / "step0" / "actor.safetensors", c, "cart_pendulum")
+    env = make_horizon_env(c, "cart_pendulum", learner=c.learner)
+    fresh = make_ppo(c, env, 0, "cart_pendulum")
+    obs = np.stack([env.reset(seed=k)[0] + k for k in range(8)])
+    actions = [int(policy.predict(o, deterministic=True)[0]) for o in obs]
+    assert actions == [int(fresh.predict(o, deterministic=True)[0]) for o in obs]
+    assert all(0 <= a < 3 for a in actions)
+    # every scored episode used horizons of the grid only
+    steps = pd.read_csv(tmp_path / "a" / "validation_episodes.csv")
+    assert steps.mean_N.between(2, 10).all()
+    # a policy file is checked against the grid it chooses on
+    other = dataclasses.replace(c, collect=dataclasses.replace(c.collect, horizons=(2, 5)))
+    with pytest.raises(ModelFileError, match="chooses among 3 horizons"):
+        load_policy(tmp_path / "a" / "step0" / "actor.safetensors", other, "cart_pendulum")

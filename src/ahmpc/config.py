@@ -300,13 +300,14 @@ class LearnerConfig:
     ``sac.eval_every`` steps, step 0 included) or the last one. ``action``: ``absolute`` maps the
     action to ``[1, N_max]`` (paper eq. 9), ``residual`` to ``clip(N* + round(delta a), 1, N_max)``
     around the best fixed horizon ``N*`` (chosen on validation) with the actor's mean layer
-    started at zero. ``hold``: steps a chosen horizon is kept (one decision per ``hold`` steps).
+    started at zero (both SAC); ``grid`` is a categorical choice among ``collect.horizons``,
+    learned by PPO (section ``ppo``; SAC has no discrete actions). ``hold``: steps a chosen horizon is kept (one decision per ``hold`` steps).
     ``change_penalty``: training-reward cost per unit of ``|N_t - N_{t-1}|`` (never in the
     recorded costs). ``previous_N``: ``N_{t-1} / N_max`` in the observation. ``observations``:
     see :data:`LearnerObservation`; ``margin_alpha`` the decrease factor of the margin.
     ``normalize``: running observation and reward normalisation (SB3's ``VecNormalize``).
     ``value_function``: ``joint`` (refitted under the agent) or ``frozen`` (the ``N*``
-    collection's, replicate 0). ``buffer``: with joint refits, ``keep`` every transition or
+    collection's, replicate ``seed mod collect.replicates``). ``buffer``: with joint refits, ``keep`` every transition or
     ``prune`` those made under an older value function. ``recipe``: what the stages
     ``train_horizon_policy`` and ``evaluate_horizon_policy`` use, ``screened`` these options
     overridden by the recipe the stage ``learner_ablations`` chose on the validation set
@@ -315,7 +316,7 @@ class LearnerConfig:
     """
 
     checkpoint: Literal["validation", "last"]
-    action: Literal["absolute", "residual"]
+    action: Literal["absolute", "residual", "grid"]
     delta: float
     hold: int
     change_penalty: float
@@ -334,6 +335,33 @@ class LearnerConfig:
         check(0 < self.margin_alpha <= 1, f"{key}.margin_alpha", "in (0, 1]", self.margin_alpha)
         check(len(set(self.observations)) == len(self.observations), f"{key}.observations", "without duplicates",
               list(self.observations))
+
+    @property
+    def algorithm(self) -> str:
+        """What learns the policy: ``ppo`` for the categorical ``grid`` action, else ``sac``."""
+        return "ppo" if self.action == "grid" else "sac"
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO of the categorical horizon policy (``learner.action: grid``, :mod:`ahmpc.agents.ppo`),
+    stable-baselines3's; learning rate, discount, layer widths, seeds, steps and checkpoints are
+    ``sac``'s (``policy_layers`` the policy's, ``critic_layers`` the value network's)."""
+
+    n_steps: int  # environment steps per rollout (one update per rollout)
+    batch_size: int  # minibatch of an update's gradient steps
+    n_epochs: int  # passes over a rollout per update
+    gae_lambda: float
+    clip_range: float
+    ent_coef: float
+
+    def validate(self, key: str) -> None:
+        for name in ("n_steps", "batch_size", "n_epochs"):
+            check(getattr(self, name) >= 1, f"{key}.{name}", ">= 1", getattr(self, name))
+        check(self.batch_size <= self.n_steps, f"{key}.batch_size", f"<= n_steps = {self.n_steps}", self.batch_size)
+        check(0 < self.gae_lambda <= 1, f"{key}.gae_lambda", "in (0, 1]", self.gae_lambda)
+        check(self.clip_range > 0, f"{key}.clip_range", "> 0", self.clip_range)
+        check(self.ent_coef >= 0, f"{key}.ent_coef", ">= 0", self.ent_coef)
 
     @property
     def needs_best_fixed(self) -> bool:
@@ -502,7 +530,7 @@ ABLATIONS = (
     # its kept checkpoint's validation episodes
     *(Ablation(f"learner_{name}", f"learner_{name}", path, title, True, LEARNER_ABLATIONS) for name, path, title in (
         ("checkpoint", "learner.checkpoint", "Checkpoint kept"),
-        ("action", "learner.action", "Action: absolute horizon or residual around N*"),
+        ("action", "learner.action", "Action: absolute horizon, residual around N*, or categorical on the grid"),
         ("hold", "learner.hold", "Steps a chosen horizon is held"),
         ("change_penalty", "learner.change_penalty", "Training penalty on a change of horizon"),
         ("previous_N", "learner.previous_N", "Previous horizon in the observation"),
@@ -554,6 +582,7 @@ class Config:
     collect: CollectConfig
     horizon_policy: HorizonPolicyConfig
     sac: SACConfig
+    ppo: PPOConfig
     learner: LearnerConfig
     validation: EpisodeSetConfig
     test: EpisodeSetConfig

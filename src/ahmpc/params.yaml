@@ -153,12 +153,24 @@ sac:
   backend: sbx          # sb3 (torch) | sbx (JAX, ahmpc.agents.sac): sbx's gradient step is 1.8-2.6x faster (bench_sac, docs/performance.md). RL results differ by backend
   device: auto          # auto | cpu | cuda: auto takes the GPU when the backend sees one
 
+# PPO of the categorical horizon policy (learner.action: grid; ahmpc.agents.ppo), stable-baselines3's
+# defaults; learning rate, discount, layers, seeds, steps and checkpoints as sac (policy_layers: the
+# policy, critic_layers: the value network)
+ppo:
+  n_steps: 2048         # environment steps per rollout, one update each
+  batch_size: 64
+  n_epochs: 10
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+
 # How the horizon policy is learned and acts (ahmpc.config.LearnerConfig, ahmpc.train); the options
 # are scored on the validation set by the stage learner_ablations (ablations.learner_*)
 learner:
   checkpoint: validation  # validation: keep the checkpoint of the best validation mean (every sac.eval_every
                           # steps, step 0 included); last: the final one
-  action: absolute        # absolute: a in [-1, 1] -> N in [1, N_max] (paper eq. 9); residual: N = clip(N* + round(delta a), 1, N_max)
+  action: absolute        # absolute: a in [-1, 1] -> N in [1, N_max] (paper eq. 9); residual: N = clip(N* + round(delta a), 1, N_max);
+                          # grid: a categorical choice among collect.horizons, learned by PPO (section ppo)
   delta: 10.0             # residual: horizons per unit action
   hold: 1                 # steps a chosen horizon is kept (one decision every hold steps)
   change_penalty: 0.0     # training reward only: cost per unit |N_t - N_(t-1)|
@@ -167,6 +179,7 @@ learner:
   margin_alpha: 0.5       # decrease factor of the decrease_margin observation
   normalize: false        # running observation and reward normalisation (VecNormalize)
   value_function: joint   # joint: refitted under the agent every value_function.refit_every steps; frozen: the N* collection's
+                          # (seed s: collection replicate s mod collect.replicates)
   buffer: keep            # joint: keep every transition, or prune those made under an older value function
   recipe: screened        # what train/evaluate_horizon_policy use: screened: these options overridden by
                           # reports/ablations/<system>_learner_recipe.json (chosen on validation by
@@ -214,7 +227,7 @@ ablations:
 # episodes of episode_set (replicate = seed: paired by seed and episode)
   learner_seeds: [0, 1, 2]
   learner_checkpoint: [validation, last]                      # learner.checkpoint
-  learner_action: [absolute, residual]                        # learner.action
+  learner_action: [absolute, residual, grid]                  # learner.action
   learner_hold: [1, 10]                                       # learner.hold
   learner_change_penalty: [0.0, 0.01]                         # learner.change_penalty
   learner_previous_N: [false, true]                           # learner.previous_N

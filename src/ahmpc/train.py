@@ -1,4 +1,5 @@
-"""Learning the horizon: SAC (``sac.backend``, :mod:`ahmpc.agents.sac`) on the horizon env, with the options of ``learner``.
+"""Learning the horizon: SAC (``sac.backend``, :mod:`ahmpc.agents.sac`), or PPO for the categorical
+``learner.action: grid`` (:mod:`ahmpc.agents.ppo`), on the horizon env, with the options of ``learner``.
 
 The SAC agent interacts with a :class:`~ahmpc.envs.horizon.HorizonEnv` (built by
 :func:`~ahmpc.envs.horizon.make_horizon_env` with ``learner``'s action, hold, penalty and
@@ -11,7 +12,7 @@ the value function of the ``N*`` collection, fixed for the whole run.
 moment, every ``sac.eval_every`` steps, at step 0 (the untrained actor) and after the last step,
 on the validation set (the choice of the checkpoint, ``learner.checkpoint``) and on the test set
 (the training curve, for reporting only). The step-0 checkpoint and the chosen one are saved as
-actors (:func:`ahmpc.agents.sac.save_sac`, ``actor_only``) with their value functions (and, with
+actors (:func:`ahmpc.agents.learned.save_policy`, ``actor_only``) with their value functions (and, with
 ``learner.normalize``, the observation normalisation they were trained with).
 
 The learner's refits follow ``value_function`` (:class:`~ahmpc.value_function.ValueFunctionLearner`):
@@ -32,7 +33,8 @@ import numpy as np
 import pandas as pd
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ahmpc.agents.sac import SACHorizon, make_sac, save_sac, value_function_aged_buffer, zero_mean_layer
+from ahmpc.agents.learned import make_agent, save_policy
+from ahmpc.agents.sac import SACHorizon, value_function_aged_buffer, zero_mean_layer
 from ahmpc.config import Config, to_dict
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
 from ahmpc.rollout.evaluate import evaluate_policy
@@ -124,7 +126,7 @@ class Checkpoints(BaseCallback):
     def _save(self, name: str, vf: QuadraticValueFunction | None, normalizer) -> None:
         folder = self.out_dir / name
         folder.mkdir(parents=True, exist_ok=True)
-        save_sac(self.model, folder / "actor.safetensors", actor_only=True)
+        save_policy(self.model, folder / "actor.safetensors", actor_only=True)
         (vf or QuadraticValueFunction.zero(self.train_env.plant.model.nz)).save(folder / "value_function.json")
         if normalizer is not None:
             mean, var, clip = normalizer
@@ -192,9 +194,11 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
     t0 = time.perf_counter()
     lrn = cfg.learner
     env, stepped = training_env(cfg, system, N_star, frozen_vf)
-    buffer = value_function_aged_buffer() if lrn.value_function == "joint" and lrn.buffer == "prune" else None
-    model = make_sac(cfg, stepped, seed, system, replay_buffer_class=buffer)
-    model.train = TALLY.gradient_steps(model.train, f"{system}/{cfg.sac.backend}")  # ahmpc.tally
+    sac = lrn.algorithm == "sac"
+    buffer = value_function_aged_buffer() if sac and lrn.value_function == "joint" and lrn.buffer == "prune" else None
+    model = make_agent(cfg, stepped, seed, system, replay_buffer_class=buffer)
+    if sac:  # ahmpc.tally; PPO's updates have no benchmark, so its floor counts the MPC's solves only
+        model.train = TALLY.gradient_steps(model.train, f"{system}/{cfg.sac.backend}")
     if lrn.action == "residual":
         zero_mean_layer(model)  # training starts at N*
     out_dir = Path(out_dir)
@@ -202,7 +206,7 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
     checkpoints = Checkpoints(cfg, system, env, sets, cfg.sac.eval_every, total_steps, seed, out_dir, progress)
     model.learn(total_timesteps=total_steps, callback=checkpoints, progress_bar=False)
     checkpoints.evaluate()  # the policy and value function that are saved below
-    save_sac(model, out_dir / "model.safetensors")
+    save_policy(model, out_dir / "model.safetensors")
     (current_value_function(env) or QuadraticValueFunction.zero(env.plant.model.nz)).save(out_dir / "value_function.json")
     if "test" in sets:
         pd.DataFrame(checkpoints.rows["test"]).to_csv(out_dir / "curve.csv", index=False)
@@ -219,4 +223,5 @@ def train_horizon_policy(cfg: Config, system: str, seed: int, sets: dict[str, li
             "checkpoint": lrn.checkpoint,
             "chosen_step": chosen, "chosen_validation_total": float(at[chosen]),
             "step0_validation_total": float(at[0]), "N_star": N_star, "learner": to_dict(lrn),
-            "buffer_dropped": int(getattr(model.replay_buffer, "dropped", 0)), "wall_s": time.perf_counter() - t0}
+            "buffer_dropped": int(getattr(getattr(model, "replay_buffer", None), "dropped", 0)),
+            "wall_s": time.perf_counter() - t0}

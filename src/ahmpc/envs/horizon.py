@@ -115,11 +115,13 @@ class HorizonEnv(gym.Env):
         learner: how a learned policy acts and observes (:class:`~ahmpc.config.LearnerConfig`);
             ``None`` (fixed horizons, baselines): the paper's action and observation.
         N_star: the best fixed horizon, the centre of ``learner.action: residual``.
+        grid: the horizons of ``learner.action: grid`` (``collect.horizons``).
 
     ## Action Space
     ``Box(-1, 1, (1,))``, mapped to the horizon ``N in [1, N_max]`` by :func:`action_to_horizon`
     (paper eq. 9), or with ``learner.action: residual`` to ``N*`` plus a bounded change
-    (:func:`residual_horizon`); :meth:`step_horizon` takes ``N`` directly. With
+    (:func:`residual_horizon`); with ``learner.action: grid`` it is ``Discrete(len(grid))``, the
+    index of a horizon of ``grid``; :meth:`step_horizon` takes ``N`` directly. With
     ``learner.hold = k > 1`` one :meth:`step` applies its horizon for ``k`` closed-loop steps
     (fewer at the episode's end) and returns their reward discounted by ``sac.gamma`` per step
     (SAC then discounts one decision by ``gamma ** k``: :func:`ahmpc.agents.sac.make_sac`); a policy acting through
@@ -151,7 +153,8 @@ class HorizonEnv(gym.Env):
     metadata = {"render_modes": PlantEnv.metadata["render_modes"], "render_fps": PlantEnv.metadata["render_fps"]}
 
     def __init__(self, plant: PlantEnv, mpc: MPC, cost: HorizonCostConfig, terminal_cost: TerminalCost = None,
-                 learner: LearnerConfig | None = None, N_star: int | None = None, gamma: float = 1.0):
+                 learner: LearnerConfig | None = None, N_star: int | None = None, gamma: float = 1.0,
+                 grid: tuple[int, ...] | None = None):
         self.plant = plant
         self.gamma = gamma  # the learner's discount per closed-loop step (inside a held horizon)
         self.mpc = mpc
@@ -160,7 +163,10 @@ class HorizonEnv(gym.Env):
         self.horizon_max = mpc.horizon_max
         if learner is not None and learner.action == "residual" and not (N_star and 1 <= N_star <= mpc.horizon_max):
             raise ValueError(f"learner.action residual needs N* in [1, {mpc.horizon_max}], got {N_star!r}")
-        self.options, self.N_star = learner, N_star
+        if learner is not None and learner.action == "grid" and not (
+                grid and all(1 <= n <= mpc.horizon_max for n in grid)):
+            raise ValueError(f"learner.action grid needs horizons in [1, {mpc.horizon_max}], got {grid!r}")
+        self.options, self.N_star, self.grid = learner, N_star, tuple(grid) if grid else None
         self.N_prev: int | None = None  # the horizon of the last step (None after a reset)
         self._solve: tuple | None = None  # (record, P_stage, theta) of the episode's last solve
         nu = plant.model.nu
@@ -168,7 +174,8 @@ class HorizonEnv(gym.Env):
         low = np.concatenate([plant.observation_space.low, np.full(nu + n_extra, -np.inf)]).astype(np.float32)
         high = np.concatenate([plant.observation_space.high, np.full(nu + n_extra, np.inf)]).astype(np.float32)
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self.action_space = (gym.spaces.Discrete(len(self.grid)) if learner is not None and learner.action == "grid"
+                             else gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32))
         self.render_mode = plant.render_mode
         self.u_prev = np.zeros(nu)
         self.warm: WarmStart | None = None
@@ -252,10 +259,12 @@ class HorizonEnv(gym.Env):
         return self._obs(obs), info
 
     def action_horizon(self, action) -> int:
-        """The horizon of an agent's action: paper eq. (9), or the residual around ``N*``."""
+        """The horizon of an agent's action: paper eq. (9), the residual around ``N*``, or the grid's horizon at that index."""
         o = self.options
         if o is not None and o.action == "residual":
             return residual_horizon(action, self.N_star, o.delta, self.horizon_max)
+        if o is not None and o.action == "grid":
+            return self.grid[int(np.asarray(action).reshape(-1)[0])]
         return action_to_horizon(action, self.horizon_max)
 
     @property
@@ -344,7 +353,7 @@ def make_horizon_env(cfg: Config | None, system: str, mpc: MPC | None = None, te
     cfg = cfg or load_config()
     plant = make_plant(cfg, system, render_mode)
     return HorizonEnv(plant, mpc or make_mpc(cfg, system), getattr(cfg.horizon_policy, system), terminal_cost,
-                      learner, N_star, cfg.sac.gamma)
+                      learner, N_star, cfg.sac.gamma, cfg.collect.horizons)
 
 
 # entry points of the registered horizon-env ids (ahmpc.registration)

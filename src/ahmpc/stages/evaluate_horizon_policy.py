@@ -32,16 +32,17 @@ from ahmpc.stages.inputs import check_value_function, read_episode_sets
 
 
 def check_models(cfg: Config, models: list[tuple[str, Path]]) -> None:
-    """Every ``(system, path)`` is a saved SAC model of ``cfg.sac.backend`` whose observations are
-    ``system``'s horizon-env observations (:func:`ahmpc.agents.sac.load_sac` checks both); the
+    """Every ``(system, path)`` is a saved policy of ``cfg.learner``'s algorithm (SAC: of ``cfg.sac.backend``) whose observations are
+    ``system``'s horizon-env observations (:func:`ahmpc.agents.learned.load_policy` checks both); the
     first bad model raises. Loading an sbx model here starts JAX in the stage process, which is
     harmless: :func:`ahmpc.runtime.pool.run_pool` spawns its workers, it does not fork them.
     """
-    from ahmpc.agents.sac import ModelFileError, load_sac
+    from ahmpc.agents.learned import load_policy
+    from ahmpc.agents.sac import ModelFileError
 
     for system, path in models:
         try:
-            load_sac(Path(path), cfg.sac.backend, cfg, system)
+            load_policy(Path(path), cfg, system)
         except ModelFileError as exc:
             raise InputError(f"{exc}; run `dvc repro train_horizon_policy`") from None
 
@@ -50,10 +51,11 @@ def _evaluate(folder: Path, cfg: Config, system: str, seed: int, checkpoint: str
               episodes: list, record: bool, inputs: Path):
     import numpy as np
 
-    from ahmpc.agents.sac import SACHorizon, load_sac
+    from ahmpc.agents.learned import load_policy
+    from ahmpc.agents.sac import SACHorizon
     from ahmpc.rollout.jobs import evaluate_job
 
-    actor = load_sac(inputs / "actor.safetensors", cfg.sac.backend, cfg, system)
+    actor = load_policy(inputs / "actor.safetensors", cfg, system)
     norm = inputs / "normalization.json"
     normalizer = None
     if norm.is_file():
