@@ -341,6 +341,11 @@ class LearnerConfig:
         """What learns the policy: ``ppo`` for the categorical ``grid`` action, else ``sac``."""
         return "ppo" if self.action == "grid" else "sac"
 
+    @property
+    def needs_best_fixed(self) -> bool:
+        """Whether training needs ``N*`` (the residual action or the frozen value function)."""
+        return self.action == "residual" or self.value_function == "frozen"
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -362,11 +367,6 @@ class PPOConfig:
         check(0 < self.gae_lambda <= 1, f"{key}.gae_lambda", "in (0, 1]", self.gae_lambda)
         check(self.clip_range > 0, f"{key}.clip_range", "> 0", self.clip_range)
         check(self.ent_coef >= 0, f"{key}.ent_coef", ">= 0", self.ent_coef)
-
-    @property
-    def needs_best_fixed(self) -> bool:
-        """Whether training needs ``N*`` (the residual action or the frozen value function)."""
-        return self.action == "residual" or self.value_function == "frozen"
 
 
 @dataclass(frozen=True)
