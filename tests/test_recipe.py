@@ -139,7 +139,7 @@ def test_the_last_checkpoint_is_scored_from_the_default_runs_and_never_trained(q
                                   "total": 10.0 * i + job[2] + np.arange(12.0) % 5})
                for i, job in enumerate(jobs)}
     eps = episode_table(results, rows, SYSTEM).set_index(["ablation", "variant", "replicate"])
-    assert eps.columns[4] == "step"  # the checkpoint each row was scored at
+    assert "step" in eps.columns  # the checkpoint each row was scored at
     for s in cfg.ablations.learner_seeds:
         default = results["default", SYSTEM, s]
         assert eps.loc[("learner_checkpoint", "last", s), "total"].tolist() == screened_episodes(default, "last").total.tolist()

@@ -146,8 +146,9 @@ def main(argv: list[str] | None = None) -> None:
     todo = [job for job in jobs if not partial.done(job_name(job))]
     if len(todo) < len(jobs):
         print(f"[{LEARNER_ABLATIONS}] resuming: {len(jobs) - len(todo)} of {len(jobs)} runs kept in {partial.path}")
-    # longest first: the most training steps, collision avoidance before the cart-pendulum
-    todo.sort(key=lambda job: (jobs[job][0].sac.total_steps, job[1] == "collision_avoidance"), reverse=True)
+    # the shortest runs first (a stop loses only the runs under way, the screen spans sessions),
+    # collision avoidance (the longer system) first among equals
+    todo.sort(key=lambda job: (jobs[job][0].sac.total_steps, job[1] != "collision_avoidance"))
     arguments = []
     for job in todo:
         vcfg, system, seed = jobs[job]
