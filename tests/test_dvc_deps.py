@@ -160,3 +160,11 @@ def test_the_stages_without_a_learner_do_not_depend_on_its_code(stage):
     _, deps = stage_modules()[stage]
     learner = ["src/ahmpc/agents/sac.py", "src/ahmpc/train.py", "src/ahmpc/stages/recipe.py"]
     assert not [f for f in learner if _covers(deps, f)]
+
+
+def test_bytecode_is_not_part_of_a_stages_code():
+    """Python writes ``__pycache__`` beside the sources wherever the tests or a tool ran; DVC
+    hashes a folder dep with every file in it, so without the ignore a clone that ran the tests
+    would see every stage with a folder dep as changed."""
+    patterns = {line.strip() for line in (ROOT / ".dvcignore").read_text().splitlines()}
+    assert {"__pycache__/", "*.pyc"} <= patterns
