@@ -165,6 +165,13 @@ def test_the_stages_without_a_learner_do_not_depend_on_its_code(stage):
 def test_bytecode_is_not_part_of_a_stages_code():
     """Python writes ``__pycache__`` beside the sources wherever the tests or a tool ran; DVC
     hashes a folder dep with every file in it, so without the ignore a clone that ran the tests
-    would see every stage with a folder dep as changed."""
-    patterns = {line.strip() for line in (ROOT / ".dvcignore").read_text().splitlines()}
-    assert {"__pycache__/", "*.pyc"} <= patterns
+    would see every stage with a folder dep as changed. Asked of DVC itself (its ``.dvcignore``
+    reading), the sources stay in."""
+    from dvc.repo import Repo
+
+    ignore = Repo(str(ROOT)).dvcignore
+    cache = ROOT / "src" / "ahmpc" / "mpc" / "__pycache__"
+    assert ignore.is_ignored_dir(str(cache))
+    assert ignore.is_ignored_file(str(cache / "core.cpython-311.pyc"))
+    assert ignore.is_ignored_file(str(ROOT / "src" / "ahmpc" / "stray.pyc"))
+    assert not ignore.is_ignored_file(str(ROOT / "src" / "ahmpc" / "config.py"))
