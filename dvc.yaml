@@ -393,7 +393,7 @@ stages:
           persist: true
 
   train_supervised_predictor:
-    # the supervised horizon predictor (Gardezi and Hasan 2018) of both systems
+    # the supervised horizon predictors (Gardezi and Hasan 2018) of both systems, one per value-function replicate
     cmd: python -m ahmpc.stages.train_supervised_predictor
     deps:
       - src/ahmpc/__init__.py
@@ -432,6 +432,7 @@ stages:
       - collision_avoidance
       - mpc
       - horizon_policy
+      - collect.replicates
       - baselines.supervised
     outs:
       - models/cart_pendulum/supervised.safetensors:

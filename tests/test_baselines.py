@@ -12,8 +12,9 @@ import pytest
 import scipy.linalg as sla
 
 from ahmpc.agents.baselines import (PREDICTOR_KIND, PREDICTOR_VERSION, HorizonChoice, IterativeDeepening,
-                                    SupervisedHorizon, SupervisedHorizonModel, decrease_margin,
-                                    fit_supervised_predictor, iterative_deepening, label_best_horizons)
+                                    SupervisedHorizon, decrease_margin,
+                                    fit_supervised_predictor, iterative_deepening, label_best_horizons,
+                                    load_predictors, save_predictors)
 from ahmpc.artifacts import ArtifactError, read_tensors, write_tensors
 from ahmpc.envs.horizon import make_horizon_env
 from ahmpc.mpc import MPC, make_mpc
@@ -238,17 +239,24 @@ def test_predictor_recovers_a_known_rule(predictor):
 
 
 def test_predictor_is_seeded_and_survives_save_load(predictor, tmp_path):
+    """Same seed, same fit; the replicates' predictors come back from one file in order, to the bit."""
     X = _synthetic(50, 2)[[f"obs_{j}" for j in range(4)]].to_numpy()
     again = fit_supervised_predictor(_synthetic(1500, 0), seed=0, max_iter=600, horizons=GRID)
     np.testing.assert_array_equal(again.pipeline.predict(X), predictor.pipeline.predict(X))
+    other = fit_supervised_predictor(_synthetic(300, 3), seed=1, hidden=(8,), max_iter=200, horizons=GRID)
+    assert not np.array_equal(other.pipeline.predict(X), predictor.pipeline.predict(X))
     path = tmp_path / "model" / "predictor.safetensors"
-    predictor.save(path)
-    loaded = SupervisedHorizonModel.load(path)
-    assert loaded.features == predictor.features and loaded.horizons == GRID
-    np.testing.assert_array_equal(loaded.pipeline.predict(X), predictor.pipeline.predict(X))  # raw, to the bit
-    np.testing.assert_array_equal(loaded.predict(X), predictor.predict(X))
-    assert again.save(tmp_path / "again.safetensors").read_bytes() == path.read_bytes()  # same model, same bytes
-    assert loaded.save(tmp_path / "reloaded.safetensors").read_bytes() == path.read_bytes()
+    save_predictors(path, [predictor, other])
+    loaded = load_predictors(path)
+    assert len(loaded) == 2
+    for back, fitted in zip(loaded, (predictor, other)):
+        assert back.features == fitted.features and back.horizons == GRID
+        np.testing.assert_array_equal(back.pipeline.predict(X), fitted.pipeline.predict(X))  # raw, to the bit
+        np.testing.assert_array_equal(back.predict(X), fitted.predict(X))
+    assert save_predictors(tmp_path / "again.safetensors", [again, other]).read_bytes() == path.read_bytes()
+    assert save_predictors(tmp_path / "reloaded.safetensors", loaded).read_bytes() == path.read_bytes()
+    with pytest.raises(ValueError, match="no predictor"):
+        save_predictors(tmp_path / "empty.safetensors", [])
 
 
 def test_foreign_or_pickled_predictor_is_refused_without_running_it(predictor, tmp_path):
@@ -270,15 +278,18 @@ def test_foreign_or_pickled_predictor_is_refused_without_running_it(predictor, t
     write_tensors(other, {"a": np.zeros(3)}, {"kind": "SAC policy", "version": 1})
     for bad, why in ((pickled, "not safetensors"), (garbage, "not safetensors"), (other, "a 'SAC policy' file")):
         with pytest.raises(ArtifactError) as err:
-            SupervisedHorizonModel.load(bad)
+            load_predictors(bad)
         assert str(err.value).startswith(f"{bad}: ") and why in str(err.value) and "\n" not in str(err.value)
     assert not marker.exists()
     wrong = tmp_path / "wrong_shapes.safetensors"
-    predictor.save(wrong)
+    save_predictors(wrong, [predictor])
     tensors, header = read_tensors(wrong, PREDICTOR_KIND, PREDICTOR_VERSION)
-    write_tensors(wrong, {**tensors, "layer0/weight": tensors["layer0/weight"][:-1]}, header)
+    write_tensors(wrong, {**tensors, "r0/layer0/weight": tensors["r0/layer0/weight"][:-1]}, header)
     with pytest.raises(ArtifactError, match=f"{wrong}: inconsistent supervised predictor"):
-        SupervisedHorizonModel.load(wrong)
+        load_predictors(wrong)
+    write_tensors(wrong, {}, {**header, "replicates": []})
+    with pytest.raises(ArtifactError, match=f"{wrong}: inconsistent supervised predictor.*no replicate"):
+        load_predictors(wrong)
 
 
 def test_predictor_bad_input():
@@ -287,4 +298,4 @@ def test_predictor_bad_input():
     with pytest.raises(ValueError, match="feature"):
         fit_supervised_predictor(pd.DataFrame({"N_best": [5, 10]}), seed=0)
     with pytest.raises(ArtifactError, match="nowhere.safetensors: no such supervised horizon predictor file"):
-        SupervisedHorizonModel.load("nowhere.safetensors")
+        load_predictors("nowhere.safetensors")

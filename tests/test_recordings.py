@@ -35,7 +35,7 @@ def _md5s(folder: Path) -> dict[str, str]:
 
 def _write_models(cfg, rec: Records) -> None:
     """Value functions, SAC actors and predictors of the shapes the stages expect (untrained)."""
-    from ahmpc.agents.baselines import fit_supervised_predictor
+    from ahmpc.agents.baselines import fit_supervised_predictor, save_predictors
     from ahmpc.agents.sac import horizon_observation_shape, make_sac, save_sac
     from ahmpc.systems import make_model
     from ahmpc.value_function import QuadraticValueFunction
@@ -61,8 +61,9 @@ def _write_models(cfg, rec: Records) -> None:
         X = rng.normal(size=(40, n_obs))
         frame = pd.DataFrame(X, columns=[f"obs_{j}" for j in range(n_obs)]).assign(
             N_best=np.where(X[:, 0] > 0, 10, 5))
-        fit_supervised_predictor(frame, seed=0, hidden=(4,), max_iter=50, horizons=(5, 10)).save(
-            rec.model_supervised(system))
+        save_predictors(rec.model_supervised(system),
+                        [fit_supervised_predictor(frame, seed=r, hidden=(4,), max_iter=50, horizons=(5, 10))
+                         for r in range(cfg.collect.replicates)])
 
 
 @pytest.fixture(scope="module")

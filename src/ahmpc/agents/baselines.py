@@ -43,9 +43,11 @@ validation, test or evaluation sets).
 
 **The regressor**: scikit-learn's ``MLPRegressor`` (two hidden layers of 32 by default)
 behind a ``StandardScaler``, fitted to the label with the seed given; predictions are
-snapped to the nearest horizon of the grid. Saved as arrays and a JSON header
-(safetensors, :mod:`ahmpc.artifacts`): loading rebuilds the scikit-learn objects around them
-and executes nothing from the file.
+snapped to the nearest horizon of the grid. A study fits one per value-function replicate
+(its own labelling episodes, value function and seed); the replicates' predictors are saved
+together as arrays and a JSON header (safetensors, :mod:`ahmpc.artifacts`;
+:func:`save_predictors`, :func:`load_predictors`): loading rebuilds the scikit-learn objects
+around them and executes nothing from the file.
 """
 
 from __future__ import annotations
@@ -169,7 +171,7 @@ class IterativeDeepening:
 
 
 # ------------------------------------------------------------------ supervised horizon predictor
-PREDICTOR_KIND, PREDICTOR_VERSION = "supervised horizon predictor", 1  # header of a saved predictor
+PREDICTOR_KIND, PREDICTOR_VERSION = "supervised horizon predictor", 2  # header of a saved file (one predictor per replicate)
 def label_best_horizons(env: Any, episodes: Sequence[dict], horizons: Sequence[int], tol: float,
                         behaviour: HorizonPolicy | None = None, max_steps: int | None = None) -> pd.DataFrame:
     """States of closed-loop runs labelled with their best horizon (see the module docstring).
@@ -234,51 +236,75 @@ class SupervisedHorizonModel:
         grid = np.asarray(self.horizons)
         return grid[np.argmin(np.abs(raw[:, None] - grid[None, :]), axis=1)]
 
-    def save(self, path: str | Path) -> Path:
-        """A safetensors file (:mod:`ahmpc.artifacts`): the scaler's and the network's arrays, and
-        in its header the features, the grid, the activations and the scikit-learn version.
-        Identical models give identical bytes."""
-        import sklearn
-
+    def _tensors(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The scaler's and the network's arrays, and what rebuilds them (:func:`save_predictors`)."""
         scaler, mlp = self.pipeline.named_steps["standardscaler"], self.pipeline.named_steps["mlpregressor"]
         tensors = {"scaler/mean": scaler.mean_, "scaler/scale": scaler.scale_, "scaler/var": scaler.var_}
         for i, (W, b) in enumerate(zip(mlp.coefs_, mlp.intercepts_)):
             tensors[f"layer{i}/weight"], tensors[f"layer{i}/bias"] = W, b
-        header = {"kind": PREDICTOR_KIND, "version": PREDICTOR_VERSION, "features": list(self.features),
-                  "horizons": [int(N) for N in self.horizons], "layers": len(mlp.coefs_),
-                  "hidden_layer_sizes": [int(n) for n in np.atleast_1d(mlp.hidden_layer_sizes)],
+        header = {"features": list(self.features), "horizons": [int(N) for N in self.horizons],
+                  "layers": len(mlp.coefs_), "hidden_layer_sizes": [int(n) for n in np.atleast_1d(mlp.hidden_layer_sizes)],
                   "activation": mlp.activation, "out_activation": mlp.out_activation_,
-                  "n_samples_seen": int(scaler.n_samples_seen_), "sklearn": sklearn.__version__}
-        return write_tensors(path, tensors, header)
+                  "n_samples_seen": int(scaler.n_samples_seen_)}
+        return tensors, header
 
     @classmethod
-    def load(cls, path: str | Path) -> SupervisedHorizonModel:
-        """Read a file written by :meth:`save`: scikit-learn's scaler and regressor rebuilt around the
-        saved arrays (predictions as the fitted ones'), nothing in the file executed. A missing,
-        foreign or inconsistent file is an :class:`~ahmpc.artifacts.ArtifactError` naming it."""
+    def _rebuild(cls, tensors: dict[str, np.ndarray], h: dict[str, Any]) -> SupervisedHorizonModel:
+        """The model :meth:`_tensors` describes (scikit-learn's scaler and regressor around the arrays)."""
         from sklearn.neural_network import MLPRegressor
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
 
-        path = Path(path)
-        tensors, h = read_tensors(path, PREDICTOR_KIND, PREDICTOR_VERSION)
-        try:
-            layers = [(tensors[f"layer{i}/weight"], tensors[f"layer{i}/bias"]) for i in range(int(h["layers"]))]
-            scaler = StandardScaler()
-            scaler.mean_, scaler.scale_, scaler.var_ = tensors["scaler/mean"], tensors["scaler/scale"], tensors["scaler/var"]
-            scaler.n_features_in_, scaler.n_samples_seen_ = len(h["features"]), h["n_samples_seen"]
-            mlp = MLPRegressor(hidden_layer_sizes=tuple(h["hidden_layer_sizes"]), activation=h["activation"])
-            mlp.coefs_, mlp.intercepts_ = [W for W, _ in layers], [b for _, b in layers]
-            mlp.n_layers_, mlp.n_outputs_, mlp.out_activation_ = len(layers) + 1, layers[-1][0].shape[1], h["out_activation"]
-            mlp.n_features_in_ = len(h["features"])
-            widths = [scaler.mean_.shape[0], *(W.shape[0] for W, _ in layers[1:]), mlp.n_outputs_]
-            if (any(W.shape != (a, b) or bias.shape != (b,) for (W, bias), a, b in zip(layers, widths, widths[1:]))
-                    or widths[0] != len(h["features"]) or mlp.n_outputs_ != 1):
-                raise ValueError(f"array shapes {[W.shape for W, _ in layers]} do not chain from "
-                                 f"{len(h['features'])} features to one output")
-        except (KeyError, ValueError, TypeError, IndexError) as exc:
-            raise ArtifactError(f"{path}: inconsistent supervised predictor ({type(exc).__name__}: {exc})") from None
+        layers = [(tensors[f"layer{i}/weight"], tensors[f"layer{i}/bias"]) for i in range(int(h["layers"]))]
+        scaler = StandardScaler()
+        scaler.mean_, scaler.scale_, scaler.var_ = tensors["scaler/mean"], tensors["scaler/scale"], tensors["scaler/var"]
+        scaler.n_features_in_, scaler.n_samples_seen_ = len(h["features"]), h["n_samples_seen"]
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(h["hidden_layer_sizes"]), activation=h["activation"])
+        mlp.coefs_, mlp.intercepts_ = [W for W, _ in layers], [b for _, b in layers]
+        mlp.n_layers_, mlp.n_outputs_, mlp.out_activation_ = len(layers) + 1, layers[-1][0].shape[1], h["out_activation"]
+        mlp.n_features_in_ = len(h["features"])
+        widths = [scaler.mean_.shape[0], *(W.shape[0] for W, _ in layers[1:]), mlp.n_outputs_]
+        if (any(W.shape != (a, b) or bias.shape != (b,) for (W, bias), a, b in zip(layers, widths, widths[1:]))
+                or widths[0] != len(h["features"]) or mlp.n_outputs_ != 1):
+            raise ValueError(f"array shapes {[W.shape for W, _ in layers]} do not chain from "
+                             f"{len(h['features'])} features to one output")
         return cls(make_pipeline(scaler, mlp), tuple(h["features"]), tuple(int(N) for N in h["horizons"]))
+
+
+def save_predictors(path: str | Path, models: Sequence[SupervisedHorizonModel]) -> Path:
+    """One safetensors file (:mod:`ahmpc.artifacts`) holding the predictors of replicates
+    ``0, 1, ...`` in order: replicate ``r``'s arrays under ``r<r>/``, and in the header what
+    rebuilds each and the scikit-learn version. Identical models give identical bytes."""
+    import sklearn
+
+    if not models:
+        raise ValueError("no predictor to save")
+    tensors, described = {}, []
+    for r, model in enumerate(models):
+        arrays, header = model._tensors()
+        tensors.update({f"r{r}/{name}": a for name, a in arrays.items()})
+        described.append(header)
+    return write_tensors(path, tensors, {"kind": PREDICTOR_KIND, "version": PREDICTOR_VERSION,
+                                         "replicates": described, "sklearn": sklearn.__version__})
+
+
+def load_predictors(path: str | Path) -> list[SupervisedHorizonModel]:
+    """The predictors of a file written by :func:`save_predictors`, by replicate (predictions as
+    the fitted ones', nothing in the file executed). A missing, foreign or inconsistent file is
+    an :class:`~ahmpc.artifacts.ArtifactError` naming it."""
+    path = Path(path)
+    tensors, h = read_tensors(path, PREDICTOR_KIND, PREDICTOR_VERSION)
+    models = []
+    try:
+        for r, described in enumerate(h["replicates"]):
+            prefix = f"r{r}/"
+            models.append(SupervisedHorizonModel._rebuild(
+                {name[len(prefix):]: a for name, a in tensors.items() if name.startswith(prefix)}, described))
+        if not models:
+            raise ValueError("no replicate in the file")
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise ArtifactError(f"{path}: inconsistent supervised predictor ({type(exc).__name__}: {exc})") from None
+    return models
 
 
 def fit_supervised_predictor(frame: pd.DataFrame, seed: int, hidden: Sequence[int] = (32, 32),

@@ -8,8 +8,8 @@
   horizon) is the one evaluated on the test and evaluation sets; the choice and every
   candidate's validation mean go to ``reports/baselines/<system>_choice.json``. Every horizon it
   tries is charged (:func:`ahmpc.rollout.runner.charge_every_solve`).
-* the *supervised* predictor (Gardezi and Hasan 2018) saved by ``train_supervised_predictor``,
-  with the value functions of its reference horizon (one run per replicate).
+* the *supervised* predictors (Gardezi and Hasan 2018) saved by ``train_supervised_predictor``:
+  replicate ``r``'s predictor with replicate ``r``'s value function of its reference horizon.
 
 Rows like every evaluation's (kind ``baselines``; ``vf_N`` names the value function's horizon):
 ``reports/eval/<system>_baselines_steps.parquet`` (one row per step of the sets the analysis reads, :func:`ahmpc.rollout.records.step_sets`; every set's in ``data/``), ``reports/eval/<system>_baselines_episodes.csv``,
@@ -33,12 +33,13 @@ from ahmpc.runtime.timing import Timer
 from ahmpc.stages.inputs import read_episode_sets, read_value_functions
 
 
-def _policy(cfg: Config, policy: str, inputs: Path):
-    """The baseline ``policy`` (a factory of the env for iterative deepening, which is bound to it)."""
-    from ahmpc.agents.baselines import IterativeDeepening, SupervisedHorizon, SupervisedHorizonModel
+def _policy(cfg: Config, policy: str, replicate: int, inputs: Path):
+    """The baseline ``policy`` of ``replicate`` (a factory of the env for iterative deepening, which
+    is bound to it)."""
+    from ahmpc.agents.baselines import IterativeDeepening, SupervisedHorizon, load_predictors
 
     if policy == SUPERVISED:
-        return SupervisedHorizon(SupervisedHorizonModel.load(inputs / "supervised.safetensors"))
+        return SupervisedHorizon(load_predictors(inputs / "supervised.safetensors")[replicate])
     idc = cfg.baselines.iterative_deepening
     return lambda env: IterativeDeepening(env, idc.horizons, idc.alpha)
 
@@ -47,7 +48,7 @@ def _evaluate(folder: Path, cfg: Config, system: str, policy: str, vf_N: int, re
               episodes: list, record: bool, inputs: Path):
     from ahmpc.rollout.jobs import evaluate_job
 
-    return evaluate_job(cfg, system, _policy(cfg, policy, inputs), str(inputs / "value_function.json"), True,
+    return evaluate_job(cfg, system, _policy(cfg, policy, replicate, inputs), str(inputs / "value_function.json"), True,
                         episodes, baseline_labels(policy, vf_N, replicate, episode_set),
                         str(folder) if record else None,
                         progress=f"{system} {episode_set} {policy} (VF of N={vf_N}, replicate {replicate})")
@@ -69,9 +70,15 @@ def input_files(cfg: Config, records, system: str) -> tuple[dict, list[Path]]:
     predictor; and their paths."""
     idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
     files, inputs = read_value_functions(cfg, records, system, sorted({*idc.vf_horizons, sup.horizons[-1]}))
+    from ahmpc.agents.baselines import load_predictors
+
     model = records.model_supervised(system)
     if not model.is_file():
         raise InputError(f"{model}: supervised horizon predictor not found; run `dvc repro train_supervised_predictor`")
+    found = len(load_predictors(model))
+    if found != cfg.collect.replicates:
+        raise InputError(f"{model}: holds {found} replicates' predictors, collect.replicates is "
+                         f"{cfg.collect.replicates}; run `dvc repro train_supervised_predictor`")
     files[SUPERVISED] = {"supervised.safetensors": model.read_bytes()}
     inputs.append(model)
     return files, inputs
