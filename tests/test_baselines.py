@@ -259,6 +259,42 @@ def test_predictor_is_seeded_and_survives_save_load(predictor, tmp_path):
         save_predictors(tmp_path / "empty.safetensors", [])
 
 
+def _same(a, b) -> bool:
+    """Equality of episode specs (nested dicts and lists of arrays and numbers)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return bool(np.array_equal(a, b))
+
+
+def test_each_replicate_has_its_own_labelling_episodes_and_fitting_seed(cfg):
+    """Replicate r's labelling episodes and regressor seed are its own, and the same on every call."""
+    from ahmpc.stages.train_supervised_predictor import fit_seed, labelling_episodes
+
+    for system in ("cart_pendulum", "collision_avoidance"):
+        first = [labelling_episodes(cfg, system, r) for r in range(3)]
+        assert len(first[0]) == cfg.baselines.supervised.episodes
+        assert all(_same(labelling_episodes(cfg, system, r), first[r]) for r in range(3))
+        assert not _same(first[0], first[1]) and not _same(first[1], first[2])
+        assert len({fit_seed(cfg, system, r) for r in range(3)}) == 3
+        assert fit_seed(cfg, system, 1) == fit_seed(cfg, system, 1)
+
+
+def test_supervised_baseline_runs_the_predictor_of_its_replicate(predictor, cfg, tmp_path):
+    """``evaluate_baselines`` builds replicate r's policy from predictor r of the saved file."""
+    from ahmpc.rollout.records import SUPERVISED
+    from ahmpc.stages.evaluate_baselines import _policy
+
+    X = _synthetic(200, 4)[[f"obs_{j}" for j in range(4)]].to_numpy()
+    other = fit_supervised_predictor(_synthetic(300, 5).assign(N_best=GRID[0]), seed=1, max_iter=50, horizons=GRID)
+    save_predictors(tmp_path / "supervised.safetensors", [predictor, other])
+    for r, fitted in enumerate((predictor, other)):
+        policy = _policy(cfg, SUPERVISED, r, tmp_path)
+        np.testing.assert_array_equal([policy.horizon(x) for x in X], fitted.predict(X))
+    assert not np.array_equal(predictor.predict(X), other.predict(X))
+
+
 def test_foreign_or_pickled_predictor_is_refused_without_running_it(predictor, tmp_path):
     """The joblib (pickle) file of the same model, garbage and a SAC file are refused in one line
     naming the file, and the pickle's planted code does not run."""
