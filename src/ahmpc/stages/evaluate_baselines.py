@@ -68,10 +68,10 @@ def input_files(cfg: Config, records, system: str) -> tuple[dict, list[Path]]:
     """The files the jobs of ``system`` read (checked): ``(N, replicate)`` -> the value function of
     every candidate horizon and of the predictor's reference horizon, ``SUPERVISED`` -> the
     predictor; and their paths."""
-    idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
-    files, inputs = read_value_functions(cfg, records, system, sorted({*idc.vf_horizons, sup.horizons[-1]}))
     from ahmpc.agents.baselines import load_predictors
 
+    idc, sup = cfg.baselines.iterative_deepening, cfg.baselines.supervised
+    files, inputs = read_value_functions(cfg, records, system, sorted({*idc.vf_horizons, sup.horizons[-1]}))
     model = records.model_supervised(system)
     if not model.is_file():
         raise InputError(f"{model}: supervised horizon predictor not found; run `dvc repro train_supervised_predictor`")

@@ -11,8 +11,8 @@ and the state labelled with the smallest ``N`` whose first input is within ``tol
 reference's (:func:`label_best_horizons`). A small MLP regressor is fitted to the labels
 (:func:`fit_supervised_predictor`, its seed from ``seed_sequence(baselines.supervised.seed,
 "supervised fit", system, r)``). Writes the replicates' predictors in one file
-(:func:`save_predictors`) as ``data/baselines/<system>/supervised.safetensors`` and
-``models/<system>/supervised.safetensors`` (kept in git: what ``evaluate_baselines`` reads),
+(:func:`save_predictors`) as ``models/<system>/supervised.safetensors`` (kept in git: what
+``evaluate_baselines`` reads),
 their labels (column ``replicate``) as ``data/baselines/<system>/labels.parquet`` and
 ``reports/baselines/<system>_supervised.json`` (label counts and fit, by replicate).
 The stage ``evaluate_baselines`` runs predictor ``r`` with value function ``r``.
@@ -91,12 +91,9 @@ def main(argv: list[str] | None = None) -> None:
         results = run_pool(_job, jobs, cfg.collect.workers, "train supervised", cfg.workers.backend)
         for system in args.systems:
             mine = [result for (_, s, _, _), result in zip(jobs, results) if s == system]  # replicates in order
-            out = records.baselines_dir(system)
-            out.mkdir(parents=True, exist_ok=True)
             with atomic_file(records.supervised_labels(system)) as tmp:
                 pd.concat([labels for _, _, labels in mine], ignore_index=True).to_parquet(tmp)
-            for path in (records.supervised_model(system), records.model_supervised(system)):
-                save_predictors(path, [model for _, model, _ in mine])  # written atomically
+            save_predictors(records.model_supervised(system), [model for _, model, _ in mine])  # atomic
             write_json(records.supervised_summary(system), {
                 "system": system, "episodes": sup.episodes, "reference_horizon": int(sup.horizons[-1]),
                 "replicates": [summary for summary, _, _ in mine]})
