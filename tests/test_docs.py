@@ -1,0 +1,145 @@
+"""The README and the docs against the committed records and the project's own rules.
+
+- Every interval the README's results quote (``x [lo, hi]`` or ``[lo, hi]``) is one of the committed
+  JSON records under ``reports/`` (``metrics.json`` first), to the digits shown: a number copied
+  by hand goes stale when the study reruns, and this test then fails.
+- The README is short, the docs speak of the project as it is (no session or issue numbers, no
+  numbered studies, no machine paths), cite no file outside the repository, and every file
+  under ``docs/evidence/`` is cited from a doc.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+NUMBER = r"[-+]?\d[\d,]*(?:\.\d+)?"
+INTERVAL = re.compile(rf"(?:({NUMBER})\s+)?\[({NUMBER}), ({NUMBER})\]")
+
+
+def _value(text: str) -> float:
+    return float(text.replace(",", ""))
+
+
+def _tolerance(text: str) -> float:
+    """Half a unit of the last digit shown (``2.21`` -> 0.005, ``-388.1`` -> 0.05, ``15`` -> 0.5)."""
+    decimals = len(text.split(".")[1]) if "." in text else 0
+    return 0.5 * 10.0 ** -decimals + 1e-12
+
+
+def readme_intervals(text: str) -> list[tuple[str | None, str, str]]:
+    """The ``(centre or None, lo, hi)`` of every interval in the README's ``## Results`` section."""
+    section = text.split("\n## Results", 1)[1].split("\n## ", 1)[0]
+    section = re.sub(r"\]\([^)]*\)", "]", section)  # a markdown link's target is no interval
+    return [m.groups() for m in INTERVAL.finditer(section)]
+
+
+def record_intervals(node) -> Iterator[tuple[float | None, float, float]]:
+    """Every ``[lo, hi]`` pair of a JSON record, with its centre where the record gives one (the
+    ``mean_gain``, ``mean`` or ``iqm`` beside a ``ci95`` / ``iqm_ci95``)."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if (isinstance(value, list) and len(value) == 2
+                    and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+                centre = None
+                if key == "ci95":
+                    centre = node.get("mean_gain", node.get("mean"))
+                elif key.endswith("_ci95"):
+                    centre = node.get(key[: -len("_ci95")])
+                yield (centre if isinstance(centre, (int, float)) else None, float(value[0]), float(value[1]))
+            else:
+                yield from record_intervals(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from record_intervals(value)
+
+
+def committed_records(root: Path) -> list[tuple[float | None, float, float]]:
+    out = []
+    for path in sorted((root / "reports").rglob("*.json")):
+        if "timings" in path.parts or ".partial" in str(path):
+            continue
+        out += record_intervals(json.loads(path.read_text()))
+    return out
+
+
+def matches(quoted: tuple[str | None, str, str], record: tuple[float | None, float, float]) -> bool:
+    centre, lo, hi = quoted
+    ok = (abs(_value(lo) - record[1]) <= _tolerance(lo)) and (abs(_value(hi) - record[2]) <= _tolerance(hi))
+    if centre is not None:
+        ok = ok and record[0] is not None and abs(_value(centre) - record[0]) <= _tolerance(centre)
+    return ok
+
+
+def test_interval_matching_on_hand_made_records():
+    records = list(record_intervals({"a": {"mean_gain": -15.0087, "ci95": [-24.0313, -8.9954],
+                                           "ci95_whole_runs": [-30.703, -6.8496]},
+                                     "b": [{"iqm": 1.5, "iqm_ci95": [1.0, 2.0]}]}))
+    assert (-15.0087, -24.0313, -8.9954) in records and (None, -30.703, -6.8496) in records
+    assert (1.5, 1.0, 2.0) in records
+    assert any(matches(("-15.01", "-24.03", "-9.00"), r) for r in records)
+    assert any(matches((None, "-30.70", "-6.85"), r) for r in records)
+    assert not any(matches(("-15.02", "-24.03", "-9.00"), r) for r in records)  # the centre is checked
+    assert not any(matches(("-15.01", "-24.03", "-9.01"), r) for r in records)  # to the digit shown
+    assert readme_intervals("x\n## Results\nRL -15.01 [-24.03, -9.00], whole [-30.70, -6.85]; "
+                            "[a](b) [x](y)\n## Next\n1 [2, 3]") == [("-15.01", "-24.03", "-9.00"),
+                                                                   (None, "-30.70", "-6.85")]
+
+
+def test_readme_intervals_are_the_committed_records():
+    records = committed_records(ROOT)
+    quoted = readme_intervals(README.read_text())
+    assert quoted, "the README's results quote no interval"
+    stale = [q for q in quoted if not any(matches(q, r) for r in records)]
+    assert not stale, f"README intervals found in no committed record under reports/: {stale}"
+
+
+def test_readme_is_short():
+    assert len(README.read_text().splitlines()) <= 200
+
+
+DOCS = [README, ROOT / "params.yaml", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "src").rglob("*.py"))]
+HISTORY = re.compile(r"\bsessions? \d+|\bstudy ?\d+\b|\bissue #?\d+|/work/|/home/|/tmp/[A-Za-z]", re.IGNORECASE)
+
+
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_history_in_the_tree(path: Path):
+    hits = [f"{i}: {line.strip()}" for i, line in enumerate(path.read_text().splitlines(), 1) if HISTORY.search(line)]
+    assert not hits, f"{path.relative_to(ROOT)} speaks of sessions, issues, numbered studies or machine paths: {hits}"
+
+
+def test_no_citation_of_files_outside_the_repository():
+    texts = [README, *sorted((ROOT / "docs").rglob("*.md")), *sorted((ROOT / "notebooks").glob("*.py")),
+             *sorted((ROOT / "src").rglob("*.py"))]
+    assert not [p for p in texts if "SPEC.md" in p.read_text()]
+
+
+def test_every_evidence_file_is_cited():
+    """A file under ``docs/evidence/`` is cited by its path, a brace pattern that expands to it
+    (``vf_minimum_N{5,10}_validation.json``) or a cited folder above it, from a doc outside or
+    inside ``docs/evidence/``."""
+    evidence = ROOT / "docs" / "evidence"
+    texts = "\n".join(p.read_text() for p in [README, *sorted((ROOT / "docs").glob("*.md")), ROOT / "CHANGELOG.md"])
+    refs = re.findall(r"evidence/([A-Za-z0-9_./{},*-]+)", texts)
+    for doc in sorted(evidence.rglob("*.md")):  # a doc under docs/evidence/ cites by paths relative to it
+        base = doc.parent.relative_to(evidence).as_posix()
+        for ref in re.findall(r"[`(]([A-Za-z0-9_./{},*-]+)[`)]", doc.read_text()):
+            ref = ref.split("docs/evidence/", 1)[-1]
+            refs += [ref, f"{base}/{ref}" if base != "." else ref]
+    cited = {c for ref in refs for c in _expand(ref.rstrip(".,"))}
+    uncited = [rel for rel in (p.relative_to(evidence).as_posix() for p in sorted(evidence.rglob("*")) if p.is_file())
+               if not any(rel == c or rel.startswith(c.rstrip("/") + "/") for c in cited if c)]
+    assert not uncited, f"docs/evidence/ files no doc cites: {uncited}"
+
+
+def _expand(ref: str) -> list[str]:
+    m = re.search(r"\{([^{}]*)\}", ref)
+    if not m:
+        return [ref]
+    return [x for alt in m.group(1).split(",") for x in _expand(ref[: m.start()] + alt + ref[m.end():])]
