@@ -1,8 +1,9 @@
 """The README and the docs against the committed records and the project's own rules.
 
 - Every interval the README's results quote (``x [lo, hi]`` or ``[lo, hi]``) is one of the committed
-  JSON records under ``reports/`` (``metrics.json`` first), to the digits shown: a number copied
-  by hand goes stale when the study reruns, and this test then fails.
+  JSON records under ``reports/`` (timings and partial runs aside), to the digits shown: a number
+  copied by hand goes stale when the study reruns, and this test then fails. The check is that the
+  interval exists in a record, not which policy or system it belongs to.
 - The README is short, the docs speak of the project as it is (no session or issue numbers, no
   numbered studies, no machine paths), cite no file outside the repository, and every file
   under ``docs/evidence/`` is cited from a doc.
@@ -115,9 +116,11 @@ def test_no_history_in_the_tree(path: Path):
 
 
 def test_no_citation_of_files_outside_the_repository():
+    """The study's design is ``docs/design.md``; no text cites the spec it was written from."""
     texts = [README, *sorted((ROOT / "docs").rglob("*.md")), *sorted((ROOT / "notebooks").glob("*.py")),
-             *sorted((ROOT / "src").rglob("*.py"))]
-    assert not [p for p in texts if "SPEC.md" in p.read_text()]
+             *sorted((ROOT / "src").rglob("*.py")), *sorted((ROOT / "tests").glob("*.py"))]
+    spec = re.compile(r"\bSPEC(\.md|\s+\d)")
+    assert not [p.name for p in texts if p.name != "test_docs.py" and spec.search(p.read_text())]
 
 
 def test_every_evidence_file_is_cited():
@@ -131,7 +134,7 @@ def test_every_evidence_file_is_cited():
         base = doc.parent.relative_to(evidence).as_posix()
         for ref in re.findall(r"[`(]([A-Za-z0-9_./{},*-]+)[`)]", doc.read_text()):
             ref = ref.split("docs/evidence/", 1)[-1]
-            refs += [ref, f"{base}/{ref}" if base != "." else ref]
+            refs.append(ref if base == "." else f"{base}/{ref}")
     cited = {c for ref in refs for c in _expand(ref.rstrip(".,"))}
     uncited = [rel for rel in (p.relative_to(evidence).as_posix() for p in sorted(evidence.rglob("*")) if p.is_file())
                if not any(rel == c or rel.startswith(c.rstrip("/") + "/") for c in cited if c)]

@@ -161,7 +161,7 @@ def test_make_model_matches_the_system_modules(cfg):
 
 
 def test_unicycle_value_function_features(cfg):
-    """``goal`` features are ``[x, goal]`` (SPEC 3); ``reference`` ones are relative to the
+    """``goal`` features are ``[x, goal]`` (docs/design.md, section 3); ``reference`` ones are relative to the
     step's reference point, so translating position, reference and goal together leaves
     them unchanged while the heading passes through."""
     from dataclasses import replace

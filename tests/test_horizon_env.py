@@ -1,4 +1,4 @@
-"""The horizon env (SPEC 4): action -> horizon, the horizon cost, episode ends, joint VF learning."""
+"""The horizon env (docs/design.md, section 4): action -> horizon, the horizon cost, episode ends, joint VF learning."""
 
 from __future__ import annotations
 

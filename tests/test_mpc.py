@@ -1,4 +1,4 @@
-"""Properties of the variable-horizon MPC (SPEC 2).
+"""Properties of the variable-horizon MPC (docs/design.md, section 2).
 
 The sharpest check is on a linear-quadratic problem: with the discounted-LQR value function as
 terminal cost the optimal cost is ``x0' P x0`` for every horizon. The others: the equilibrium

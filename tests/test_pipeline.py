@@ -1,4 +1,4 @@
-"""Test sets, replay, seed streams and the first three stages end to end on tiny budgets (SPEC 5)."""
+"""Test sets, replay, seed streams and the first three stages end to end on tiny budgets (docs/design.md, section 5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""SAC horizon policy (SPEC 4): a short training run end to end, reproducibility (both
+"""SAC horizon policy (docs/design.md, section 4): a short training run end to end, reproducibility (both
 backends, to the byte of the saved model), and SAC learning the horizon on a synthetic problem
 whose cost depends on N only. Backend details: ``tests/test_sac_backends.py``."""
 
