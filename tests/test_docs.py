@@ -2,8 +2,9 @@
 
 - Every interval the README's results quote (``x [lo, hi]`` or ``[lo, hi]``) is one of the committed
   JSON records under ``reports/`` (timings and partial runs aside), to the digits shown: a number
-  copied by hand goes stale when the study reruns, and this test then fails. The check is that the
-  interval exists in a record, not which policy or system it belongs to.
+  copied by hand goes stale when the study reruns, and this test then fails. An interval quoted after
+  a system's name in the same bullet ("cart-pendulum", "unicycle") must be a record of that
+  system (under its key or in a file named after it); which policy it belongs to is not checked.
 - The README is short, the docs speak of the project as it is (no session or issue numbers, no
   numbered studies, no machine paths), cite no file outside the repository, and every file
   under ``docs/evidence/`` is cited from a doc.
@@ -21,7 +22,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 NUMBER = r"[-+]?\d[\d,]*(?:\.\d+)?"
-INTERVAL = re.compile(rf"(?:({NUMBER})\s+)?\[({NUMBER}), ({NUMBER})\]")
+INTERVAL = re.compile(rf"(?:({NUMBER})\s+)?\[({NUMBER}),\s+({NUMBER})\]")
 
 
 def _value(text: str) -> float:
@@ -34,16 +35,26 @@ def _tolerance(text: str) -> float:
     return 0.5 * 10.0 ** -decimals + 1e-12
 
 
-def readme_intervals(text: str) -> list[tuple[str | None, str, str]]:
-    """The ``(centre or None, lo, hi)`` of every interval in the README's ``## Results`` section."""
+SYSTEM_NAMES = {"cart_pendulum": re.compile(r"cart-pendulum", re.IGNORECASE),
+                "collision_avoidance": re.compile(r"unicycle|collision avoidance", re.IGNORECASE)}
+
+
+def readme_intervals(text: str) -> list[tuple[str | None, str, str, str | None]]:
+    """The ``(centre or None, lo, hi, system or None)`` of every interval in the README's
+    ``## Results`` section; the system is the one named last before it in the same bullet."""
     section = text.split("\n## Results", 1)[1].split("\n## ", 1)[0]
     section = re.sub(r"\]\([^)]*\)", "]", section)  # a markdown link's target is no interval
-    return [m.groups() for m in INTERVAL.finditer(section)]
+    out = []
+    for bullet in re.split(r"\n(?=- )", section):
+        for m in INTERVAL.finditer(bullet):
+            named = [(n.end(), system) for system, name in SYSTEM_NAMES.items() for n in name.finditer(bullet, 0, m.start())]
+            out.append((*m.groups(), max(named)[1] if named else None))
+    return out
 
 
-def record_intervals(node) -> Iterator[tuple[float | None, float, float]]:
+def record_intervals(node, path: tuple[str, ...] = ()) -> Iterator[tuple[float | None, float, float, tuple[str, ...]]]:
     """Every ``[lo, hi]`` pair of a JSON record, with its centre where the record gives one (the
-    ``mean_gain``, ``mean`` or ``iqm`` beside a ``ci95`` / ``iqm_ci95``)."""
+    ``mean_gain``, ``mean`` or ``iqm`` beside a ``ci95`` / ``iqm_ci95``) and its path of keys."""
     if isinstance(node, dict):
         for key, value in node.items():
             if (isinstance(value, list) and len(value) == 2
@@ -53,44 +64,51 @@ def record_intervals(node) -> Iterator[tuple[float | None, float, float]]:
                     centre = node.get("mean_gain", node.get("mean"))
                 elif key.endswith("_ci95"):
                     centre = node.get(key[: -len("_ci95")])
-                yield (centre if isinstance(centre, (int, float)) else None, float(value[0]), float(value[1]))
+                yield (centre if isinstance(centre, (int, float)) else None, float(value[0]), float(value[1]),
+                       (*path, str(key)))
             else:
-                yield from record_intervals(value)
+                yield from record_intervals(value, (*path, str(key)))
     elif isinstance(node, list):
-        for value in node:
-            yield from record_intervals(value)
+        for i, value in enumerate(node):
+            yield from record_intervals(value, (*path, str(i)))
 
 
-def committed_records(root: Path) -> list[tuple[float | None, float, float]]:
+def committed_records(root: Path) -> list[tuple[float | None, float, float, tuple[str, ...]]]:
+    """Every interval of the committed JSON records; a record's path starts with its file's path."""
     out = []
     for path in sorted((root / "reports").rglob("*.json")):
         if "timings" in path.parts or ".partial" in str(path):
             continue
-        out += record_intervals(json.loads(path.read_text()))
+        out += record_intervals(json.loads(path.read_text()), (path.relative_to(root).as_posix(),))
     return out
 
 
-def matches(quoted: tuple[str | None, str, str], record: tuple[float | None, float, float]) -> bool:
-    centre, lo, hi = quoted
+def matches(quoted: tuple[str | None, str, str, str | None], record: tuple[float | None, float, float, tuple[str, ...]]) -> bool:
+    """The quoted interval is the record's to the digits shown, and of the system the README names."""
+    centre, lo, hi, system = quoted
     ok = (abs(_value(lo) - record[1]) <= _tolerance(lo)) and (abs(_value(hi) - record[2]) <= _tolerance(hi))
     if centre is not None:
         ok = ok and record[0] is not None and abs(_value(centre) - record[0]) <= _tolerance(centre)
+    if system is not None:
+        ok = ok and any(system in part for part in record[3])
     return ok
 
 
 def test_interval_matching_on_hand_made_records():
-    records = list(record_intervals({"a": {"mean_gain": -15.0087, "ci95": [-24.0313, -8.9954],
-                                           "ci95_whole_runs": [-30.703, -6.8496]},
-                                     "b": [{"iqm": 1.5, "iqm_ci95": [1.0, 2.0]}]}))
-    assert (-15.0087, -24.0313, -8.9954) in records and (None, -30.703, -6.8496) in records
-    assert (1.5, 1.0, 2.0) in records
-    assert any(matches(("-15.01", "-24.03", "-9.00"), r) for r in records)
-    assert any(matches((None, "-30.70", "-6.85"), r) for r in records)
-    assert not any(matches(("-15.02", "-24.03", "-9.00"), r) for r in records)  # the centre is checked
-    assert not any(matches(("-15.01", "-24.03", "-9.01"), r) for r in records)  # to the digit shown
-    assert readme_intervals("x\n## Results\nRL -15.01 [-24.03, -9.00], whole [-30.70, -6.85]; "
-                            "[a](b) [x](y)\n## Next\n1 [2, 3]") == [("-15.01", "-24.03", "-9.00"),
-                                                                   (None, "-30.70", "-6.85")]
+    records = list(record_intervals({"cart_pendulum": {"mean_gain": -15.0087, "ci95": [-24.0313, -8.9954],
+                                                       "ci95_whole_runs": [-30.703, -6.8496]},
+                                     "b": [{"iqm": 1.5, "iqm_ci95": [1.0, 2.0]}]}, ("metrics.json",)))
+    assert [r[:3] for r in records] == [(-15.0087, -24.0313, -8.9954), (None, -30.703, -6.8496), (1.5, 1.0, 2.0)]
+    assert records[0][3] == ("metrics.json", "cart_pendulum", "ci95") and records[2][3] == ("metrics.json", "b", "0", "iqm_ci95")
+    assert any(matches(("-15.01", "-24.03", "-9.00", None), r) for r in records)
+    assert any(matches((None, "-30.70", "-6.85", "cart_pendulum"), r) for r in records)
+    assert not any(matches(("-15.02", "-24.03", "-9.00", None), r) for r in records)  # the centre is checked
+    assert not any(matches(("-15.01", "-24.03", "-9.01", None), r) for r in records)  # to the digit shown
+    assert not any(matches(("-15.01", "-24.03", "-9.00", "collision_avoidance"), r) for r in records)  # and the system
+    assert readme_intervals("x\n## Results\n- RL -15.01 [-24.03, -9.00]; unicycle: [-30.70, -6.85]; "
+                            "[a](b) [x](y)\n- Cart-pendulum 1 [2, 3]\n## Next\n1 [2, 3]") == [
+        ("-15.01", "-24.03", "-9.00", None), (None, "-30.70", "-6.85", "collision_avoidance"),
+        ("1", "2", "3", "cart_pendulum")]
 
 
 def test_readme_intervals_are_the_committed_records():
