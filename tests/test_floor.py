@@ -114,6 +114,30 @@ def test_no_floor_rather_than_a_wrong_one(tmp_path, machine, change, why):
     assert total(t["calls"]) == 1  # the counts are written all the same
 
 
+def test_a_floor_from_a_benchmark_measured_after_the_stage(tmp_path, machine, capsys):
+    """A stage that ran before its benchmark existed: its own file keeps ``floor_s: null``; the tool
+    computes the floor later from the recorded work counts, by the same rule, and writes nothing."""
+    from ahmpc.tools.floor import main, recomputed
+
+    with Timer(tmp_path, "stage"):
+        pool = TALLY.add_pool("jobs", jobs=2, workers=2)
+        TALLY.add_job(pool, job_work({"5": 600, "3": 500}))
+        TALLY.add_job(pool, job_work({"5": 400}))
+    path = Records(tmp_path).timing("stage")
+    before = path.read_text()
+    assert json.loads(before)["floor_s"] is None and recomputed(tmp_path) == []  # no benchmark yet
+    write_benches(tmp_path)
+    (later,) = recomputed(tmp_path)
+    assert later["floor_s"] == pytest.approx((1000 * 3.0 + 500 * 2.0) / 1e3 / 2)  # 2 s over 2 workers
+    assert later["ratio"] == pytest.approx(json.loads(before)["wall_s_total"] / later["floor_s"])
+    assert later["benchmarks"] == {CART: "mpc.json"}
+    assert main([str(tmp_path)]) == 0
+    assert "| stage | 0 | 2 | " in capsys.readouterr().out
+    assert path.read_text() == before
+    write_benches(tmp_path, cpu_model="Kind B")  # a benchmark of another machine kind gives no floor
+    assert recomputed(tmp_path) == []
+
+
 def test_an_interrupted_run_keeps_its_tally_for_the_run_that_completes_the_stage(tmp_path, machine):
     write_benches(tmp_path)
     with pytest.raises(KeyboardInterrupt):

@@ -7,14 +7,41 @@ successful, failed, fallback and extra-start solves, value-function refits, SAC 
 the rest of the jobs and the time outside them (each part summed over the workers and divided by
 them, so a row's split adds up to its wall time). The numbers are the ones the stage wrote
 (:mod:`ahmpc.runtime.floor`); a stage without a floor says why below the table.
+
+A stage that ran where a benchmark it needs was missing (e.g. a solver variant of ``ablations``
+measured later with ``python -m ahmpc.tools.bench --solver ...``) gets a second table: its floor
+from the work counts it recorded, by the same rule, against the benchmarks now in
+``ROOT/reports/bench``. Nothing is written.
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
-from ahmpc.runtime.floor import table
+from ahmpc.runtime.floor import NoFloor, stage_report, table
+
+
+def recomputed(root: Path) -> list[dict[str, Any]]:
+    """``{"stage", "wall_s", "floor_s", "ratio", "benchmarks"}`` of every stage whose timing file has
+    work counts but no floor, its floor taken from ``root/reports/bench`` now; stages still without
+    a benchmark are left out."""
+    from ahmpc.rollout.records import load_timings
+
+    out = []
+    for timing in load_timings(root):
+        data = timing["data"]
+        if timing["floor_s"] is not None or "work" not in data:
+            continue
+        try:
+            report = stage_report(data["work"], timing["wall_s"], 0.0, root / "reports" / "bench", data.get("cpu_model"))
+        except NoFloor:
+            continue
+        if report["floor_s"]:
+            out.append({"stage": timing["stage"], "wall_s": timing["wall_s"], "floor_s": report["floor_s"],
+                        "ratio": report["ratio"], "benchmarks": report["floor_basis"]["benchmarks"]})
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,6 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     if not timings.is_dir():
         raise SystemExit(f"error: {timings}: no timing folder; run a stage first (`dvc repro`)")
     print(table(args.root))
+    later = recomputed(args.root)
+    if later:
+        print("\nFloors from the benchmarks now in reports/bench (the stage ran without one it needed):\n")
+        print("| stage | wall s | floor s | ratio | benchmarks |\n| --- | ---: | ---: | ---: | --- |")
+        for r in later:
+            files = ", ".join(f"{k}: {v}" for k, v in r["benchmarks"].items())
+            print(f"| {r['stage']} | {r['wall_s']:.0f} | {r['floor_s']:.0f} | {r['ratio']:.2f} | {files} |")
     return 0
 
 
