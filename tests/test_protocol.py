@@ -255,3 +255,25 @@ def test_oracle_rows_of_the_test_table_pick_the_cheapest_horizon_per_episode():
     assert sorted(map(tuple, oracle[["episode", "N_fixed", "replicate"]].to_numpy().tolist())) == [
         (0, 5, 0), (0, 5, 1), (1, 10, 0), (1, 10, 1)]
     assert oracle.total.mean() == pytest.approx((1 + 3 + 4 + 6) / 4)
+
+
+@pytest.mark.parametrize("recipe, says", [
+    ({"learner_action": "residual", "learner_hold": "10"},
+     "Recipe by the rule: `learner.action: residual`, `learner.hold: 10`. Each was screened alone against the "
+     "defaults; these 2 run together in the trained policy without a screen of the combination."),
+    ({"learner_action": "residual"}, "Recipe by the rule: `learner.action: residual`."),
+    ({}, "Recipe by the rule: the defaults (no variant's gain is above 0 at 95 %)."),
+])
+def test_learner_options_section_names_the_recipe_and_an_unscreened_combination(recipe, says):
+    from ahmpc.analysis.markdown import learner_ablations_section
+
+    defaults = {"learner_action": "absolute", "learner_hold": "1"}
+    la = {"episode_set": "validation", "seeds": [0, 1, 2], "defaults": defaults, "recipe": {**defaults, **recipe},
+          "means": [{"ablation": "learner_action", "variant": "absolute", "mean": 10.0, "mean_lo": 9.0, "mean_hi": 11.0},
+                    {"ablation": "learner_action", "variant": "residual", "mean": 8.0, "mean_lo": 7.0, "mean_hi": 9.0}],
+          "comparisons": [{"ablation": "learner_action", "variant": "residual", "gain": 2.0, "gain_lo": 1.0,
+                           "gain_hi": 3.0, "verdict": "better"}]}
+    text = "\n".join(learner_ablations_section({"cart_pendulum": {"learner_ablations": la}}, 0.95))
+    assert says in text
+    assert "| Action: absolute horizon, residual around N*, or categorical on the grid | `residual` | 8.00 [7.00, 9.00] | 2.00 [1.00, 3.00] | better |" in text
+    assert text.count("without a screen of the combination") == (len(recipe) > 1)

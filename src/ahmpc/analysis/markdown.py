@@ -452,7 +452,9 @@ def learner_ablations_section(metrics: dict[str, dict], confidence: float) -> li
         changed = {k: v for k, v in la["recipe"].items() if str(v) != str(la["defaults"].get(k))}
         out += ["", "Recipe by the rule: " + (", ".join(f"`{ABLATION_TITLES[k][1]}: {v}`" for k, v in changed.items())
                                               if changed else "the defaults (no variant's gain is above 0 at "
-                                              f"{level})") + ".", ""]
+                                              f"{level})") + "."
+                + (f" Each was screened alone against the defaults; these {len(changed)} run together in the "
+                   "trained policy without a screen of the combination." if len(changed) > 1 else ""), ""]
     return out
 
 
