@@ -128,11 +128,11 @@ def test_a_floor_from_a_benchmark_measured_after_the_stage(tmp_path, machine, ca
     assert json.loads(before)["floor_s"] is None and recomputed(tmp_path) == []  # no benchmark yet
     write_benches(tmp_path)
     (later,) = recomputed(tmp_path)
-    assert later["floor_s"] == pytest.approx((1000 * 3.0 + 500 * 2.0) / 1e3 / 2)  # 2 s over 2 workers
-    assert later["ratio"] == pytest.approx(json.loads(before)["wall_s_total"] / later["floor_s"])
-    assert later["benchmarks"] == {CART: "mpc.json"}
+    assert later["floor s"] == pytest.approx((1000 * 3.0 + 500 * 2.0) / 1e3 / 2)  # 2 s over 2 workers
+    assert later["ratio"] == pytest.approx(json.loads(before)["wall_s_total"] / later["floor s"])
+    assert later["benchmarks"] == f"{CART}: mpc.json"
     assert main([str(tmp_path)]) == 0
-    assert "| stage | 0 | 2 | " in capsys.readouterr().out
+    assert f"| stage | {later['wall s']:.2f} | 2.00 | {later['ratio']:.2f} | {CART}: mpc.json |" in capsys.readouterr().out
     assert path.read_text() == before
     write_benches(tmp_path, cpu_model="Kind B")  # a benchmark of another machine kind gives no floor
     assert recomputed(tmp_path) == []

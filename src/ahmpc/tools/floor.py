@@ -20,11 +20,11 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ahmpc.runtime.floor import NoFloor, stage_report, table
+from ahmpc.runtime.floor import _markdown, stage_report, table
 
 
 def recomputed(root: Path) -> list[dict[str, Any]]:
-    """``{"stage", "wall_s", "floor_s", "ratio", "benchmarks"}`` of every stage whose timing file has
+    """``{"stage", "wall s", "floor s", "ratio", "benchmarks"}`` (the table's columns) of every stage whose timing file has
     work counts but no floor, its floor taken from ``root/reports/bench`` now; stages still without
     a benchmark are left out."""
     from ahmpc.rollout.records import load_timings
@@ -34,13 +34,12 @@ def recomputed(root: Path) -> list[dict[str, Any]]:
         data = timing["data"]
         if timing["floor_s"] is not None or "work" not in data:
             continue
-        try:
-            report = stage_report(data["work"], timing["wall_s"], 0.0, root / "reports" / "bench", data.get("cpu_model"))
-        except NoFloor:
-            continue
+        # stage_report turns a missing benchmark into floor_s None; only the floor is read (cpu_s: unused)
+        report = stage_report(data["work"], timing["wall_s"], 0.0, root / "reports" / "bench", data.get("cpu_model"))
         if report["floor_s"]:
-            out.append({"stage": timing["stage"], "wall_s": timing["wall_s"], "floor_s": report["floor_s"],
-                        "ratio": report["ratio"], "benchmarks": report["floor_basis"]["benchmarks"]})
+            out.append({"stage": timing["stage"], "wall s": timing["wall_s"], "floor s": report["floor_s"],
+                        "ratio": report["ratio"],
+                        "benchmarks": ", ".join(f"{k}: {v}" for k, v in report["floor_basis"]["benchmarks"].items())})
     return out
 
 
@@ -55,10 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     later = recomputed(args.root)
     if later:
         print("\nFloors from the benchmarks now in reports/bench (the stage ran without one it needed):\n")
-        print("| stage | wall s | floor s | ratio | benchmarks |\n| --- | ---: | ---: | ---: | --- |")
-        for r in later:
-            files = ", ".join(f"{k}: {v}" for k, v in r["benchmarks"].items())
-            print(f"| {r['stage']} | {r['wall_s']:.0f} | {r['floor_s']:.0f} | {r['ratio']:.2f} | {files} |")
+        print("\n".join(_markdown(later, ("stage", "wall s", "floor s", "ratio", "benchmarks"))))
     return 0
 
 
