@@ -14,7 +14,8 @@ from gymnasium import spaces
 from ahmpc.agents.sac import (SACHorizon, horizon_observation_shape, make_sac, value_function_aged_buffer,
                               zero_mean_layer)
 from ahmpc.analysis.intervals import ablation_comparisons
-from ahmpc.analysis.metrics import horizon_distribution, horizon_state_correlation, score_matrices_of, rl_vs_step0
+from ahmpc.analysis.metrics import (horizon_distribution, horizon_state_correlation, loss_breakdown, score_matrices_of,
+                                   rl_vs_step0)
 from ahmpc.analysis.statistics import ablation_defaults, chosen_recipe
 from ahmpc.config import LEARNER_ABLATIONS, ablations_of, replaced_at
 from ahmpc.envs.horizon import make_horizon_env, residual_horizon
@@ -255,6 +256,44 @@ def test_horizon_diagnostics_on_hand_made_steps():
         assert dist.loc[seed, "share_at_N_star"] == pytest.approx(1 / 40)
         assert dist.loc[seed, "share_above_N_star"] == pytest.approx(30 / 40)
         assert dist.loc[seed, "q50"] == 20.5 and dist.loc[seed, "mean"] == 20.5
+
+
+def test_the_loss_breakdown_adds_up_and_finds_the_worst_episodes():
+    rows = []
+    for e in range(20):  # N* = 10: performance 10, computation 2 in every episode and replicate
+        rows += [{"policy": "N=10", "kind": "fixed", "N_fixed": 10, "vf": True, "episode": e, "replicate": r,
+                  "performance": 10.0, "computation": 2.0, "constraint": 0.0, "violation": False} for r in range(2)]
+        rows.append({"policy": "N=20", "kind": "fixed", "N_fixed": 20, "vf": True, "episode": e, "replicate": 0,
+                     "performance": 0.0, "computation": 0.0, "constraint": 0.0, "violation": False})  # not N*
+        for seed in range(2):  # RL: 1 cheaper in performance, 0.5 dearer in computation; episode 0 of seed 0 violates
+            bad = e == 0 and seed == 0
+            rows.append({"policy": RL, "kind": "rl", "N_fixed": -1, "vf": True, "episode": e, "seed": seed,
+                         "performance": 9.0, "computation": 2.5, "constraint": 100.0 if bad else 0.0, "violation": bad})
+        rows.append({"policy": RL, "kind": "rl", "N_fixed": -1, "vf": False, "episode": e, "seed": 0,
+                     "performance": 0.0, "computation": 0.0, "constraint": 0.0, "violation": False})  # no value function
+    eps = pd.DataFrame(rows)
+    eps["total"] = eps.performance + eps.computation + eps.constraint
+    lb = loss_breakdown(eps, N_star=10)
+    g = lb["mean_gain"]
+    assert g["performance"] == pytest.approx(1.0) and g["computation"] == pytest.approx(-0.5)
+    assert g["constraint"] == pytest.approx(-50.0 / 20)  # one seed of 2 in one episode of 20
+    assert g["total"] == pytest.approx(g["performance"] + g["computation"] + g["constraint"])
+    assert lb["violation_share"] == {"RL": pytest.approx(0.5 / 20), "N=10": 0.0}
+    # the worst 5 % of 20 episodes is episode 0 (gain 0.5 - 50): its share of the summed loss
+    total = 19 * 0.5 + (0.5 - 50)
+    assert lb["worst"]["episodes"] == 1 and lb["worst"]["share_of_loss"] == pytest.approx((0.5 - 50) / total)
+    better = eps.assign(constraint=0.0)
+    better["total"] = better.performance + better.computation
+    assert loss_breakdown(better, N_star=10)["worst"]["share_of_loss"] is None  # RL gains: no loss to share
+    assert loss_breakdown(eps, N_star=15) is None
+    # the results page states the split and the worst episodes' share
+    from types import SimpleNamespace
+    from ahmpc.analysis.markdown import learner_section
+
+    metrics = {"cart_pendulum": {"rl": {"checkpoint_set": "validation", "chosen_steps": {"0": 0}, "loss_breakdown": lb}}}
+    text = "\n".join(learner_section(metrics, {"cart_pendulum": SimpleNamespace(rl_vs_step0=None, rollout_gap=None)}))
+    assert "total -2.00 = performance 1.00 + computation -0.5 + constraint -2.50" in text
+    assert "RL 2.5 %, N* 0.0 %" in text and "the worst 1 episodes (5 %) carry 124 % of RL's loss" in text
 
 
 # ---------------------------------------------------------------------------- learner ablations

@@ -383,10 +383,43 @@ def horizon_state_correlation(steps: pd.DataFrame, features: list[str] | None = 
     return pd.DataFrame(rows, columns=["feature", "mean_rho", "min_rho", "max_rho", "per_seed"])
 
 
+COST_PARTS = ("performance", "computation", "constraint")
+
+
+def loss_breakdown(eps: pd.DataFrame, N_star: int, worst: float = 0.05) -> dict[str, Any] | None:
+    """Where RL gains or loses against the best fixed horizon ``N_star`` on an episode table of
+    one set (both with value function): per episode the mean over runs (RL seeds, N*'s
+    replicates) of each cost part, and the gain N* minus RL (positive: RL cheaper). Returns the
+    mean gain of the total and of every part of :data:`COST_PARTS` (they add up to the total's),
+    the share of episodes with a violation under each, the share of the total loss carried by the
+    ``worst`` fraction of episodes (the most negative gains; ``None`` unless RL loses on the whole)
+    and how many episodes that is; ``None`` without rows of both."""
+    rl = eps[(eps.policy == RL) & eps.vf]
+    fixed = eps[(eps.kind == "fixed") & eps.vf & (eps.N_fixed == N_star)]
+    if rl.empty or fixed.empty:
+        return None
+    cols = ["total", *COST_PARTS]
+    a = fixed.groupby("episode")[cols].mean()
+    b = rl.groupby("episode")[cols].mean()
+    episodes = a.index.intersection(b.index)
+    if episodes.empty:
+        return None
+    gain = a.loc[episodes] - b.loc[episodes]
+    k = max(1, math.ceil(worst * len(episodes)))
+    total = float(gain.total.sum())
+    share = float(gain.total.nsmallest(k).sum() / total) if total < 0 else None
+    return {"N_star": N_star, "episodes": int(len(episodes)),
+            "mean_gain": {c: float(gain[c].mean()) for c in cols},
+            "violation_share": {"RL": float(rl.groupby("episode").violation.mean().loc[episodes].mean()),
+                                f"N={N_star}": float(fixed.groupby("episode").violation.mean().loc[episodes].mean())},
+            "worst": {"fraction": worst, "episodes": k, "share_of_loss": share}}
+
+
 def learner_diagnostics(root: Path, system: str, N_star: int) -> dict[str, Any] | None:
     """RL's chosen horizons on the evaluation set (its step rows): their distribution per seed
-    (:func:`horizon_distribution`, against the best fixed horizon ``N_star``) and their Spearman
-    correlation with the state (:func:`horizon_state_correlation`); ``None`` without step rows."""
+    (:func:`horizon_distribution`, against the best fixed horizon ``N_star``), their Spearman
+    correlation with the state (:func:`horizon_state_correlation`) and where its cost differs
+    from N*'s (:func:`loss_breakdown`); ``None`` without step rows."""
     from ahmpc.rollout.records import load_steps
 
     if not Records(root).steps(system, "rl").is_file():
@@ -395,8 +428,10 @@ def learner_diagnostics(root: Path, system: str, N_star: int) -> dict[str, Any] 
     summary = Records(root).training_summary(system)
     chosen = ({str(r["seed"]): r.get("chosen_step") for r in json.loads(summary.read_text())}
               if summary.is_file() else {})
+    eps = load_episodes(root, system, kinds=("fixed", "rl"), episode_set="evaluation")
     return {"N_star": N_star, "chosen_steps": chosen, "horizon_distribution": horizon_distribution(steps, N_star).to_dict("records"),
-            "horizon_state_spearman": horizon_state_correlation(steps).to_dict("records")}
+            "horizon_state_spearman": horizon_state_correlation(steps).to_dict("records"),
+            "loss_breakdown": loss_breakdown(eps, N_star)}
 
 
 def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any] | None:
