@@ -138,6 +138,40 @@ def test_a_floor_from_a_benchmark_measured_after_the_stage(tmp_path, machine, ca
     assert recomputed(tmp_path) == []
 
 
+def test_every_floor_again_against_another_benchmark_folder(tmp_path, machine, capsys):
+    """``--bench DIR``: a stage that has its floor gets it again from its recorded counts against the
+    benchmarks in DIR (one twice as slow here), with both machines' SIMD extensions; nothing is written."""
+    from ahmpc.tools.floor import main, recomputed
+
+    write_benches(tmp_path)
+    with Timer(tmp_path, "stage"):
+        TALLY.call(CART, 5)
+        TALLY.call(CART, 10)
+    path = Records(tmp_path).timing("stage")
+    before = path.read_text()
+    own = json.loads(before)
+    assert own["floor_s"] == pytest.approx((3.0 + 4.0) / 1e3)
+    other = tmp_path / "other"
+    write_benches(other)
+    bench = other / "reports" / "bench"
+    data = json.loads((bench / "mpc.json").read_text())
+    data["machine"]["cpu_simd"] = ["avx2", "avx512f"]
+    for r in data["rows"]:
+        r["median_ms"] *= 2
+    (bench / "mpc.json").write_text(json.dumps(data))
+    assert recomputed(tmp_path) == []  # the stage has its floor: nothing to recompute without --bench
+    (row,) = recomputed(tmp_path, bench)
+    assert row["floor s"] == pytest.approx(2 * own["floor_s"])
+    assert row["ratio"] == pytest.approx(own["wall_s_total"] / row["floor s"])
+    assert row["bench simd"] == "mpc.json: avx2 avx512f"
+    assert row["stage simd"] == " ".join(own.get("cpu_simd") or ["not recorded"])
+    assert main([str(tmp_path), "--bench", str(bench)]) == 0
+    assert f"Floors from the benchmarks in {bench}:" in capsys.readouterr().out
+    assert path.read_text() == before
+    with pytest.raises(SystemExit, match="no such benchmark folder"):
+        main([str(tmp_path), "--bench", str(tmp_path / "missing")])
+
+
 def test_an_interrupted_run_keeps_its_tally_for_the_run_that_completes_the_stage(tmp_path, machine):
     write_benches(tmp_path)
     with pytest.raises(KeyboardInterrupt):

@@ -11,7 +11,10 @@ them, so a row's split adds up to its wall time). The numbers are the ones the s
 A stage that ran where a benchmark it needs was missing (e.g. a solver variant of ``ablations``
 measured later with ``python -m ahmpc.tools.bench --solver ...``) gets a second table: its floor
 from the work counts it recorded, by the same rule, against the benchmarks now in
-``ROOT/reports/bench``. Nothing is written.
+``ROOT/reports/bench``. ``--bench DIR`` recomputes every stage's floor that way against the
+benchmarks in ``DIR`` instead (e.g. measured on the machine the stage ran on, where the one it
+used was of another machine with the same CPU model name); the table then names the SIMD
+extensions of the stage's machine and of the benchmarks'. Nothing is written.
 """
 
 from __future__ import annotations
@@ -23,38 +26,61 @@ from typing import Any
 from ahmpc.runtime.floor import _markdown, stage_report, table
 
 
-def recomputed(root: Path) -> list[dict[str, Any]]:
+def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]]:
     """``{"stage", "wall s", "floor s", "ratio", "benchmarks"}`` (the table's columns) of every stage whose timing file has
     work counts but no floor, its floor taken from ``root/reports/bench`` now; stages still without
-    a benchmark are left out."""
+    a benchmark are left out. With ``bench_dir``: every stage with work counts, its floor from the
+    benchmarks in ``bench_dir``, and the SIMD extensions of the stage's machine (``stage simd``)
+    and of each benchmark file used (``bench simd``)."""
     from ahmpc.rollout.records import load_timings
 
+    every = bench_dir is not None
+    bench_dir = Path(bench_dir) if every else root / "reports" / "bench"
     out = []
     for timing in load_timings(root):
         data = timing["data"]
-        if timing["floor_s"] is not None or "work" not in data:
+        if "work" not in data or (timing["floor_s"] is not None and not every):
             continue
         # stage_report turns a missing benchmark into floor_s None; only the floor is read (cpu_s: unused)
-        report = stage_report(data["work"], timing["wall_s"], 0.0, root / "reports" / "bench", data.get("cpu_model"))
+        report = stage_report(data["work"], timing["wall_s"], 0.0, bench_dir, data.get("cpu_model"))
         if report["floor_s"]:
-            out.append({"stage": timing["stage"], "wall s": timing["wall_s"], "floor s": report["floor_s"],
-                        "ratio": report["ratio"],
-                        "benchmarks": ", ".join(f"{k}: {v}" for k, v in report["floor_basis"]["benchmarks"].items())})
+            used = report["floor_basis"]["benchmarks"]
+            row = {"stage": timing["stage"], "wall s": timing["wall_s"], "floor s": report["floor_s"],
+                   "ratio": report["ratio"], "benchmarks": ", ".join(f"{k}: {v}" for k, v in used.items())}
+            if every:
+                row["stage simd"] = " ".join(data.get("cpu_simd") or ["not recorded"])
+                row["bench simd"] = "; ".join(f"{name}: {_simd(bench_dir / name)}" for name in sorted(set(used.values())))
+            out.append(row)
     return out
+
+
+def _simd(path: Path) -> str:
+    import json
+
+    simd = json.loads(path.read_text()).get("machine", {}).get("cpu_simd")
+    return " ".join(simd) if simd else "not recorded"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ahmpc.tools.floor", description=__doc__.splitlines()[0])
     ap.add_argument("root", nargs="?", type=Path, default=Path("."), help="project root (holds reports/timings/)")
+    ap.add_argument("--bench", type=Path, default=None, metavar="DIR",
+                    help="recompute every stage's floor from its recorded work against the benchmarks in DIR")
     args = ap.parse_args(argv)
     timings = args.root / "reports" / "timings"
     if not timings.is_dir():
         raise SystemExit(f"error: {timings}: no timing folder; run a stage first (`dvc repro`)")
+    if args.bench is not None and not args.bench.is_dir():
+        raise SystemExit(f"error: {args.bench}: no such benchmark folder")
     print(table(args.root))
     later = recomputed(args.root)
     if later:
         print("\nFloors from the benchmarks now in reports/bench (the stage ran without one it needed):\n")
         print("\n".join(_markdown(later, ("stage", "wall s", "floor s", "ratio", "benchmarks"))))
+    if args.bench is not None:
+        print(f"\nFloors from the benchmarks in {args.bench}:\n")
+        print("\n".join(_markdown(recomputed(args.root, args.bench),
+                                   ("stage", "wall s", "floor s", "ratio", "benchmarks", "stage simd", "bench simd"))))
     return 0
 
 
