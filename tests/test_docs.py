@@ -54,14 +54,20 @@ def readme_intervals(text: str) -> list[tuple[str | None, str, str, str | None]]
 
 def record_intervals(node, path: tuple[str, ...] = ()) -> Iterator[tuple[float | None, float, float, tuple[str, ...]]]:
     """Every ``[lo, hi]`` pair of a JSON record, with its centre where the record gives one (the
-    ``mean_gain``, ``mean`` or ``iqm`` beside a ``ci95`` / ``iqm_ci95``) and its path of keys."""
+    ``mean_gain``, ``mean`` or ``iqm`` beside a ``ci95`` / ``iqm_ci95``, the ``gain`` beside a
+    ``ci``) and its path of keys; a row with ``gain``, ``gain_lo`` and ``gain_hi`` (the
+    ablation comparisons) is an interval too."""
     if isinstance(node, dict):
+        if all(isinstance(node.get(k), (int, float)) for k in ("gain", "gain_lo", "gain_hi")):
+            yield float(node["gain"]), float(node["gain_lo"]), float(node["gain_hi"]), (*path, "gain")
         for key, value in node.items():
             if (isinstance(value, list) and len(value) == 2
                     and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
                 centre = None
                 if key == "ci95":
                     centre = node.get("mean_gain", node.get("mean"))
+                elif key == "ci":
+                    centre = node.get("gain")
                 elif key.endswith("_ci95"):
                     centre = node.get(key[: -len("_ci95")])
                 yield (centre if isinstance(centre, (int, float)) else None, float(value[0]), float(value[1]),
@@ -100,6 +106,10 @@ def test_interval_matching_on_hand_made_records():
                                      "b": [{"iqm": 1.5, "iqm_ci95": [1.0, 2.0]}]}, ("metrics.json",)))
     assert [r[:3] for r in records] == [(-15.0087, -24.0313, -8.9954), (None, -30.703, -6.8496), (1.5, 1.0, 2.0)]
     assert records[0][3] == ("metrics.json", "cart_pendulum", "ci95") and records[2][3] == ("metrics.json", "b", "0", "iqm_ci95")
+    rows = list(record_intervals({"comparisons": [{"gain": 2.5, "gain_lo": 1.3, "gain_hi": 4.2}],
+                                  "variants": [{"gain": -14.08, "ci": [-25.35, -5.42]}]}, ("recipe.json",)))
+    assert [r[:3] for r in rows] == [(2.5, 1.3, 4.2), (-14.08, -25.35, -5.42)]
+    assert rows[0][3] == ("recipe.json", "comparisons", "0", "gain")
     assert any(matches(("-15.01", "-24.03", "-9.00", None), r) for r in records)
     assert any(matches((None, "-30.70", "-6.85", "cart_pendulum"), r) for r in records)
     assert not any(matches(("-15.02", "-24.03", "-9.00", None), r) for r in records)  # the centre is checked
