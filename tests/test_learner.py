@@ -290,9 +290,13 @@ def test_the_loss_breakdown_adds_up_and_finds_the_worst_episodes():
     from types import SimpleNamespace
     from ahmpc.analysis.markdown import learner_section
 
-    metrics = {"cart_pendulum": {"rl": {"checkpoint_set": "validation", "chosen_steps": {"0": 0}, "loss_breakdown": lb}}}
+    dist = [{"seed": "0", "steps": 10, "mean": 10.0, "q05": 9.0, "q25": 10.0, "q50": 10.0, "q75": 10.0, "q95": 11.0,
+             "share_below_N_star": 0.1, "share_at_N_star": 0.9, "share_above_N_star": 0.0}]
+    metrics = {"cart_pendulum": {"rl": {"checkpoint_set": "validation", "chosen_steps": {"0": 0}, "loss_breakdown": lb,
+                                        "N_star": 10, "horizon_distribution": dist}}}
     text = "\n".join(learner_section(metrics, {"cart_pendulum": SimpleNamespace(rl_vs_step0=None, rollout_gap=None)}))
     assert "total -2.00 = performance 1.00 + computation -0.5 + constraint -2.50" in text
+    assert "| 10.0 % | 90.0 % | 0.0 % |" in text  # shares of steps, unsigned
     assert "RL 2.5 %, N* 0.0 %" in text and "the worst 1 episodes (5 %) carry 124 % of RL's loss" in text
 
 

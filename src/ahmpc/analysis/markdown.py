@@ -54,6 +54,11 @@ def pct(v: Any) -> str:
     return "–" if v is None or not math.isfinite(v) else f"{v:+,.1f} %"
 
 
+def share(v: Any) -> str:
+    """A fraction as an unsigned percentage, e.g. ``0.042`` -> ``4.2 %``."""
+    return "–" if v is None or not math.isfinite(v) else f"{100 * v:.1f} %"
+
+
 def _cost_cell(row: pd.Series, part: str) -> str:
     cell = f"{fmt(row[f'{part}_mean'])} ± {fmt(row[f'{part}_std'])}"
     if row.name[0] == RL and math.isfinite(row[f"{part}_seed_std"]):
@@ -412,7 +417,7 @@ def learner_section(metrics: dict[str, dict], protocols: dict[str, Any]) -> list
             out.append(f"- Where RL's cost differs from N* = {lb['N_star']}'s (mean gain per episode, N* minus RL, "
                        f"over {lb['episodes']} episodes): total {fmt(g['total'])} = performance {fmt(g['performance'])} "
                        f"+ computation {fmt(g['computation'])} + constraint {fmt(g['constraint'])}; episodes with a "
-                       f"violation: RL {100 * v['RL']:.1f} %, N* {100 * v_star:.1f} %"
+                       f"violation: RL {share(v['RL'])}, N* {share(v_star)}"
                        + (f"; the worst {w['episodes']} episodes ({100 * w['fraction']:.0f} %) carry "
                           f"{100 * w['share_of_loss']:.0f} % of RL's loss." if w["share_of_loss"] is not None else "."))
         dist = rl.get("horizon_distribution")
@@ -421,8 +426,8 @@ def learner_section(metrics: dict[str, dict], protocols: dict[str, Any]) -> list
                     "| seed | steps | mean | 5 % | 25 % | median | 75 % | 95 % | below N* | at N* | above N* |",
                     "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
             out += [f"| {r['seed']} | {r['steps']} | {fmt(r['mean'])} | {fmt(r['q05'])} | {fmt(r['q25'])} | "
-                    f"{fmt(r['q50'])} | {fmt(r['q75'])} | {fmt(r['q95'])} | {pct(100 * r['share_below_N_star'])} | "
-                    f"{pct(100 * r['share_at_N_star'])} | {pct(100 * r['share_above_N_star'])} |" for r in dist]
+                    f"{fmt(r['q50'])} | {fmt(r['q75'])} | {fmt(r['q95'])} | {share(r['share_below_N_star'])} | "
+                    f"{share(r['share_at_N_star'])} | {share(r['share_above_N_star'])} |" for r in dist]
         rho = rl.get("horizon_state_spearman")
         if rho:
             out += ["", "Spearman's rho between the chosen N and the state:", "",
