@@ -251,6 +251,23 @@ def test_figures_stage_writes_pngs(project: Path):
     assert (project / "reports" / "timings" / "figures.json").is_file()
 
 
+def test_a_figure_saved_twice_gives_the_same_bytes(tmp_path: Path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ahmpc.analysis.figures import save
+
+    paths = []
+    for run, epoch in (("a", "1000000000"), ("b", "1900000000")):  # saved at two dates (matplotlib reads it)
+        monkeypatch.setenv("SOURCE_DATE_EPOCH", epoch)
+        fig, ax = plt.subplots()
+        ax.plot([0, 1, 2], [1, 0, 2])
+        paths.append(save(fig, tmp_path / run, "f", dpi=50))
+    for first, second in zip(*paths):
+        assert first.suffix in (".png", ".pdf") and first.read_bytes() == second.read_bytes(), first.name
+
+
 # ------------------------------------------------ the schema the runner really writes
 
 

@@ -453,11 +453,16 @@ def fig_ablations(abl: pd.DataFrame, defaults: dict[str, str]) -> plt.Figure:
     return fig
 
 
+# no creation date in a PDF, so that the same figure gives the same bytes (PNG has none)
+METADATA = {"pdf": {"CreationDate": None}, "png": {}}
+
+
 def save(fig: plt.Figure, out_dir: Path, name: str, formats=FORMATS, dpi: int = DPI) -> list[Path]:
+    """``fig`` as ``out_dir/<name>.<format>`` for every format, the same bytes for the same figure."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{name}.{fmt}" for fmt in formats]
     for p in paths:
-        fig.savefig(p, dpi=dpi)
+        fig.savefig(p, dpi=dpi, metadata=METADATA.get(p.suffix[1:], {}))
     plt.close(fig)
     return paths
 
