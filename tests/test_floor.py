@@ -148,8 +148,10 @@ def test_every_floor_again_against_another_benchmark_folder(tmp_path, machine, c
         TALLY.call(CART, 5)
         TALLY.call(CART, 10)
     path = Records(tmp_path).timing("stage")
+    own = json.loads(path.read_text())
+    own["cpu_simd"] = ["avx2", "fma"]  # the stage's machine, as its timing file names it
+    path.write_text(json.dumps(own))
     before = path.read_text()
-    own = json.loads(before)
     assert own["floor_s"] == pytest.approx((3.0 + 4.0) / 1e3)
     other = tmp_path / "other"
     write_benches(other)
@@ -164,7 +166,7 @@ def test_every_floor_again_against_another_benchmark_folder(tmp_path, machine, c
     assert row["floor s"] == pytest.approx(2 * own["floor_s"])
     assert row["ratio"] == pytest.approx(own["wall_s_total"] / row["floor s"])
     assert row["bench simd"] == "mpc.json: avx2 avx512f"
-    assert row["stage simd"] == " ".join(own.get("cpu_simd") or ["not recorded"])
+    assert row["stage simd"] == "avx2 fma"
     assert main([str(tmp_path), "--bench", str(bench)]) == 0
     assert f"Floors from the benchmarks in {bench}:" in capsys.readouterr().out
     assert path.read_text() == before
