@@ -278,7 +278,7 @@ def test_the_loss_breakdown_adds_up_and_finds_the_worst_episodes():
     assert g["performance"] == pytest.approx(1.0) and g["computation"] == pytest.approx(-0.5)
     assert g["constraint"] == pytest.approx(-50.0 / 20)  # one seed of 2 in one episode of 20
     assert g["total"] == pytest.approx(g["performance"] + g["computation"] + g["constraint"])
-    assert lb["violation_share"] == {"RL": pytest.approx(0.5 / 20), "N=10": 0.0}
+    assert lb["violation_share"] == {"RL": pytest.approx(0.5 / 20), "N_star": 0.0}
     # the worst 5 % of 20 episodes is episode 0 (gain 0.5 - 50): its share of the summed loss
     total = 19 * 0.5 + (0.5 - 50)
     assert lb["worst"]["episodes"] == 1 and lb["worst"]["share_of_loss"] == pytest.approx((0.5 - 50) / total)

@@ -413,11 +413,10 @@ def learner_section(metrics: dict[str, dict], protocols: dict[str, Any]) -> list
         lb = rl.get("loss_breakdown")
         if lb is not None:
             g, v, w = lb["mean_gain"], lb["violation_share"], lb["worst"]
-            v_star = v[f"N={lb['N_star']}"]
             out.append(f"- Where RL's cost differs from N* = {lb['N_star']}'s (mean gain per episode, N* minus RL, "
                        f"over {lb['episodes']} episodes): total {fmt(g['total'])} = performance {fmt(g['performance'])} "
                        f"+ computation {fmt(g['computation'])} + constraint {fmt(g['constraint'])}; episodes with a "
-                       f"violation: RL {share(v['RL'])}, N* {share(v_star)}"
+                       f"violation: RL {share(v['RL'])}, N* {share(v['N_star'])}"
                        + (f"; the worst {w['episodes']} episodes ({100 * w['fraction']:.0f} %) carry "
                           f"{100 * w['share_of_loss']:.0f} % of RL's loss." if w["share_of_loss"] is not None else "."))
         dist = rl.get("horizon_distribution")

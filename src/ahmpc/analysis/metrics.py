@@ -411,7 +411,7 @@ def loss_breakdown(eps: pd.DataFrame, N_star: int, worst: float = 0.05) -> dict[
     return {"N_star": N_star, "episodes": int(len(episodes)),
             "mean_gain": {c: float(gain[c].mean()) for c in cols},
             "violation_share": {"RL": float(rl.groupby("episode").violation.mean().loc[episodes].mean()),
-                                f"N={N_star}": float(fixed.groupby("episode").violation.mean().loc[episodes].mean())},
+                                "N_star": float(fixed.groupby("episode").violation.mean().loc[episodes].mean())},
             "worst": {"fraction": worst, "episodes": k, "share_of_loss": share}}
 
 
