@@ -33,16 +33,19 @@ compile: install
 # $(2) command; the compile line counts the libraries in the cache before it ran. The CPU model
 # and its SIMD flags are recorded too: floating-point results differ between CPU kinds
 # (docs/evidence/machine_spread.md). The command runs in the background of the
-# recipe's shell, which forwards SIGINT, SIGTERM or SIGHUP to it as SIGTERM and waits for it
-# (a foreground command would not hear a signal sent to make: make signals only the shell);
-# the step's line then records the exit status 128 + signal.
+# recipe's shell with SIGINT at its default action (a shell starts background commands with it
+# ignored): Ctrl-C or a terminal's hangup reaches it with the rest of the process group, and the
+# shell only waits for it. SIGTERM, which make passes on to the shell alone, the shell forwards
+# (a foreground command would not hear it). Either way the command hears one stop signal, and
+# the step's line records its exit status (128 + signal).
 JIT_CACHE = $(or $(AHMPC_JIT_CACHE),$(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ahmpc/jit)
 define timed
 	@mkdir -p reports/timings; libs=$$(ls "$(JIT_CACHE)" 2>/dev/null | grep -c '\.so$$'); \
 	cpu=$$(grep -m1 '^model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | sed 's/^ *//'); \
 	simd=$$(grep -m1 '^flags' /proc/cpuinfo 2>/dev/null | tr ' ' '\n' | grep -x -E 'fma|avx2|avx512f' | sort | tr '\n' ' ' | sed 's/ $$//'); \
-	start=$$(date -u +%FT%TZ); s=$$(date +%s.%N); $(2) & pid=$$!; \
-	trap 'kill -TERM $$pid 2>/dev/null; wait $$pid' INT TERM HUP; wait $$pid; rc=$$?; trap - INT TERM HUP; e=$$(date +%s.%N); \
+	start=$$(date -u +%FT%TZ); s=$$(date +%s.%N); env --default-signal=INT,QUIT $(2) & pid=$$!; rc=; \
+	trap 'wait $$pid; rc=$$?' INT HUP; trap 'kill -TERM $$pid 2>/dev/null; wait $$pid; rc=$$?' TERM; \
+	wait $$pid; rc=$${rc:-$$?}; trap - INT TERM HUP; e=$$(date +%s.%N); \
 	printf '{"step": "%s", "started": "%s", "wall_s": %s, "exit": %d, "commit": "%s", "cpus": %s, "cpu_model": "%s", "cpu_simd": "%s", "cached_libraries_before": %s}\n' \
 	  "$(1)" "$$start" "$$(awk "BEGIN {print $$e - $$s}")" $$rc "$$(git rev-parse HEAD 2>/dev/null)" \
 	  "$$(nproc)" "$$cpu" "$$simd" "$$libs" >> reports/timings/make_study.jsonl; exit $$rc

@@ -991,20 +991,43 @@ def _make(*args: str) -> list[str]:
     return [make, "--no-print-directory", *args]
 
 
-@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True)])
-def test_signal_to_make_stops_a_timed_step(tmp_path, sig, to_group):
-    """A step of `make study` (the Makefile's `timed`): make signals only the recipe's shell, which
-    forwards the signal to its command; the step's line records 128 + SIGTERM."""
-    cmd, pids = _pool_stage(tmp_path / "stage")
-    work = tmp_path / "work"
+def _timed_step(work: Path, cmd: str) -> list[str]:
+    """make running ``cmd`` as a step of `make study` (the Makefile's ``timed``)."""
     work.mkdir()
     (work / "Makefile").write_text(f"include {ROOT / 'Makefile'}\nprobe:\n\t$(call timed,probe,{cmd})\n")
-    proc = _start_tree(_make("-f", str(work / "Makefile"), "probe"), work, pids)
-    _signal(proc, sig, to_group)
+    return _make("-f", str(work / "Makefile"), "probe")
+
+
+def _last_step(work: Path) -> dict:
+    return json.loads((work / "reports" / "timings" / "make_study.jsonl").read_text().splitlines()[-1])
+
+
+@pytest.mark.parametrize("sig, to_group", [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGHUP, True)])
+def test_signal_to_make_stops_a_timed_step(tmp_path, sig, to_group):
+    """SIGTERM to make, which passes it on to the recipe's shell alone: the shell forwards it.
+    Ctrl-C or a hangup (SIGINT or SIGHUP to the group): the command hears it with the group and
+    the shell only waits. Either way the stage hears one signal, stops once, and the step's line
+    records its exit status."""
+    cmd, pids = _pool_stage(tmp_path / "stage")
+    work = tmp_path / "work"
+    proc = _start_tree(_timed_step(work, cmd), work, pids)
+    _, err = _signal(proc, sig, to_group)
     assert proc.returncode != 0
     assert _left_after(proc) == []
-    line = json.loads((work / "reports" / "timings" / "make_study.jsonl").read_text().splitlines()[-1])
-    assert line["step"] == "probe" and line["exit"] in (128 + sig, 128 + signal.SIGTERM)  # Ctrl-C: the stage hears SIGINT itself
+    heard = sig if to_group else signal.SIGTERM
+    assert err.count("interrupted (") == 1 and f"interrupted ({heard.name})" in err, err
+    line = _last_step(work)
+    assert line["step"] == "probe" and line["exit"] == 128 + heard
+
+
+@pytest.mark.parametrize("code", [0, 3])
+def test_timed_step_records_its_commands_exit_status(tmp_path, code):
+    work = tmp_path / "work"
+    proc = subprocess.run(_timed_step(work, f"python -c 'raise SystemExit({code})'"), cwd=work, env=TREE_ENV,
+                          capture_output=True, text=True, timeout=HANG_S)
+    assert (proc.returncode == 0) == (code == 0), proc.stderr
+    line = _last_step(work)
+    assert line["step"] == "probe" and line["exit"] == code and line["wall_s"] > 0
 
 
 def test_signal_to_make_quick_stops_the_pipeline(tmp_path):
