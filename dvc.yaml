@@ -702,9 +702,13 @@ stages:
       - src/ahmpc/rollout/records.py
       - src/ahmpc/runtime/__init__.py
       - src/ahmpc/runtime/cli.py
+      - src/ahmpc/runtime/files.py
+      - src/ahmpc/runtime/pool.py
+      - src/ahmpc/runtime/signals.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/report.py
       - src/ahmpc/supervise.py
+      - src/ahmpc/tally.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
       - reports/eval/cart_pendulum_rl_episodes.csv
       - reports/eval/collision_avoidance_fixed_episodes.csv

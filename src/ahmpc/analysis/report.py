@@ -22,22 +22,39 @@ statistics in :mod:`ahmpc.analysis.statistics`, the numbers of ``metrics.json`` 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+from typing import Any
+
+import pandas as pd
 
 from ahmpc.analysis.markdown import render_results
 from ahmpc.analysis.metrics import clean, compute, learner_ablation_results
-from ahmpc.config import Config
+from ahmpc.config import SYSTEMS, Config
 from ahmpc.rollout.records import Records
+from ahmpc.runtime.pool import run_pool
 
 
-def write_report(cfg: Config, root: Path) -> tuple[Path, Path]:
-    """Write ``reports/metrics.json`` and ``reports/results.md``; returns both paths."""
+def system_report(root: Path, system: str, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame, Any]:
+    """One system's metrics (the learner's options included), its test-set statistics and its
+    :class:`~ahmpc.analysis.metrics.Protocol` (``None`` if its inputs are missing). The systems
+    share no draw: every interval seeds its own bootstrap (``statistics.seed``)."""
+    metrics, stats, protocols = compute(root, systems=(system,), statistics=cfg.statistics)
+    learner = learner_ablation_results(root, system, cfg)
+    if learner is not None:
+        metrics[system]["learner_ablations"] = learner
+    return metrics[system], stats[system], protocols.get(system)
+
+
+def write_report(cfg: Config, root: Path, workers: int | None = None) -> tuple[Path, Path]:
+    """Write ``reports/metrics.json`` and ``reports/results.md``; returns both paths. The systems
+    are computed in parallel, one worker process each (at most ``workers``, default the CPUs)."""
     rec = Records(root)
-    metrics, stats, protocols = compute(rec.root, statistics=cfg.statistics)
-    for system in metrics:
-        learner = learner_ablation_results(rec.root, system, cfg)
-        if learner is not None:
-            metrics[system]["learner_ablations"] = learner
+    workers = workers or min(len(SYSTEMS), os.cpu_count() or 1)
+    parts = run_pool(system_report, [(rec.root, system, cfg) for system in SYSTEMS], workers, "report")
+    metrics = {system: part[0] for system, part in zip(SYSTEMS, parts)}
+    stats = {system: part[1] for system, part in zip(SYSTEMS, parts)}
+    protocols = {system: part[2] for system, part in zip(SYSTEMS, parts) if part[2] is not None}
     rec.reports.mkdir(parents=True, exist_ok=True)
     rec.metrics.write_text(json.dumps(clean(metrics), indent=1, allow_nan=False) + "\n")
     rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats, protocols))
