@@ -39,6 +39,9 @@ class Signals:
     inside a garbage-collector callback (JAX registers one) where a raised exception is
     printed and dropped. So once a signal came, a helper thread re-delivers it every
     ``REPEAT_S`` (``_thread.interrupt_main``) until :meth:`ack` says the stage caught it.
+    Only the first signal and its re-deliveries raise: a second signal that comes before the
+    stage has caught the first (a wrapper's SIGTERM a millisecond after Ctrl-C reached the
+    group) is dropped, so that it cannot interrupt the stop the first one began.
     """
 
     REPEAT_S = 0.5
@@ -47,16 +50,26 @@ class Signals:
         self.signum: int | None = None
         self._caught = threading.Event()
         self._lock = threading.Lock()
+        self._redelivery = False  # set by the helper thread just before it re-delivers
 
-    def received(self, signum: int) -> None:
+    def received(self, signum: int) -> bool:
+        """Whether the handler, called for ``signum``, raises: at the first signal and at each
+        re-delivery of it. Runs in the handler, so it takes no lock (the main thread may hold
+        it when the signal comes)."""
         if self.signum is None:
             self.signum = signum
             threading.Thread(target=self._repeat, daemon=True).start()
+            return True
+        if self._redelivery:
+            self._redelivery = False
+            return True
+        return False
 
     def _repeat(self) -> None:
         while not self._caught.wait(self.REPEAT_S):
             with self._lock:
                 if not self._caught.is_set():
+                    self._redelivery = True
                     _thread.interrupt_main(self.signum)
 
     def ack(self) -> None:
@@ -73,15 +86,14 @@ class Signals:
 @contextlib.contextmanager
 def interruptible() -> Iterator[Signals]:
     """SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the stage process while jobs run
-    (once: a signal after the stage caught the first, say Ctrl-C followed by a wrapper's SIGTERM,
-    must not cut short the stopping of the workers)."""
+    (once: a signal after the first, say Ctrl-C followed by a wrapper's SIGTERM, must not cut
+    short the stopping of the workers; :class:`Signals`)."""
     received = Signals()
 
     def handler(signum, frame):
-        if received.stopping:
+        if received.stopping or not received.received(signum):
             return
-        received.received(signum)
-        raise Interrupted(signum)
+        raise Interrupted(received.signum)
 
     if multiprocessing.current_process().name != "MainProcess" or not _in_main_thread():
         yield received
