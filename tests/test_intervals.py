@@ -401,3 +401,14 @@ def test_the_patch_takes_the_pre3_call_and_is_undone():
     before = decorators.deprecate_kwarg
     assert import_library() is st.rly and st.rly.__name__ == "rliable.library"
     assert decorators.deprecate_kwarg is before  # restored after the import
+
+
+@pytest.mark.parametrize("shape", [(1, 2), (3, 7), (5, 50), (3, 20), (4, 4), (2, 101)])
+def test_iqm_is_rliables_bit_for_bit(shape):
+    """The bootstrap's IQM equals rliable's ``aggregate_iqm`` exactly, ties and signs included."""
+    rng = np.random.default_rng(sum(shape))
+    for scores in (rng.normal(100, 30, size=shape), rng.integers(0, 5, size=shape).astype(float),
+                   np.round(rng.lognormal(2, 1.5, size=shape), 2) * rng.choice([-1, 1], size=shape)):
+        assert st.iqm(scores) == rlm.aggregate_iqm(scores)
+    # a known answer: the middle half of 1..8 is 3..6
+    assert st.iqm(np.arange(8.0, 0.0, -1.0).reshape(2, 4)) == 4.5

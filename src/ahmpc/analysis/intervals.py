@@ -136,8 +136,17 @@ def _seeded_global_rng(seed: int) -> Iterator[None]:
 
 
 # ----------------------------------------------------------------------- per-policy intervals
+def iqm(scores: np.ndarray) -> float:
+    """rliable's ``aggregate_iqm`` (scipy's ``trim_mean`` of all cells, 25 % cut at each end), bit
+    for bit, without scipy's argument handling on every call: the bootstrap calls it once per
+    draw, and that handling was most of the report's time."""
+    a = np.ravel(scores)
+    cut = int(0.25 * a.size)
+    return np.mean(np.partition(a, (cut, a.size - cut - 1))[cut:a.size - cut], axis=0)
+
+
 def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
-    return np.array([rlm.aggregate_mean(scores), rlm.aggregate_iqm(scores)])
+    return np.array([rlm.aggregate_mean(scores), iqm(scores)])
 
 
 def interval_estimates(scores: Mapping[str, np.ndarray], seed: int, reps: int,
