@@ -18,17 +18,22 @@ KIND = "Kind A"  # the machine kind the hand-made stage "runs" on (timing.cpu_in
 CART = "cart_pendulum/fatrop/jit"
 
 
-def write_benches(root, cpu_model: str = KIND) -> None:
+SIMD = ["avx2"]  # its SIMD extensions
+
+
+def write_benches(root, cpu_model: str = KIND, cpu_simd: list[str] | None = SIMD, folder: str = "") -> None:
     """An MPC benchmark of the cart-pendulum (fatrop, compiled) measured at N = 1, 5, 10 (1, 3,
-    4 ms) and a SAC benchmark (sbx gradient step 10 ms), both on ``cpu_model``."""
-    bench = root / "reports" / "bench"
+    4 ms) and a SAC benchmark (sbx gradient step 10 ms), both on ``cpu_model`` with ``cpu_simd``
+    (``None``: not recorded), in ``reports/bench/<folder>``."""
+    bench = root / "reports" / "bench" / folder
     bench.mkdir(parents=True, exist_ok=True)
+    machine = {"cpu_model": cpu_model, **({"cpu_simd": cpu_simd} if cpu_simd is not None else {})}
     rows = [{"system": "cart_pendulum", "mode": "fixed", "N": N, "median_ms": ms} for N, ms in ((1, 1.0), (5, 3.0), (10, 4.0))]
     rows.append({"system": "cart_pendulum", "mode": "switching", "N": None, "median_ms": 99.0})
     (bench / "mpc.json").write_text(json.dumps({
-        "machine": {"cpu_model": cpu_model},
+        "machine": machine,
         "settings": {"solvers": {"cart_pendulum": {"solver": "fatrop", "jit": True}}}, "rows": rows}))
-    (bench / "sac.json").write_text(json.dumps({"machine": {"cpu_model": cpu_model}, "rows": [
+    (bench / "sac.json").write_text(json.dumps({"machine": machine, "rows": [
         {"system": "cart_pendulum", "candidate": "sbx", "what": "train", "median_ms": 10.0},
         {"system": "cart_pendulum", "candidate": "sbx", "what": "predict", "median_ms": 0.1}]}))
 
@@ -45,7 +50,7 @@ def job_work(calls: dict[str, int], gradient_steps: int = 0, solver_s: float = 0
 
 @pytest.fixture
 def machine(monkeypatch):
-    monkeypatch.setattr(timing, "cpu_info", lambda: (KIND, ["avx2"]))
+    monkeypatch.setattr(timing, "cpu_info", lambda: (KIND, SIMD))
 
 
 def hand_made_stage(root) -> dict:
@@ -157,7 +162,7 @@ def test_every_floor_again_against_another_benchmark_folder(tmp_path, machine, c
     write_benches(other)
     bench = other / "reports" / "bench"
     data = json.loads((bench / "mpc.json").read_text())
-    data["machine"]["cpu_simd"] = ["avx2", "avx512f"]
+    data["machine"]["cpu_simd"] = ["fma", "avx2"]  # the stage's machine kind (the order does not matter)
     for r in data["rows"]:
         r["median_ms"] *= 2
     (bench / "mpc.json").write_text(json.dumps(data))
@@ -165,7 +170,7 @@ def test_every_floor_again_against_another_benchmark_folder(tmp_path, machine, c
     (row,) = recomputed(tmp_path, bench)
     assert row["floor s"] == pytest.approx(2 * own["floor_s"])
     assert row["ratio"] == pytest.approx(own["wall_s_total"] / row["floor s"])
-    assert row["bench simd"] == "mpc.json: avx2 avx512f"
+    assert row["bench simd"] == "mpc.json: fma avx2"
     assert row["stage simd"] == "avx2 fma"
     assert main([str(tmp_path), "--bench", str(bench)]) == 0
     assert f"Floors from the benchmarks in {bench}:" in capsys.readouterr().out
@@ -227,3 +232,25 @@ def test_the_mpc_and_the_env_feed_the_tally(cfg):
     assert work["solves"] == {kind: {"4": runs}}
     assert work["wall_s"]["solver_ok"] + work["wall_s"]["solver_failed"] > 0
     assert work["wall_s"]["solver_ok"] + work["wall_s"]["solver_failed"] <= sum(s.record.solve_time_s for s in steps)
+
+
+@pytest.mark.parametrize("bench_simd, found", [(["avx2"], True), (["avx2", "avx512f"], False), (None, False)])
+def test_a_benchmark_counts_only_on_the_stages_machine_kind(tmp_path, machine, bench_simd, found):
+    """One CPU model name covers machines with and without AVX-512: the SIMD extensions must match
+    too (a benchmark that did not record them matches no stage that did)."""
+    write_benches(tmp_path, cpu_simd=bench_simd)
+    t = hand_made_stage(tmp_path)
+    if found:
+        assert t["floor_s"] == pytest.approx(3.5) and t["floor_basis"]["cpu_simd"] == SIMD
+    else:
+        assert t["floor_s"] is None and t["ratio"] is None
+        assert f"measured on '{KIND}' with avx2 in" in t["floor_reason"]
+        assert ("avx2 avx512f" if bench_simd else "SIMD not recorded") in t["floor_reason"]
+
+
+def test_benchmarks_in_subfolders_are_found_by_path(tmp_path, machine):
+    write_benches(tmp_path, cpu_simd=["avx2", "avx512f"])  # another machine of the same name
+    write_benches(tmp_path, folder="kind_a_avx2")
+    t = hand_made_stage(tmp_path)
+    assert t["floor_s"] == pytest.approx(3.5)
+    assert t["floor_basis"]["benchmarks"] == {CART: "kind_a_avx2/mpc.json", "cart_pendulum/sbx": "kind_a_avx2/sac.json"}

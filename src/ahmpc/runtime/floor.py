@@ -13,10 +13,13 @@ timing file (:class:`ahmpc.runtime.timing.Timer`) holds besides the wall time:
   benchmark's median gradient step of its backend (``python -m ahmpc.tools.bench_sac``:
   ``reports/bench/sac*.json``), each pool's sum divided by its workers; ``ratio`` = wall / floor.
 
-The benchmark must come from the machine kind the stage ran on (``machine.cpu_model``, the same
-field as the timing file's ``cpu_model``) and from the same primary solver and NLP evaluation
-(compiled or CasADi's VM); if none does, or a horizon lies outside the measured ones, ``floor_s``
-is ``None`` and ``floor_reason`` says why. :func:`table` prints the stages side by side
+The benchmark must come from the machine kind the stage ran on: the same CPU model name and the
+same SIMD extensions (the benchmark's ``machine.cpu_model`` and ``machine.cpu_simd``, the timing
+file's ``cpu_model`` and ``cpu_simd``; one model name covers machines with and without AVX-512,
+whose solves differ in speed), and from the same primary solver and NLP evaluation (compiled or
+CasADi's VM). Benchmarks are looked for in the folder and its subfolders, the first match by
+path. If none matches, or a horizon lies outside the measured ones, ``floor_s`` is ``None`` and
+``floor_reason`` says why. :func:`table` prints the stages side by side
 (``python -m ahmpc.tools.floor``).
 """
 
@@ -41,49 +44,73 @@ class NoFloor(Exception):
 
 
 def _benchmarks(bench_dir: Path, pattern: str) -> list[tuple[str, dict[str, Any]]]:
+    """``(path relative to bench_dir, contents)`` of every benchmark file matching ``pattern`` in
+    ``bench_dir`` and its subfolders, by path."""
     out = []
-    for path in sorted(Path(bench_dir).glob(pattern)):
+    for path in sorted(Path(bench_dir).rglob(pattern)):
         try:
-            out.append((path.name, json.loads(path.read_text())))
+            out.append((path.relative_to(bench_dir).as_posix(), json.loads(path.read_text())))
         except (OSError, ValueError):
             continue
     return out
 
 
+def _machine(bench: dict[str, Any]) -> str:
+    m = bench.get("machine", {})
+    simd = " ".join(m.get("cpu_simd") or []) or "SIMD not recorded"
+    return f"{m.get('cpu_model') or 'CPU not recorded'}, {simd}"
+
+
 def _kinds(benches: list[tuple[str, dict]]) -> str:
-    return ", ".join(f"{name} ({b.get('machine', {}).get('cpu_model') or 'CPU not recorded'})"
-                     for name, b in benches) or "none"
+    return ", ".join(f"{name} ({_machine(b)})" for name, b in benches) or "none"
 
 
-def mpc_medians(bench_dir: Path, kind: str, cpu_model: str | None) -> tuple[str, dict[int, float]]:
-    """The benchmark file for solver kind ``kind`` (``<system>/<solver>/<jit|vm>``) measured on
-    ``cpu_model``, and its median ms per fixed horizon; the first such file by name."""
+def same_machine(bench: dict[str, Any], cpu_model: str | None, cpu_simd: list[str] | None) -> bool:
+    """Whether ``bench`` was measured on the machine kind of a stage that ran on ``cpu_model`` with
+    the SIMD extensions ``cpu_simd`` (``None``: not recorded, the model name alone decides)."""
+    m = bench.get("machine", {})
+    if cpu_model is None or m.get("cpu_model") != cpu_model:
+        return False
+    return cpu_simd is None or sorted(m.get("cpu_simd") or []) == sorted(cpu_simd)
+
+
+def _where(cpu_model: str | None, cpu_simd: list[str] | None) -> str:
+    return f"{cpu_model!r}" + (f" with {' '.join(sorted(cpu_simd)) or 'no SIMD extension listed'}" if cpu_simd is not None else "")
+
+
+def mpc_medians(bench_dir: Path, kind: str, cpu_model: str | None,
+                cpu_simd: list[str] | None = None) -> tuple[str, dict[int, float]]:
+    """The benchmark file for solver kind ``kind`` (``<system>/<solver>/<jit|vm>``) measured on the
+    machine kind ``cpu_model`` with ``cpu_simd`` (:func:`same_machine`), and its median ms per
+    fixed horizon; the first such file by path."""
     system, solver, evaluation = kind.split("/")
     benches = _benchmarks(bench_dir, "mpc*.json")
     for name, bench in benches:
         settings = bench.get("settings", {}).get("solvers", {}).get(system, {})
-        if (cpu_model is None or bench.get("machine", {}).get("cpu_model") != cpu_model
+        if (not same_machine(bench, cpu_model, cpu_simd)
                 or settings.get("solver") != solver or bool(settings.get("jit")) != (evaluation == "jit")):
             continue
         medians = {int(r["N"]): float(r["median_ms"]) for r in bench.get("rows", [])
                    if r.get("system") == system and r.get("mode") == "fixed" and r.get("median_ms") is not None}
         if medians:
             return name, medians
-    raise NoFloor(f"no MPC benchmark of {solver} ({evaluation}) for {system} measured on {cpu_model!r} in "
+    raise NoFloor(f"no MPC benchmark of {solver} ({evaluation}) for {system} measured on {_where(cpu_model, cpu_simd)} in "
                   f"{bench_dir} (found: {_kinds(benches)}); run `python -m ahmpc.tools.bench` on this machine kind")
 
 
-def sac_median(bench_dir: Path, key: str, cpu_model: str | None) -> tuple[str, float]:
-    """The SAC benchmark for ``key`` (``<system>/<backend>``) on ``cpu_model``: file, median ms of a gradient step."""
+def sac_median(bench_dir: Path, key: str, cpu_model: str | None,
+               cpu_simd: list[str] | None = None) -> tuple[str, float]:
+    """The SAC benchmark for ``key`` (``<system>/<backend>``) on the machine kind ``cpu_model`` with
+    ``cpu_simd``: file, median ms of a gradient step."""
     system, backend = key.split("/")
     benches = _benchmarks(bench_dir, "sac*.json")
     for name, bench in benches:
-        if cpu_model is None or bench.get("machine", {}).get("cpu_model") != cpu_model:
+        if not same_machine(bench, cpu_model, cpu_simd):
             continue
         for r in bench.get("rows", []):
             if (r.get("system"), r.get("candidate"), r.get("what")) == (system, backend, "train"):
                 return name, float(r["median_ms"])
-    raise NoFloor(f"no SAC gradient-step benchmark of {backend} for {system} measured on {cpu_model!r} in "
+    raise NoFloor(f"no SAC gradient-step benchmark of {backend} for {system} measured on {_where(cpu_model, cpu_simd)} in "
                   f"{bench_dir} (found: {_kinds(benches)}); run `python -m ahmpc.tools.bench_sac` on this machine kind")
 
 
@@ -95,15 +122,16 @@ def interpolate(medians: dict[int, float], N: int, where: str) -> float:
     return float(np.interp(N, Ns, [medians[n] for n in Ns]))
 
 
-def work_floor(work: dict[str, Any], bench_dir: Path, cpu_model: str | None, used: dict[str, str]) -> float:
+def work_floor(work: dict[str, Any], bench_dir: Path, cpu_model: str | None, used: dict[str, str],
+               cpu_simd: list[str] | None = None) -> float:
     """Seconds of ``work`` (one tally) at the benchmarks' medians; ``used`` collects the files read."""
     seconds = 0.0
     for kind, by_n in work["calls"].items():
-        name, medians = mpc_medians(bench_dir, kind, cpu_model)
+        name, medians = mpc_medians(bench_dir, kind, cpu_model, cpu_simd)
         used[kind] = name
         seconds += sum(n * interpolate(medians, int(N), f"{kind} ({name})") for N, n in by_n.items()) / 1e3
     for key, n in work["gradient_steps"].items():
-        name, median = sac_median(bench_dir, key, cpu_model)
+        name, median = sac_median(bench_dir, key, cpu_model, cpu_simd)
         used[key] = name
         seconds += n * median / 1e3
     return seconds
@@ -119,9 +147,10 @@ def merge_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def stage_report(work: dict[str, Any], wall_s: float, cpu_s: float, bench_dir: Path,
-                 cpu_model: str | None) -> dict[str, Any]:
+                 cpu_model: str | None, cpu_simd: list[str] | None = None) -> dict[str, Any]:
     """The counts, split, floor and ratio of a stage that took ``wall_s`` (all its runs) and whose
-    own process used ``cpu_s``, from its merged tally ``work`` (:func:`merge_runs`)."""
+    own process used ``cpu_s``, from its merged tally ``work`` (:func:`merge_runs`), on the machine
+    kind ``cpu_model`` with ``cpu_simd``."""
     everything = empty()
     add(everything, work["own"])
     for pool in work["pools"]:
@@ -148,12 +177,13 @@ def stage_report(work: dict[str, Any], wall_s: float, cpu_s: float, bench_dir: P
         reason = "no MPC calls and no SAC gradient steps: not an MPC-bound stage"
     else:
         try:
-            floor = work_floor(work["own"], bench_dir, cpu_model, used)
-            floor += sum(work_floor(p["work"], bench_dir, cpu_model, used) / p["workers"] for p in work["pools"])
+            floor = work_floor(work["own"], bench_dir, cpu_model, used, cpu_simd)
+            floor += sum(work_floor(p["work"], bench_dir, cpu_model, used, cpu_simd) / p["workers"] for p in work["pools"])
         except NoFloor as exc:
             floor, reason = None, str(exc)
     out.update(floor_s=floor, ratio=wall_s / floor if floor else None, floor_reason=reason,
-               floor_basis={"rule": FLOOR_BASIS, "benchmarks": dict(sorted(used.items())), "cpu_model": cpu_model})
+               floor_basis={"rule": FLOOR_BASIS, "benchmarks": dict(sorted(used.items())), "cpu_model": cpu_model,
+                            "cpu_simd": cpu_simd})
     return out
 
 
@@ -195,7 +225,7 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def _markdown(found: list[dict[str, Any]], columns: tuple[str, ...]) -> list[str]:
+def markdown_table(found: list[dict[str, Any]], columns: tuple[str, ...]) -> list[str]:
     lines = ["| " + " | ".join(columns) + " |", "| --- |" + " ---: |" * (len(columns) - 1)]
     return lines + ["| " + " | ".join(_cell(r[c]) for c in columns) + " |" for r in found]
 
@@ -204,10 +234,10 @@ def table(root: Path) -> str:
     """The rows of :func:`rows` as Markdown tables (wall time, floor, counts and the wall split;
     the CPU split of the stages that have one), then why an MPC-bound stage has no floor."""
     found = rows(root)
-    lines = _markdown(found, COLUMNS)
+    lines = markdown_table(found, COLUMNS)
     with_cpu = [r for r in found if r["cpu s"] is not None]
     if with_cpu:
-        lines += ["", "CPU seconds, summed over all processes:", ""] + _markdown(with_cpu, CPU_COLUMNS)
+        lines += ["", "CPU seconds, summed over all processes:", ""] + markdown_table(with_cpu, CPU_COLUMNS)
     notes = [f"- {r['stage']}: no floor: {r['reason']}" for r in found
              if r["floor s"] is None and r["reason"] and r["calls"]]
     return "\n".join(lines + ([""] + notes if notes else []))

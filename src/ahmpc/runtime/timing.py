@@ -75,7 +75,8 @@ class Timer:
         wall_total = sum(r["wall_s"] for r in runs)
         cpu_model, cpu_simd = cpu_info()
         work = merge_runs([r.get("work", {}) for r in runs])
-        report = stage_report(work, wall_total, sum(r.get("cpu_s", 0.0) for r in runs), self.bench_dir, cpu_model)
+        report = stage_report(work, wall_total, sum(r.get("cpu_s", 0.0) for r in runs), self.bench_dir, cpu_model,
+                              cpu_simd)
         write_json(self.path, {"stage": self.stage, "started": run["started"], "wall_s": run["wall_s"],
                                "wall_s_total": wall_total,
                                "interrupted_runs": [{k: v for k, v in r.items() if k != "work"} for r in previous],

@@ -12,9 +12,10 @@ A stage that ran where a benchmark it needs was missing (e.g. a solver variant o
 measured later with ``python -m ahmpc.tools.bench --solver ...``) gets a second table: its floor
 from the work counts it recorded, by the same rule, against the benchmarks now in
 ``ROOT/reports/bench``. ``--bench DIR`` recomputes every stage's floor that way against the
-benchmarks in ``DIR`` instead (e.g. measured on the machine the stage ran on, where the one it
-used was of another machine with the same CPU model name); the table then names the SIMD
-extensions of the stage's machine and of the benchmarks'. Nothing is written.
+benchmarks in ``DIR`` instead; the table then names the SIMD extensions of the stage's machine
+and of the benchmarks'. A benchmark counts only if it was measured on the stage's machine kind
+(CPU model name and SIMD extensions, :func:`ahmpc.runtime.floor.same_machine`). Nothing is
+written.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ahmpc.runtime.floor import _markdown, stage_report, table
+from ahmpc.runtime.floor import markdown_table, stage_report, table
 
 
 def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]]:
@@ -42,7 +43,7 @@ def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]
         if "work" not in data or (timing["floor_s"] is not None and not every):
             continue
         # stage_report turns a missing benchmark into floor_s None; only the floor is read (cpu_s: unused)
-        report = stage_report(data["work"], timing["wall_s"], 0.0, bench_dir, data.get("cpu_model"))
+        report = stage_report(data["work"], timing["wall_s"], 0.0, bench_dir, data.get("cpu_model"), data.get("cpu_simd"))
         if report["floor_s"]:
             used = report["floor_basis"]["benchmarks"]
             row = {"stage": timing["stage"], "wall s": timing["wall_s"], "floor s": report["floor_s"],
@@ -76,10 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     later = recomputed(args.root)
     if later:
         print("\nFloors from the benchmarks now in reports/bench (the stage ran without one it needed):\n")
-        print("\n".join(_markdown(later, ("stage", "wall s", "floor s", "ratio", "benchmarks"))))
+        print("\n".join(markdown_table(later, ("stage", "wall s", "floor s", "ratio", "benchmarks"))))
     if args.bench is not None:
         print(f"\nFloors from the benchmarks in {args.bench}:\n")
-        print("\n".join(_markdown(recomputed(args.root, args.bench),
+        print("\n".join(markdown_table(recomputed(args.root, args.bench),
                                    ("stage", "wall s", "floor s", "ratio", "benchmarks", "stage simd", "bench simd"))))
     return 0
 
