@@ -14,7 +14,11 @@ from the work counts it recorded, by the same rule, against the benchmarks now i
 ``ROOT/reports/bench``. ``--bench DIR`` recomputes every stage's floor that way against the
 benchmarks in ``DIR`` instead (e.g. measured on the machine the stage ran on, where the one it
 used was of another machine with the same CPU model name); the table then names the SIMD
-extensions of the stage's machine and of the benchmarks'. Nothing is written.
+extensions of the stage's machine and of the benchmarks', and splits the ratio in two: the time
+in the solver (successful and failed solves, fallback, extra starts) over the floor, and the rest
+(the per-step work, value-function refits, SAC's gradient steps) over the floor. The first part is above 1 where solves take longer than the benchmark's median at
+their horizon (hard or failed solves, warm starts from another horizon), which no cut of the
+per-step work can lower. Nothing is written.
 """
 
 from __future__ import annotations
@@ -25,13 +29,16 @@ from typing import Any
 
 from ahmpc.runtime.floor import _markdown, stage_report, table
 
+SOLVER_PARTS = ("solver_ok", "solver_failed", "fallback", "extra_starts")  # the wall split's solver time
+
 
 def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]]:
     """``{"stage", "wall s", "floor s", "ratio", "benchmarks"}`` (the table's columns) of every stage whose timing file has
     work counts but no floor, its floor taken from ``root/reports/bench`` now; stages still without
     a benchmark are left out. With ``bench_dir``: every stage with work counts, its floor from the
     benchmarks in ``bench_dir``, and the SIMD extensions of the stage's machine (``stage simd``)
-    and of each benchmark file used (``bench simd``)."""
+    and of each benchmark file used (``bench simd``), and the wall time in the solver
+    (:data:`SOLVER_PARTS`) and the rest, each over the floor (``solver / floor``, ``rest / floor``)."""
     from ahmpc.rollout.records import load_timings
 
     every = bench_dir is not None
@@ -50,6 +57,9 @@ def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]
             if every:
                 row["stage simd"] = " ".join(data.get("cpu_simd") or ["not recorded"])
                 row["bench simd"] = "; ".join(f"{name}: {_simd(bench_dir / name)}" for name in sorted(set(used.values())))
+                solver = sum(data.get("split", {}).get("wall_s", {}).get(p, 0.0) for p in SOLVER_PARTS)
+                row["solver / floor"] = solver / report["floor_s"]
+                row["rest / floor"] = (timing["wall_s"] - solver) / report["floor_s"]
             out.append(row)
     return out
 
@@ -80,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.bench is not None:
         print(f"\nFloors from the benchmarks in {args.bench}:\n")
         print("\n".join(_markdown(recomputed(args.root, args.bench),
-                                   ("stage", "wall s", "floor s", "ratio", "benchmarks", "stage simd", "bench simd"))))
+                                   ("stage", "wall s", "floor s", "ratio", "solver / floor", "rest / floor",
+                                    "benchmarks", "stage simd", "bench simd"))))
     return 0
 
 
