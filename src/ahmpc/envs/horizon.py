@@ -6,6 +6,7 @@ collection, SAC training and test-set evaluation all step a :class:`HorizonEnv`.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -16,6 +17,7 @@ from ahmpc.config import Config, HorizonCostConfig, LearnerConfig, load_config
 from ahmpc.envs import make_plant
 from ahmpc.envs.plant import PlantEnv
 from ahmpc.mpc import MPC, SolveRecord, WarmStart, make_mpc
+from ahmpc.systems.numeric import NumericFunction
 from ahmpc.tally import TALLY
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
 
@@ -71,14 +73,15 @@ def decrease_margin(mpc: MPC, record: SolveRecord, P_stage: np.ndarray, theta: n
     ``u = clip(kappa(x, p_N))`` from ``x_N`` (Krener's test). See :mod:`ahmpc.agents.baselines`.
     """
     model, gamma = mpc.model, mpc.gamma
-    V = QuadraticValueFunction.from_theta(theta, model.nz)
+    V = _value_function(np.asarray(theta, dtype=np.float64).tobytes(), model.nz)
+    z, stage_cost = _numeric(model.z), _numeric(model.stage_cost)
     N = record.N
 
     def value(x: np.ndarray, p: np.ndarray) -> float:
-        return V(np.asarray(model.z(x, p)).ravel())
+        return V(z(x, p)[0])
 
     def stage(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> float:
-        return float(model.stage_cost(x, u, p))
+        return float(stage_cost(x, u, p)[0][0])
 
     if terminal_feedback is None:
         x, u, x_next = record.x_pred[N - 1], record.u_pred[N - 1], record.x_pred[N]
@@ -94,6 +97,19 @@ def decrease_margin(mpc: MPC, record: SolveRecord, P_stage: np.ndarray, theta: n
         margins.append(value(x, p) - gamma * value(x_next, p) - alpha * stage(x, u, p))
         x = x_next
     return float(min(margins))
+
+
+@functools.lru_cache(maxsize=8)
+def _numeric(function: Any) -> NumericFunction:
+    """``function`` evaluated on numbers (bit for bit the ``DM`` call, :mod:`ahmpc.systems.numeric`),
+    built once per function: :func:`decrease_margin` runs on every step of iterative deepening."""
+    return NumericFunction(function)
+
+
+@functools.lru_cache(maxsize=8)
+def _value_function(theta: bytes, nz: int) -> QuadraticValueFunction:
+    """The value function of the weights ``theta`` (as bytes), built and checked once per weights."""
+    return QuadraticValueFunction.from_theta(np.frombuffer(theta, dtype=np.float64), nz)
 
 
 TerminalCost = QuadraticValueFunction | ValueFunctionLearner | None
