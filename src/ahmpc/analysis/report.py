@@ -22,7 +22,6 @@ statistics in :mod:`ahmpc.analysis.statistics`, the numbers of ``metrics.json`` 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -32,13 +31,15 @@ from ahmpc.analysis.markdown import render_results
 from ahmpc.analysis.metrics import clean, compute, learner_ablation_results
 from ahmpc.config import SYSTEMS, Config
 from ahmpc.rollout.records import Records
-from ahmpc.runtime.pool import run_pool
+
+SystemReport = tuple[dict[str, Any], pd.DataFrame, Any]  # metrics, test-set statistics, Protocol or None
 
 
-def system_report(root: Path, system: str, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame, Any]:
+def system_report(root: Path, system: str, cfg: Config) -> SystemReport:
     """One system's metrics (the learner's options included), its test-set statistics and its
     :class:`~ahmpc.analysis.metrics.Protocol` (``None`` if its inputs are missing). The systems
-    share no draw: every interval seeds its own bootstrap (``statistics.seed``)."""
+    share no draw (every interval seeds its own bootstrap, ``statistics.seed``), so they may be
+    computed in any order or in parallel (the stage ``report`` does)."""
     metrics, stats, protocols = compute(root, systems=(system,), statistics=cfg.statistics)
     learner = learner_ablation_results(root, system, cfg)
     if learner is not None:
@@ -46,16 +47,20 @@ def system_report(root: Path, system: str, cfg: Config) -> tuple[dict[str, Any],
     return metrics[system], stats[system], protocols.get(system)
 
 
-def write_report(cfg: Config, root: Path, workers: int | None = None) -> tuple[Path, Path]:
-    """Write ``reports/metrics.json`` and ``reports/results.md``; returns both paths. The systems
-    are computed in parallel, one worker process each (at most ``workers``, default the CPUs)."""
+def write_outputs(cfg: Config, root: Path, parts: dict[str, SystemReport]) -> tuple[Path, Path]:
+    """Write ``reports/metrics.json`` and ``reports/results.md`` from every system's
+    :func:`system_report`; returns both paths."""
     rec = Records(root)
-    workers = workers or min(len(SYSTEMS), os.cpu_count() or 1)
-    parts = run_pool(system_report, [(rec.root, system, cfg) for system in SYSTEMS], workers, "report")
-    metrics = {system: part[0] for system, part in zip(SYSTEMS, parts)}
-    stats = {system: part[1] for system, part in zip(SYSTEMS, parts)}
-    protocols = {system: part[2] for system, part in zip(SYSTEMS, parts) if part[2] is not None}
+    metrics = {system: part[0] for system, part in parts.items()}
+    stats = {system: part[1] for system, part in parts.items()}
+    protocols = {system: part[2] for system, part in parts.items() if part[2] is not None}
     rec.reports.mkdir(parents=True, exist_ok=True)
     rec.metrics.write_text(json.dumps(clean(metrics), indent=1, allow_nan=False) + "\n")
     rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats, protocols))
     return rec.results_page, rec.metrics
+
+
+def write_report(cfg: Config, root: Path) -> tuple[Path, Path]:
+    """Write ``reports/metrics.json`` and ``reports/results.md``, one system after the other."""
+    root = Records(root).root
+    return write_outputs(cfg, root, {system: system_report(root, system, cfg) for system in SYSTEMS})

@@ -2,25 +2,48 @@
 
 Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_curve.csv``,
 ``reports/timings/*.json`` and, if present, ``reports/bench/mpc.json``; the page links the
-figures of the ``figures`` stage (``reports/figures/<name>.png``). No timing file of its own
-(it would be one of its own inputs).
+figures of the ``figures`` stage (``reports/figures/<name>.png``). The two systems are computed
+in parallel, one worker process each (:func:`ahmpc.analysis.report.system_report`); the outputs
+are the same as one after the other. No timing file of its own (it would be one of its own inputs).
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
+from ahmpc.config import SYSTEMS
+from ahmpc.errors import UserError
 from ahmpc.runtime.cli import cli, load, parser
 
 
+def _system(root: Path, system: str, cfg):
+    """A pool job: one system's part of the report, or the user's error (a missing input), which
+    the stage raises as it is (one line naming the file, exit status 2), not as a failed job."""
+    from ahmpc.analysis.report import system_report
+
+    try:
+        return system_report(root, system, cfg)
+    except UserError as exc:
+        return exc
+
+
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.analysis.report import write_report
+    from ahmpc.analysis.report import write_outputs
+    from ahmpc.rollout.records import Records
+    from ahmpc.runtime.pool import run_pool
 
     p = parser(__doc__)
     args = p.parse_args(argv)
     cfg = load(args)
-    results, metrics = write_report(cfg, Path(args.root))
+    root = Records(args.root).root
+    parts = run_pool(_system, [(root, system, cfg) for system in SYSTEMS], min(len(SYSTEMS), os.cpu_count() or 1),
+                     "report")
+    for part in parts:
+        if isinstance(part, UserError):
+            raise part
+    results, metrics = write_outputs(cfg, root, dict(zip(SYSTEMS, parts)))
     print(f"[report] wrote {results} and {metrics}")
     for system, m in json.loads(metrics.read_text()).items():
         print(f"[report] {system}: best fixed N={m['best_fixed_horizon']} ({m['best_fixed_cost']}), "
