@@ -37,7 +37,8 @@ compile: install
 # ignored): Ctrl-C or a terminal's hangup reaches it with the rest of the process group, and the
 # shell only waits for it. SIGTERM, which make passes on to the shell alone, the shell forwards
 # (a foreground command would not hear it). Either way the command hears one stop signal, and
-# the step's line records its exit status (128 + signal).
+# the step's line records its exit status: 128 + signal for a command the signal ended, 255 for
+# `dvc repro` after Ctrl-C (dvc ignores SIGINT while its stage runs and reports its failure).
 JIT_CACHE = $(or $(AHMPC_JIT_CACHE),$(or $(XDG_CACHE_HOME),$(HOME)/.cache)/ahmpc/jit)
 define timed
 	@mkdir -p reports/timings; libs=$$(ls "$(JIT_CACHE)" 2>/dev/null | grep -c '\.so$$'); \
