@@ -166,7 +166,10 @@ def test_every_floor_again_against_another_benchmark_folder(tmp_path, machine, c
     assert row["floor s"] == pytest.approx(2 * own["floor_s"])
     assert row["ratio"] == pytest.approx(own["wall_s_total"] / row["floor s"])
     assert row["bench simd"] == "mpc.json: avx2 avx512f"
-    solver = sum(own["split"]["wall_s"][p] for p in ("solver_ok", "solver_failed", "fallback", "extra_starts"))
+    from ahmpc.tools.floor import SOLVER_PARTS
+
+    assert SOLVER_PARTS == ("solver_ok", "solver_failed", "fallback", "extra_starts")
+    solver = sum(own["split"]["wall_s"][p] for p in SOLVER_PARTS)
     assert row["solver / floor"] == pytest.approx(solver / row["floor s"])
     assert row["rest / floor"] == pytest.approx((own["wall_s_total"] - solver) / row["floor s"])
     assert row["solver / floor"] + row["rest / floor"] == pytest.approx(row["ratio"])

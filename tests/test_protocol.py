@@ -277,3 +277,40 @@ def test_learner_options_section_names_the_recipe_and_an_unscreened_combination(
     assert says in text
     assert "| Action: absolute horizon, residual around N*, or categorical on the grid | `residual` | 8.00 [7.00, 9.00] | 2.00 [1.00, 3.00] | better |" in text
     assert text.count("without a screen of the combination") == (len(recipe) > 1)
+
+
+
+def test_a_system_of_the_report_computed_in_a_worker_is_the_same(project, tmp_path):
+    """The stage ``report`` computes each system in a worker process of the pool: its metrics,
+    protocol (bootstrap intervals) included, are byte for byte the ones computed in this process."""
+    import shutil
+
+    import yaml
+
+    from ahmpc.analysis.report import system_report
+    from ahmpc.config import load_config
+    from ahmpc.runtime.pool import run_pool
+    from ahmpc.stages import report as report_stage
+
+    root = tmp_path / "root"
+    shutil.copytree(project, root)
+    rec = records.Records(root)
+    for kind in ("fixed", "rl", "baselines", "headroom"):  # every episode column
+        eps = pd.read_csv(rec.episodes("cart_pendulum", kind))
+        eps.assign(**{c: 0 for c in records.EPISODE_COLUMNS if c not in eps}).assign(
+            performance=eps.total, steps=100, mean_N=10.0, mean_solve_time_ms=1.0, violation=False,
+            goal_reached=False).to_csv(rec.episodes("cart_pendulum", kind), index=False)
+    rec.training_curve("cart_pendulum").parent.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame({"step": [0, 100, 200] * 2, "seed": [0] * 3 + [1] * 3,
+                  "total": [12.0, 10.0, 10.1, 13.0, 11.0, 10.9]}).to_csv(rec.training_curve("cart_pendulum"), index=False)
+    raw = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    raw["statistics"] = {"seed": STATS.seed, "reps": STATS.reps, "confidence": STATS.confidence}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(raw))
+    cfg = load_config(params)
+    here = system_report(root, "cart_pendulum", cfg)
+    (there,) = run_pool(report_stage._system, [(root, "cart_pendulum", cfg)], 1, "report")
+    assert "protocol_not_computed" not in here[0] and here[2] is not None and "rl" in here[0]
+    dump = lambda m: json.dumps(metrics.clean(m), indent=1, allow_nan=False)  # noqa: E731 - as report writes it
+    assert dump(there[0]) == dump(here[0])
+    assert there[1].equals(here[1]) and there[2].table.equals(here[2].table)

@@ -28,8 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from ahmpc.runtime.floor import _markdown, stage_report, table
+from ahmpc.tally import PARTS
 
-SOLVER_PARTS = ("solver_ok", "solver_failed", "fallback", "extra_starts")  # the wall split's solver time
+# the parts of the wall split spent in the solver (every other part of ahmpc.tally.PARTS is not)
+SOLVER_PARTS = tuple(p for p in PARTS if p not in ("refits", "sac_gradient_steps"))
 
 
 def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]]:
@@ -57,7 +59,7 @@ def recomputed(root: Path, bench_dir: Path | None = None) -> list[dict[str, Any]
             if every:
                 row["stage simd"] = " ".join(data.get("cpu_simd") or ["not recorded"])
                 row["bench simd"] = "; ".join(f"{name}: {_simd(bench_dir / name)}" for name in sorted(set(used.values())))
-                solver = sum(data.get("split", {}).get("wall_s", {}).get(p, 0.0) for p in SOLVER_PARTS)
+                solver = sum(data["split"]["wall_s"][p] for p in SOLVER_PARTS)  # written with the work counts
                 row["solver / floor"] = solver / report["floor_s"]
                 row["rest / floor"] = (timing["wall_s"] - solver) / report["floor_s"]
             out.append(row)
