@@ -290,7 +290,6 @@ def test_a_system_of_the_report_computed_in_a_worker_is_the_same(project, tmp_pa
     from ahmpc.analysis.report import system_report
     from ahmpc.config import load_config
     from ahmpc.runtime.pool import run_pool
-    from ahmpc.stages import report as report_stage
 
     root = tmp_path / "root"
     shutil.copytree(project, root)
@@ -309,8 +308,22 @@ def test_a_system_of_the_report_computed_in_a_worker_is_the_same(project, tmp_pa
     params.write_text(yaml.safe_dump(raw))
     cfg = load_config(params)
     here = system_report(root, "cart_pendulum", cfg)
-    (there,) = run_pool(report_stage._system, [(root, "cart_pendulum", cfg)], 1, "report")
+    (there,) = run_pool(system_report, [(root, "cart_pendulum", cfg)], 1, "report")
     assert "protocol_not_computed" not in here[0] and here[2] is not None and "rl" in here[0]
     dump = lambda m: json.dumps(metrics.clean(m), indent=1, allow_nan=False)  # noqa: E731 - as report writes it
     assert dump(there[0]) == dump(here[0])
     assert there[1].equals(here[1]) and there[2].table.equals(here[2].table)
+
+
+def test_a_jobs_missing_input_leaves_the_pool_as_the_users_error(tmp_path):
+    """A pool job's :class:`~ahmpc.errors.UserError` is raised as it is (the user's one line,
+    exit status 2), not wrapped as a failed job."""
+    from ahmpc.analysis.report import system_report
+    from ahmpc.config import load_config
+    from ahmpc.errors import MissingInput
+    from ahmpc.runtime.pool import run_pool
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "params.yaml")
+    with pytest.raises(MissingInput, match=r"cart_pendulum_fixed_episodes\.csv not found") as exc:
+        run_pool(system_report, [(tmp_path, "cart_pendulum", cfg)], 1, "report")
+    assert "job 1 of 1" not in str(exc.value)

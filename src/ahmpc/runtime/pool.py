@@ -14,7 +14,7 @@ from typing import Any, Callable, Iterable
 
 import ahmpc
 from ahmpc.runtime.files import in_scratch
-from ahmpc.errors import StageFailure
+from ahmpc.errors import StageFailure, UserError
 from ahmpc.runtime.signals import Interrupted, Signals, interruptible, pin_threads, stop_children, worker_init
 from ahmpc.tally import TALLY, job_tally
 
@@ -43,8 +43,10 @@ def run_pool(fn: Callable, jobs: Iterable[tuple], workers: int, label: str, back
     raised within seconds. Any other failure, a job's exception, a worker that died (killed, out
     of memory, ended by the solve watchdog of :mod:`ahmpc.mpc.buffered`) or an error of the stage
     process (``on_done`` on a full disk), does the same and raises
-    :class:`~ahmpc.errors.StageFailure` with one line saying what failed; jobs that finished
-    before are stored by then (``on_done``).
+    :class:`~ahmpc.errors.StageFailure` with one line saying what failed; a job's
+    :class:`~ahmpc.errors.UserError` (a bad or missing input) is raised as it is, so the stage
+    ends in the user's one line naming the file (exit status 2). Jobs that finished before are
+    stored by then (``on_done``).
 
     Every job returns the tally of its work (:mod:`ahmpc.tally`) beside its result; the
     tallies of the finished jobs are added to the stage process's :data:`~ahmpc.tally.TALLY`
@@ -96,13 +98,15 @@ def _run_processes(fn: Callable, jobs: list[tuple], workers: int, label: str,
                     results[i] = fut.result()
                     on_done(i, results[i])  # kept before the failure of another job is raised
                     print(f"[{label}] {len(results)}/{len(jobs)} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+                if failed is not None and isinstance(failed.exception(), UserError):
+                    raise failed.exception()  # a bad or missing input: the user's one line, not a job failure
                 if failed is not None:
                     raise StageFailure(f"[{label}] {_job_failure(futures[failed], len(jobs), failed.exception(), pool)}; "
                                        f"{_kept(results, jobs)}")
         except BaseException as exc:  # an interrupt, a job's failure, or an error of this process (ENOSPC)
             received.ack()
             _stop_pool(pool)
-            if isinstance(exc, (KeyboardInterrupt, StageFailure)):
+            if isinstance(exc, (KeyboardInterrupt, StageFailure, UserError)):
                 raise
             if isinstance(exc, Exception):
                 raise StageFailure(f"[{label}] stopped by an error of the stage process ({_describe(exc)}); "

@@ -14,23 +14,11 @@ import os
 from pathlib import Path
 
 from ahmpc.config import SYSTEMS
-from ahmpc.errors import UserError
 from ahmpc.runtime.cli import cli, load, parser
 
 
-def _system(root: Path, system: str, cfg):
-    """A pool job: one system's part of the report, or the user's error (a missing input), which
-    the stage raises as it is (one line naming the file, exit status 2), not as a failed job."""
-    from ahmpc.analysis.report import system_report
-
-    try:
-        return system_report(root, system, cfg)
-    except UserError as exc:
-        return exc
-
-
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.analysis.report import write_outputs
+    from ahmpc.analysis.report import system_report, write_outputs
     from ahmpc.rollout.records import Records
     from ahmpc.runtime.pool import run_pool
 
@@ -38,11 +26,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     cfg = load(args)
     root = Records(args.root).root
-    parts = run_pool(_system, [(root, system, cfg) for system in SYSTEMS], min(len(SYSTEMS), os.cpu_count() or 1),
-                     "report")
-    for part in parts:
-        if isinstance(part, UserError):
-            raise part
+    parts = run_pool(system_report, [(root, system, cfg) for system in SYSTEMS], os.cpu_count() or 1, "report")
     results, metrics = write_outputs(cfg, root, dict(zip(SYSTEMS, parts)))
     print(f"[report] wrote {results} and {metrics}")
     for system, m in json.loads(metrics.read_text()).items():
