@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from ahmpc.envs import make_plant
-from ahmpc.logging.rerun import read_entity_counts, read_static_entities, record_episode
-from ahmpc.logging.scene import Lines, Scene
+from ahmpc.logging import rerun as recording
+from ahmpc.logging.rerun import read_entity_counts, read_entity_rows, read_static_entities, record_episode
+from ahmpc.logging.scene import Lines, Points, Scene
 
 T = 7
 
@@ -72,6 +73,43 @@ def test_collision_avoidance_recording(cfg, tmp_path):
     assert {"title", "world/obstacles/true", "world/reference_path", "world/goal"} <= static
     for entity in ("world/obstacles/true", "world/reference_path", "world/goal"):
         assert counts[entity] == 0
+
+
+def _row_logged(path, scene, steps) -> None:
+    """The reference: every value of every step with its own ``log`` call (what the columns stand for)."""
+    import rerun as rr
+
+    stream = rr.RecordingStream("reference", make_default=False, make_thread_default=False)
+    stream.set_log_tick_enabled(False)
+    stream.set_log_time_enabled(False)
+    stream.save(path)
+    for step in steps:
+        stream.set_time("step", sequence=step["t"])
+        for entity, value in recording._step_values(scene, step):
+            stream.log(entity, rr.Scalars([value]) if isinstance(value, float) else recording._archetype(value))
+    stream.flush()
+    stream.disconnect()
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_columns_hold_the_rows_of_one_log_call_per_step(cfg, tmp_path, system):
+    plant = make_plant(cfg, system)
+    steps = _steps(plant, 2, [2 + 2 * t for t in range(T)])
+    steps[3]["drawing"] = plant.recording_frame(steps[3]["x"], np.full((9, plant.model.nx), np.nan), plant.mpc_parameters(8))
+    del steps[4]["solve_time_s"]  # a step without a value: no row, not a cleared one
+    for t, step in enumerate(steps):  # a drawing whose number of instances and components change
+        labels = [f"p{i}" for i in range(t + 1)] if t % 2 else None
+        step["drawing"].drawing["test/points"] = Points(np.arange(2.0 * (t + 1)).reshape(-1, 2), (1, 2, 3), 0.1, labels)
+    columns = read_entity_rows(record_episode(tmp_path / "columns.rrd", plant.recording_scene(), steps))
+    _row_logged(tmp_path / "rows.rrd", plant.recording_scene(), steps)
+    rows = read_entity_rows(tmp_path / "rows.rrd")
+    assert columns == rows
+    assert 4 not in columns["mpc/solve_time_ms"] and len(columns["mpc/N"]) == T
+    assert columns["mpc/N"][5] == {"Scalars:scalars": [12.0]}
+    assert len(columns["test/points"][4]["Points2D:positions"]) == 5 and "Points2D:labels" not in columns["test/points"][4]
+    assert columns["test/points"][5]["Points2D:labels"] == [f"p{i}" for i in range(6)]
+    drawn = [e for e in columns if e.startswith("world/")]
+    assert drawn and all(len(columns[e]) >= T - 1 for e in drawn)
 
 
 def test_the_drawing_follows_the_config(cfg):

@@ -7,7 +7,9 @@ the systems: what is drawn comes from the plant as a :class:`~ahmpc.logging.scen
 through an explicit :class:`rerun.RecordingStream` (never the global one), saved to a file sink;
 no viewer is ever spawned, so several recordings can be written from one process.
 
-Timeline: one sequence timeline ``"step"`` = the plant time step ``t``. The automatic
+Timeline: one sequence timeline ``"step"`` = the plant time step ``t``. An episode's rows are
+sent per entity in columns (``send_columns``): the same rows as one ``log`` call per step, a
+tenth of the time. The automatic
 ``log_tick`` / ``log_time`` timelines are disabled, so recordings are deterministic apart from
 row/recording ids.
 
@@ -40,7 +42,7 @@ from __future__ import annotations
 
 import os
 import uuid
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +51,7 @@ import rerun as rr
 
 from ahmpc.logging.scene import C_PLANT, C_PRED, Arrows, Boxes, Circles, FrameDrawing, Lines, Points, Primitive, Scene
 
-__all__ = ["record_episode", "read_entity_counts", "read_static_entities"]
+__all__ = ["record_episode", "read_entity_counts", "read_entity_rows", "read_static_entities"]
 
 C_COST = {
     "stage": (31, 119, 180),
@@ -59,32 +61,36 @@ C_COST = {
 }
 
 
-def _scalar(stream: rr.RecordingStream, entity: str, value: Any) -> None:
-    if value is None:
-        return
-    # NaN would still be a row; rerun shows it as a gap, which is what we want for "no value".
-    stream.log(entity, rr.Scalars([float(value)]))
-
-
 def _series_style(stream: rr.RecordingStream, entity: str, name: str, color: tuple[int, int, int]) -> None:
     stream.log(entity, rr.SeriesLines(names=[name], colors=[color]), static=True)
 
 
-def _archetype(p: Primitive) -> Any:
-    """The rerun archetype of a drawing primitive."""
+def _components(p: Primitive) -> tuple[type, dict[str, Any]]:
+    """The rerun archetype of a drawing primitive and its components' instances (one list or array
+    per component, ``None`` for a component the primitive leaves out)."""
     if isinstance(p, Lines):
-        return rr.LineStrips2D([np.asarray(s, dtype=float) for s in p.strips], colors=[p.color], radii=[p.radius])
+        return rr.LineStrips2D, {"strips": [np.asarray(s, dtype=float) for s in p.strips], "colors": [p.color],
+                                 "radii": [p.radius]}
     if isinstance(p, Points):
-        return rr.Points2D(np.asarray(p.points, dtype=float), radii=[p.radius], colors=[p.color], labels=p.labels)
+        return rr.Points2D, {"positions": np.asarray(p.points, dtype=float).reshape(-1, 2), "radii": [p.radius],
+                             "colors": [p.color], "labels": p.labels}
     if isinstance(p, Circles):
         radii = np.asarray(p.radii, dtype=float).reshape(-1, 1)
-        return rr.Ellipses2D(centers=np.asarray(p.centers, dtype=float), half_sizes=np.repeat(radii, 2, axis=1),
-                             colors=[p.color], labels=p.labels)
+        return rr.Ellipses2D, {"centers": np.asarray(p.centers, dtype=float).reshape(-1, 2),
+                               "half_sizes": np.repeat(radii, 2, axis=1), "colors": [p.color], "labels": p.labels}
     if isinstance(p, Boxes):
-        return rr.Boxes2D(centers=p.centers, half_sizes=p.half_sizes, colors=[p.color])
+        return rr.Boxes2D, {"centers": np.asarray(p.centers, dtype=float).reshape(-1, 2),
+                            "half_sizes": np.asarray(p.half_sizes, dtype=float).reshape(-1, 2), "colors": [p.color]}
     if isinstance(p, Arrows):
-        return rr.Arrows2D(origins=p.origins, vectors=p.vectors, colors=[p.color])
+        return rr.Arrows2D, {"origins": np.asarray(p.origins, dtype=float).reshape(-1, 2),
+                             "vectors": np.asarray(p.vectors, dtype=float).reshape(-1, 2), "colors": [p.color]}
     raise TypeError(f"not a drawing primitive: {type(p).__name__}")
+
+
+def _archetype(p: Primitive) -> Any:
+    """The rerun archetype of a drawing primitive (one row)."""
+    archetype, components = _components(p)
+    return archetype(**{k: v for k, v in components.items() if v is not None})
 
 
 def _log_static(stream: rr.RecordingStream, scene: Scene, title: str) -> None:
@@ -106,25 +112,50 @@ def _log_static(stream: rr.RecordingStream, scene: Scene, title: str) -> None:
         stream.log(entity, _archetype(primitive), static=True)
 
 
-def _log_step(stream: rr.RecordingStream, scene: Scene, step: Mapping[str, Any]) -> None:
+def _step_values(scene: Scene, step: Mapping[str, Any]) -> Iterator[tuple[str, float | Primitive]]:
+    """``(entity, value)`` of everything one step logs: a float for a scalar series, a primitive
+    for a drawing."""
     for kind, key, names in (("state", "x", scene.state_names), ("input", "u", scene.input_names)):
         values = step.get(key)
         if values is not None:
             for name, v in zip(names, np.asarray(values, dtype=float).reshape(-1)):
-                _scalar(stream, f"plant/{kind}/{name}", v)
-    _scalar(stream, "mpc/N", step.get("N"))
-    if step.get("solve_time_s") is not None:
-        _scalar(stream, "mpc/solve_time_ms", 1e3 * float(step["solve_time_s"]))
-    if step.get("success") is not None:
-        _scalar(stream, "mpc/success", 1.0 if bool(step["success"]) else 0.0)
-    _scalar(stream, "cost/stage", step.get("stage_cost"))
-    for part in ("performance", "computation", "constraint"):
-        _scalar(stream, f"cost/{part}", step.get(f"cost_{part}"))
+                yield f"plant/{kind}/{name}", float(v)
+    scalars = {"mpc/N": step.get("N"),
+               "mpc/solve_time_ms": None if step.get("solve_time_s") is None else 1e3 * float(step["solve_time_s"]),
+               "mpc/success": None if step.get("success") is None else float(bool(step["success"])),
+               "cost/stage": step.get("stage_cost"),
+               **{f"cost/{part}": step.get(f"cost_{part}") for part in ("performance", "computation", "constraint")}}
     drawn: FrameDrawing = step.get("drawing") or FrameDrawing()
-    for entity, value in drawn.series.items():
-        _scalar(stream, entity, value)
-    for entity, primitive in drawn.drawing.items():
-        stream.log(entity, _archetype(primitive))
+    for entity, value in {**scalars, **drawn.series}.items():
+        if value is not None:  # NaN is still a row: rerun shows it as a gap, what "no value" should look like
+            yield entity, float(value)
+    yield from drawn.drawing.items()
+
+
+def _send_entity(stream: rr.RecordingStream, entity: str, rows: list[tuple[int, float | Primitive]]) -> None:
+    """All rows of one entity in columns (``rr.send_columns``): the same rows as one ``log`` call
+    per step, without its per-call cost. Rows of a drawing are grouped by archetype and by the
+    components they have, so that a component a row leaves out is not cleared in it."""
+    if isinstance(rows[0][1], float):
+        groups = {None: rows}
+    else:
+        groups = {}
+        for t, p in rows:
+            archetype, components = _components(p)
+            groups.setdefault((archetype, tuple(k for k, v in components.items() if v is not None)), []).append(
+                (t, components))
+    for key, group in groups.items():
+        times = rr.TimeColumn("step", sequence=[t for t, _ in group])
+        if key is None:
+            stream.send_columns(entity, indexes=[times], columns=rr.Scalars.columns(scalars=[v for _, v in group]))
+            continue
+        archetype, names = key
+        columns = []
+        for name in names:
+            parts = [components[name] for _, components in group]
+            values = np.concatenate(parts) if isinstance(parts[0], np.ndarray) else [v for part in parts for v in part]
+            columns += list(archetype.columns(**{name: values}).partition([len(part) for part in parts]))
+        stream.send_columns(entity, indexes=[times], columns=columns)
 
 
 def record_episode(path: str | Path, scene: Scene, steps: list[dict], title: str = "") -> Path:
@@ -152,9 +183,13 @@ def record_episode(path: str | Path, scene: Scene, steps: list[dict], title: str
         if title:
             stream.send_recording_name(title)
         _log_static(stream, scene, title)
+        rows: dict[str, list[tuple[int, float | Primitive]]] = {}
         for i, step in enumerate(steps):
-            stream.set_time("step", sequence=int(step.get("t", i)))
-            _log_step(stream, scene, step)
+            t = int(step.get("t", i))
+            for entity, value in _step_values(scene, step):
+                rows.setdefault(entity, []).append((t, value))
+        for entity, entity_rows in rows.items():
+            _send_entity(stream, entity, entity_rows)
         stream.flush()
         stream.disconnect()  # drops the file sink: footer written, file closed
         os.replace(tmp, path)
@@ -203,3 +238,20 @@ def read_static_entities(path: str | Path) -> set[str]:
         for chunk in _iter_chunks(path)
         if chunk.is_static and not chunk.entity_path.lstrip("/").startswith("__")
     }
+
+
+def read_entity_rows(path: str | Path, timeline: str = "step") -> dict[str, dict[int, dict[str, Any]]]:
+    """Per entity path (without leading ``/``), its rows on ``timeline``: step -> component name
+    (e.g. ``"Scalars:scalars"``) -> the logged value (as a Python list); static data and rerun's
+    own columns (row ids, other timelines) left out."""
+    rows: dict[str, dict[int, dict[str, Any]]] = {}
+    for chunk in _iter_chunks(path):
+        entity = chunk.entity_path.lstrip("/")
+        if entity.startswith("__") or chunk.is_static or timeline not in chunk.timeline_names or chunk.is_empty:
+            continue
+        batch = chunk.to_record_batch()
+        components = [n for n in batch.schema.names if ":" in n and not n.startswith("rerun.")]
+        by_step = rows.setdefault(entity, {})
+        for row in batch.select([timeline, *components]).to_pylist():
+            by_step.setdefault(int(row[timeline]), {}).update({k: row[k] for k in components if row[k] is not None})
+    return rows
