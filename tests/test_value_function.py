@@ -15,6 +15,7 @@ from ahmpc.value_function import (
     fit_quadratic,
     n_params,
     n_step_targets,
+    polyak_average,
 )
 
 
@@ -393,3 +394,36 @@ def test_learner_terminal_episodes_do_not_bootstrap() -> None:
     vf = learner.fit()
     assert vf.P[0, 0] == pytest.approx(1.0, rel=1e-5)
     assert abs(vf.q[0]) < 1e-5 and abs(vf.c) < 1e-5
+
+
+@pytest.mark.parametrize("options", [dict(structure="diagonal", lower_bound="zero", polyak=0.5),
+                                     dict(structure="full", violation="penalty", n_step=5)])
+def test_a_refit_is_its_sweeps_from_scratch_bit_for_bit(options) -> None:
+    """The learner computes the targets' windows and the fit's design once per refit and the
+    buffer's arrays once per transition; every refit must still be the definition: each sweep
+    ``n_step_targets`` with the fit so far, then ``fit_quadratic`` on the whole buffer, then the
+    Polyak step. Exact equality: the shortcut must compute the same numbers, not close ones."""
+    cfg = _cfg(**options)
+    learner = ValueFunctionLearner(nz=3, cfg=cfg, gamma=0.95, anchor=(1,))
+    rng = np.random.default_rng(12)
+    expected = QuadraticValueFunction.zero(3)
+    for fit in range(3):
+        for i in range(cfg.refit_every):
+            z = rng.normal(size=3) * [1.0, 5.0, 0.1]
+            learner.add(z, float(z @ z + rng.random()), 0.8 * z, terminated=i == 7, episode_end=i % 9 == 8,
+                        terminal_value=float(i), refit=False)
+        data = learner.arrays()
+        reference = {k: np.array(v) for k, v in (("z", learner._z), ("l", learner._l), ("z_next", learner._z_next),
+                                                ("terminated", learner._terminated),
+                                                ("episode_end", learner._episode_end),
+                                                ("terminal_value", learner._terminal_value))}
+        assert all(np.array_equal(data[k], reference[k].reshape(data[k].shape)) for k in reference)
+        data["l"][:] = np.nan  # the caller's copy: the buffer does not change
+        vf = expected
+        tv = reference["terminal_value"] if cfg.violation == "penalty" else None
+        for _ in range(cfg.iterations):
+            y = n_step_targets(reference["l"], reference["z_next"], reference["terminated"],
+                               reference["episode_end"], 0.95, cfg.n_step, vf, tv)
+            vf = fit_quadratic(reference["z"], y, cfg.ridge, cfg.solver, cfg.structure, (1,), cfg.lower_bound)
+        expected = vf if fit == 0 else polyak_average(expected, vf, cfg.polyak)
+        assert np.array_equal(learner.fit().theta, expected.theta), fit

@@ -38,6 +38,7 @@ Public interface (other modules rely on it):
 
 from __future__ import annotations
 
+import functools
 import json
 import warnings
 from collections.abc import Callable, Sequence
@@ -276,36 +277,55 @@ def n_step_targets(
 
     The cost is ``O(T * n)`` numpy work with a Python loop over the ``n`` window offsets only.
     """
-    l, z_next, terminated, episode_end, terminal_value = _checked_transitions(l, z_next, terminated, episode_end,
-                                                                              gamma, n, terminal_value)
-    T = l.shape[0]
-    if T == 0:
-        return np.zeros(0)
+    return NStepTargets(l, z_next, terminated, episode_end, gamma, n, terminal_value)(V)
 
-    ends = episode_end | terminated
-    ends[-1] = True
-    t = np.arange(T)
-    end_idx = np.flatnonzero(ends)
-    # Last transition of t's episode: the first end at or after t.
-    episode_last = end_idx[np.searchsorted(end_idx, t, side="left")]
-    last = np.minimum(t + (n - 1), episode_last)  # last transition of t's window
-    length = last - t + 1  # n'
 
-    # Discounted window sums, accumulated over the n offsets (never a T*n Python loop).
-    acc = np.zeros(T)
-    for k in range(n):
-        active = k < length
-        if not active.any():
-            break
-        idx = np.minimum(t + k, T - 1)
-        acc += np.where(active, gamma**k * l[idx], 0.0)
+class NStepTargets:
+    """The n-step targets of :func:`n_step_targets` on one buffer, for any value function: the
+    windows and their discounted cost sums (which do not depend on ``V``) are computed once,
+    each call adds a value function's bootstrap. Fitted value iteration calls it once per
+    sweep on the same buffer; the targets are the same numbers as :func:`n_step_targets`'."""
 
-    # Evaluate V once on all successors; a window's bootstrap is V at its last successor.
-    v_next = np.asarray(V(z_next), dtype=np.float64).reshape(-1)
-    if v_next.shape != (T,):
-        raise ValueError(f"V must map ({T}, nz) to ({T},), got shape {v_next.shape}")
-    bootstrap = np.power(gamma, length) * np.where(terminated[last], terminal_value[last], v_next[last])
-    return acc + bootstrap
+    def __init__(self, l: np.ndarray, z_next: np.ndarray, terminated: np.ndarray, episode_end: np.ndarray,
+                 gamma: float, n: int, terminal_value: np.ndarray | None = None) -> None:
+        l, z_next, terminated, episode_end, terminal_value = _checked_transitions(l, z_next, terminated,
+                                                                                  episode_end, gamma, n, terminal_value)
+        self.T = T = l.shape[0]
+        self.z_next, self.terminated, self.terminal_value, self.gamma = z_next, terminated, terminal_value, gamma
+        if T == 0:
+            return
+        ends = episode_end | terminated
+        ends[-1] = True
+        t = np.arange(T)
+        end_idx = np.flatnonzero(ends)
+        # Last transition of t's episode: the first end at or after t.
+        episode_last = end_idx[np.searchsorted(end_idx, t, side="left")]
+        self.last = last = np.minimum(t + (n - 1), episode_last)  # last transition of t's window
+        self.length = length = last - t + 1  # n'
+
+        # Discounted window sums, accumulated over the n offsets (never a T*n Python loop).
+        acc = np.zeros(T)
+        for k in range(n):
+            active = k < length
+            if not active.any():
+                break
+            idx = np.minimum(t + k, T - 1)
+            acc += np.where(active, gamma**k * l[idx], 0.0)
+        self.window_sums = acc
+
+    def __call__(self, V: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """The ``(T,)`` targets with ``V``, called once on all successors ``z_next``."""
+        T = self.T
+        if T == 0:
+            return np.zeros(0)
+        # Evaluate V once on all successors; a window's bootstrap is V at its last successor.
+        v_next = np.asarray(V(self.z_next), dtype=np.float64).reshape(-1)
+        if v_next.shape != (T,):
+            raise ValueError(f"V must map ({T}, nz) to ({T},), got shape {v_next.shape}")
+        last = self.last
+        bootstrap = np.power(self.gamma, self.length) * np.where(self.terminated[last], self.terminal_value[last],
+                                                                 v_next[last])
+        return self.window_sums + bootstrap
 
 
 # --------------------------------------------------------------------------------------------
@@ -449,9 +469,15 @@ def _fit_problem(nz: int, structure: str, anchor: tuple[int, ...] = (), lower_bo
     return fp
 
 
+@functools.cache
+def _installed_solvers() -> frozenset[str]:
+    """cvxpy's installed solvers (asked once per process: each ask imports and probes them all)."""
+    return frozenset(cp.installed_solvers())
+
+
 def _solve(fp: _FitProblem, solver: str) -> tuple[np.ndarray, np.ndarray, float]:
     """Solve with ``solver``, then the other installed fallbacks; raise RuntimeError if all fail."""
-    installed = set(cp.installed_solvers())
+    installed = _installed_solvers()
     candidates = [solver] + [s for s in ("CLARABEL", "SCS") if s != solver and s in installed]
     errors: list[str] = []
     for name in candidates:
@@ -544,24 +570,50 @@ def fit_quadratic(
         ValueError: on bad shapes or non-finite data.
         RuntimeError: if every solver failed.
     """
-    z, y, anchor = _checked_fit_inputs(z, y, ridge, structure, anchor, lower_bound)
-    n = _normalised(z, y)
-    rows, cols = _triu(z.shape[1], structure)
-    F, g, w_free = _normal_equations(n, rows, cols, ridge)
-    P_n, q_n, c_n = _solve_normalised(n, rows, cols, F, g, w_free, solver, structure, anchor, lower_bound)
-    return _to_raw(n, *_projected(n, P_n, q_n, c_n, structure, lower_bound), anchor, lower_bound)
+    return QuadraticDesign(z, ridge, structure, anchor, lower_bound, n_targets=np.asarray(y).size).fit(y, solver)
 
 
-def _checked_fit_inputs(z: np.ndarray, y: np.ndarray, ridge: float, structure: str, anchor: Sequence[int],
-                        lower_bound: str) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-    """``z`` as ``(N, nz)``, ``y`` as ``(N,)`` and the sorted anchor indices, checked (:func:`fit_quadratic`)."""
+class QuadraticDesign:
+    """The part of :func:`fit_quadratic` that depends on ``z`` only (its normalisation, the
+    features, the regularised normal matrix and its square root), computed once; :meth:`fit`
+    fits targets ``y`` to it. Fitted value iteration fits new targets to the same buffer every
+    sweep; each fit is the same numbers as :func:`fit_quadratic` on ``(z, y)``."""
+
+    def __init__(self, z: np.ndarray, ridge: float = 1e-6, structure: str = "full", anchor: Sequence[int] = (),
+                 lower_bound: str = "none", n_targets: int | None = None) -> None:
+        z, anchor = _checked_design(z, ridge, structure, anchor, lower_bound, n_targets)
+        self.z_shape, self.structure, self.anchor, self.lower_bound = z.shape, structure, anchor, lower_bound
+        self.mu, self.s, self.constant, self.zn = _normalised_z(z)
+        self.rows, self.cols = _triu(z.shape[1], structure)
+        self.Phi, self.U, self.pos, self.lam, self.sqrt_lam, self.F = _normal_matrix(self.zn, self.constant, self.rows,
+                                                                                     self.cols, ridge)
+
+    def fit(self, y: np.ndarray, solver: str = "CLARABEL") -> QuadraticValueFunction:
+        """The PSD-constrained fit to ``y`` (``(N,)``, finite), :func:`fit_quadratic`'s."""
+        y = np.asarray(y, dtype=np.float64).reshape(-1)
+        if y.shape[0] != self.z_shape[0]:
+            raise ValueError(f"z must be (N, nz) and y (N,) with N >= 1, got {self.z_shape} and {y.shape}")
+        if not np.all(np.isfinite(y)):
+            raise ValueError("z and y must be finite")
+        n = _Normalised(self.zn, *_normalised_y(y), self.mu, self.s, self.constant)
+        g, w_free = _right_hand_side(self.Phi, n.yn, self.U, self.pos, self.lam, self.sqrt_lam)
+        structure, anchor, lower_bound = self.structure, self.anchor, self.lower_bound
+        P_n, q_n, c_n = _solve_normalised(n, self.rows, self.cols, self.F, g, w_free, solver, structure, anchor,
+                                          lower_bound)
+        return _to_raw(n, *_projected(n, P_n, q_n, c_n, structure, lower_bound), anchor, lower_bound)
+
+
+def _checked_design(z: np.ndarray, ridge: float, structure: str, anchor: Sequence[int], lower_bound: str,
+                    n_targets: int | None) -> tuple[np.ndarray, tuple[int, ...]]:
+    """``z`` as ``(N, nz)`` and the sorted anchor indices, checked (:func:`fit_quadratic`);
+    ``n_targets``: the number of targets to come, if known (checked against ``N`` first)."""
     z = np.asarray(z, dtype=np.float64)
     if z.ndim == 1:
         z = z[:, None]
-    y = np.asarray(y, dtype=np.float64).reshape(-1)
-    if z.ndim != 2 or z.shape[0] != y.shape[0] or z.shape[0] < 1 or z.shape[1] < 1:
-        raise ValueError(f"z must be (N, nz) and y (N,) with N >= 1, got {z.shape} and {y.shape}")
-    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(y))):
+    N = z.shape[0] if n_targets is None else n_targets
+    if z.ndim != 2 or z.shape[0] != N or z.shape[0] < 1 or z.shape[1] < 1:
+        raise ValueError(f"z must be (N, nz) and y (N,) with N >= 1, got {z.shape} and ({N},)")
+    if not np.all(np.isfinite(z)):
         raise ValueError("z and y must be finite")
     if ridge < 0:
         raise ValueError(f"ridge must be >= 0, got {ridge}")
@@ -571,7 +623,7 @@ def _checked_fit_inputs(z: np.ndarray, y: np.ndarray, ridge: float, structure: s
     anchor = tuple(sorted({int(i) for i in anchor}))
     if any(not 0 <= i < nz for i in anchor):
         raise ValueError(f"anchor indices must lie in 0..{nz - 1}, got {list(anchor)}")
-    return z, y, anchor
+    return z, anchor
 
 
 @dataclass(frozen=True)
@@ -581,40 +633,44 @@ class _Normalised:
 
     zn: np.ndarray
     yn: np.ndarray
+    y_mean: float
+    y_scale: float
     mu: np.ndarray
     s: np.ndarray
     constant: np.ndarray  # (nz,) bool: a numerically constant column of z
-    y_mean: float
-    y_scale: float
 
 
-def _normalised(z: np.ndarray, y: np.ndarray) -> _Normalised:
+def _normalised_z(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``mu, s, constant, zn`` of step 1."""
     mu = z.mean(axis=0)
     std = z.std(axis=0)
     constant = std <= _STD_FLOOR * np.maximum(1.0, np.abs(mu))
     s = np.where(constant, 1.0, std)
     zn = (z - mu) / s
     zn[:, constant] = 0.0  # exact zeros: the mean is absorbed by the offset
+    return mu, s, constant, zn
+
+
+def _normalised_y(y: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """``yn, y_mean, y_scale`` of step 1."""
     y_mean = float(y.mean())
     y_std = float(y.std())
     y_scale = y_std if y_std > _Y_STD_FLOOR * max(1.0, abs(y_mean)) else 1.0
-    yn = (y - y_mean) / y_scale
-    return _Normalised(zn, yn, mu, s, constant, y_mean, y_scale)
+    return (y - y_mean) / y_scale, y_mean, y_scale
 
 
-def _normal_equations(n: _Normalised, rows: np.ndarray, cols: np.ndarray,
-                      ridge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step 2 of :func:`fit_quadratic`: ``F``, ``g`` with ``||F w - g||^2 = w'Mw - 2b'w + const``
-    for the features ``w = [triu(P_n), q_n, c_n]``, and the unconstrained minimiser ``w_free``."""
-    N, nz = n.zn.shape
-    constant = n.constant
+def _normal_matrix(zn: np.ndarray, constant: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                   ridge: float) -> tuple[np.ndarray, ...]:
+    """Step 2 of :func:`fit_quadratic`, its part without the targets: the features ``Phi`` of
+    ``w = [triu(P_n), q_n, c_n]``, the eigen-decomposition ``U, lam`` (``pos``: the eigenvalues
+    kept, ``sqrt_lam``) of the regularised normal matrix ``M`` and ``F`` with ``F'F = M``."""
+    N, nz = zn.shape
     # off-diagonal P entries appear twice in z'Pz
     off = rows != cols
-    quad = n.zn[:, rows] * n.zn[:, cols]
+    quad = zn[:, rows] * zn[:, cols]
     quad[:, off] *= 2.0
-    Phi = np.hstack([quad, n.zn, np.ones((N, 1))])
+    Phi = np.hstack([quad, zn, np.ones((N, 1))])
     A = Phi.T @ Phi / N
-    b = Phi.T @ n.yn / N
     # Ridge on ||P_n||_F^2 (off-diagonals count twice) and ||q_n||^2; none on the offset.
     r = np.concatenate([np.where(off, 2.0 * ridge, ridge), np.full(nz, ridge), [0.0]])
     # Coefficients touching a constant column have zero features: pin them to zero.
@@ -628,9 +684,17 @@ def _normal_equations(n: _Normalised, rows: np.ndarray, cols: np.ndarray,
     pos = lam > lam_tol
     sqrt_lam = np.sqrt(np.where(pos, lam, 0.0))
     F = sqrt_lam[:, None] * U.T
+    return Phi, U, pos, lam, sqrt_lam, F
+
+
+def _right_hand_side(Phi: np.ndarray, yn: np.ndarray, U: np.ndarray, pos: np.ndarray, lam: np.ndarray,
+                     sqrt_lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step 2 with the targets: ``g`` with ``||F w - g||^2 = w'Mw - 2b'w + const`` for
+    ``b = Phi'yn / N``, and the unconstrained minimiser ``w_free``."""
+    b = Phi.T @ yn / Phi.shape[0]
     g = np.where(pos, (U.T @ b) / np.where(pos, sqrt_lam, 1.0), 0.0)
     w_free = U @ np.where(pos, (U.T @ b) / np.where(pos, lam, 1.0), 0.0)  # pseudo-inverse of M
-    return F, g, w_free
+    return g, w_free
 
 
 def _solve_normalised(n: _Normalised, rows: np.ndarray, cols: np.ndarray, F: np.ndarray, g: np.ndarray,
@@ -741,6 +805,9 @@ class ValueFunctionLearner:
         self._terminated: list[bool] = []
         self._episode_end: list[bool] = []
         self._terminal_value: list[float] = []
+        self._arrays = {"z": np.zeros((0, nz)), "l": np.zeros(0), "z_next": np.zeros((0, nz)),
+                        "terminated": np.zeros(0, dtype=bool), "episode_end": np.zeros(0, dtype=bool),
+                        "terminal_value": np.zeros(0)}  # the first transitions as arrays (arrays())
 
     @classmethod
     def for_model(cls, model: Any, cfg: Config) -> ValueFunctionLearner:
@@ -788,16 +855,20 @@ class ValueFunctionLearner:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The buffer as arrays: ``z`` and ``z_next`` ``(T, nz)``, ``l`` and ``terminal_value``
-        ``(T,)``, flags bool ``(T,)``."""
-        T = len(self)
-        return {
-            "z": np.array(self._z, dtype=np.float64).reshape(T, self.nz),
-            "l": np.array(self._l, dtype=np.float64),
-            "z_next": np.array(self._z_next, dtype=np.float64).reshape(T, self.nz),
-            "terminated": np.array(self._terminated, dtype=bool),
-            "episode_end": np.array(self._episode_end, dtype=bool),
-            "terminal_value": np.array(self._terminal_value, dtype=np.float64),
-        }
+        ``(T,)``, flags bool ``(T,)``. Only the transitions added since the last call are
+        converted (the buffer only grows); the arrays returned are the caller's own."""
+        T, done = len(self), len(self._arrays["l"])
+        if done < T:
+            new = {
+                "z": np.array(self._z[done:], dtype=np.float64).reshape(T - done, self.nz),
+                "l": np.array(self._l[done:], dtype=np.float64),
+                "z_next": np.array(self._z_next[done:], dtype=np.float64).reshape(T - done, self.nz),
+                "terminated": np.array(self._terminated[done:], dtype=bool),
+                "episode_end": np.array(self._episode_end[done:], dtype=bool),
+                "terminal_value": np.array(self._terminal_value[done:], dtype=np.float64),
+            }
+            self._arrays = {k: np.concatenate([self._arrays[k], v]) for k, v in new.items()}
+        return {k: v.copy() for k, v in self._arrays.items()}
 
     def extend(self, arrays: dict[str, np.ndarray]) -> None:
         """Append stored transitions (the layout of :meth:`arrays`; ``terminal_value`` optional)
@@ -822,11 +893,12 @@ class ValueFunctionLearner:
         data = self.arrays()
         cfg = self.cfg
         terminal_value = data["terminal_value"] if cfg.violation == "penalty" else None
+        targets = NStepTargets(data["l"], data["z_next"], data["terminated"], data["episode_end"], self.gamma,
+                               cfg.n_step, terminal_value)
+        design = QuadraticDesign(data["z"], cfg.ridge, cfg.structure, self.anchor, cfg.lower_bound)
         vf = self.vf
         for _ in range(cfg.iterations):
-            y = n_step_targets(data["l"], data["z_next"], data["terminated"], data["episode_end"], self.gamma,
-                               cfg.n_step, vf, terminal_value)
-            vf = fit_quadratic(data["z"], y, cfg.ridge, cfg.solver, cfg.structure, self.anchor, cfg.lower_bound)
+            vf = design.fit(targets(vf), cfg.solver)
         self.vf = vf if self.n_fits == 0 else polyak_average(self.vf, vf, cfg.polyak)
         self.n_fits += 1
         return self.vf
