@@ -138,13 +138,16 @@ class QuadraticValueFunction:
         n_params(nz)  # validates nz
         return cls(P=np.zeros((nz, nz)), q=np.zeros(nz), c=0.0)
 
-    @property
+    @functools.cached_property
     def theta(self) -> np.ndarray:
         """Flat float64 vector ``[P.ravel() (row major), q, c]`` of length ``n_params(nz)``.
 
-        This is the layout in which the MPC receives the value function as NLP parameters.
+        This is the layout in which the MPC receives the value function as NLP parameters
+        (every closed-loop step asks for it): computed once, read-only like ``P`` and ``q``.
         """
-        return np.concatenate([self.P.ravel(order="C"), self.q, [self.c]]).astype(np.float64)
+        theta = np.concatenate([self.P.ravel(order="C"), self.q, [self.c]]).astype(np.float64)
+        theta.flags.writeable = False
+        return theta
 
     @classmethod
     def from_theta(cls, theta: np.ndarray, nz: int) -> QuadraticValueFunction:

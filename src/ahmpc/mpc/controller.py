@@ -98,33 +98,48 @@ class WarmStart:
     lam_x: np.ndarray
 
 
+def _shift_maps(o: OCP, n: OCP, shift: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(dst_w, src_w, dst_g, src_g)``: the entries of ``n``'s variables and constraints and the
+    entries of ``o``'s they take when advanced ``shift`` steps (:func:`_shift_w`), built once per
+    pair of horizons and shift (kept on ``n``)."""
+    key = (o.N, o.nw, o.ng, shift)
+    maps = n.derived.get(key)
+    if maps is None:
+        No, Nn = o.N, n.N
+        kx = np.minimum(np.arange(Nn + 1) + shift, No)
+        ku = np.minimum(np.arange(Nn) + shift, No - 1)
+        dst_w, src_w = [n.idx_x.ravel(), n.idx_u.ravel()], [o.idx_x[kx].ravel(), o.idx_u[ku].ravel()]
+        if n.idx_s.shape[1]:
+            ks = np.minimum(np.arange(1, Nn + 1) + shift, No)
+            dst_w.append(n.idx_s[1:].ravel())
+            src_w.append(o.idx_s[ks].ravel())
+        kg = np.minimum(np.arange(Nn) + shift, No - 1)
+        dst_g, src_g = [n.idx_init, n.idx_gap.ravel()], [o.idx_init, o.idx_gap[kg].ravel()]
+        if n.idx_path.shape[1]:
+            kp = np.minimum(np.arange(1, Nn + 1) + shift, No)
+            dst_g.append(n.idx_path[1:].ravel())
+            src_g.append(o.idx_path[kp].ravel())
+        maps = n.derived[key] = tuple(np.concatenate(m) for m in (dst_w, src_w, dst_g, src_g))
+    return maps
+
+
 def _shift_w(old: np.ndarray, o: OCP, n: OCP, shift: int, fill: np.ndarray) -> np.ndarray:
     """Map a variable-shaped vector of ``o`` onto ``n``, advanced ``shift`` steps in time.
 
     Stage ``k`` of the new problem takes stage ``k + shift`` of the old, the last stage
     repeated when the new horizon is longer (padding), dropped when shorter (truncation).
     """
+    dst, src, _, _ = _shift_maps(o, n, shift)
     new = fill.copy()
-    No, Nn = o.N, n.N
-    kx = np.minimum(np.arange(Nn + 1) + shift, No)
-    new[n.idx_x] = old[o.idx_x[kx]]
-    ku = np.minimum(np.arange(Nn) + shift, No - 1)
-    new[n.idx_u] = old[o.idx_u[ku]]
-    if n.idx_s.shape[1]:
-        ks = np.minimum(np.arange(1, Nn + 1) + shift, No)
-        new[n.idx_s[1:]] = old[o.idx_s[ks]]
+    new[dst] = old[src]
     return new
 
 
 def _shift_g(old: np.ndarray, o: OCP, n: OCP, shift: int) -> np.ndarray:
     """Same as :func:`_shift_w` for constraint-shaped vectors (multipliers)."""
+    _, _, dst, src = _shift_maps(o, n, shift)
     new = np.zeros(n.ng)
-    new[n.idx_init] = old[o.idx_init]
-    kg = np.minimum(np.arange(n.N) + shift, o.N - 1)
-    new[n.idx_gap] = old[o.idx_gap[kg]]
-    if n.idx_path.shape[1]:
-        kp = np.minimum(np.arange(1, n.N + 1) + shift, o.N)
-        new[n.idx_path[1:]] = old[o.idx_path[kp]]
+    new[dst] = old[src]
     return new
 
 
@@ -265,9 +280,12 @@ class MPC:
 
     def initial_guess(self, ocp: OCP, x0: np.ndarray) -> np.ndarray:
         """Cold start: every predicted state at ``x0``, inputs at 0 clipped into their box."""
-        w = np.zeros(ocp.nw)
+        template = ocp.derived.get("cold")
+        if template is None:  # the inputs' part, the same at every call
+            template = ocp.derived["cold"] = np.zeros(ocp.nw)
+            template[ocp.idx_u] = np.clip(0.0, self.model.u_lb, self.model.u_ub)
+        w = template.copy()
         w[ocp.idx_x] = x0
-        w[ocp.idx_u] = np.clip(0.0, self.model.u_lb, self.model.u_ub)
         return w
 
     # ------------------------------------------------------------------- solving

@@ -46,6 +46,7 @@ class OCP:
     solvers: dict = field(default_factory=dict)  # role -> BufferedSolver ("primary", "fallback")
     objective: ca.Function | None = None  # J(w, p), for cost checks
     nlp: dict | None = None  # symbolic problem, for solvers built later
+    derived: dict = field(default_factory=dict, repr=False)  # arrays the controller derives once (warm-start maps)
 
     def pack_parameters(self, x0: np.ndarray, u_prev: np.ndarray, P_stage: np.ndarray, theta: np.ndarray) -> np.ndarray:
         return np.concatenate([x0, u_prev, P_stage[: self.N + 1].ravel(), theta])
