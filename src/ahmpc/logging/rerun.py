@@ -8,10 +8,9 @@ through an explicit :class:`rerun.RecordingStream` (never the global one), saved
 no viewer is ever spawned, so several recordings can be written from one process.
 
 Timeline: one sequence timeline ``"step"`` = the plant time step ``t``. An episode's rows are
-sent per entity in columns (``send_columns``): the same rows as one ``log`` call per step, a
-tenth of the time. The automatic
-``log_tick`` / ``log_time`` timelines are disabled, so recordings are deterministic apart from
-row/recording ids.
+sent per entity in columns (``send_columns``): the same rows as one ``log`` call per step,
+without rerun's cost per call. The automatic ``log_tick`` / ``log_time`` timelines are
+disabled, so recordings are deterministic apart from row/recording ids.
 
 Entities (paths without the leading ``/``), one row per step unless static:
 
@@ -35,7 +34,8 @@ Entities (paths without the leading ``/``), one row per step unless static:
 Primitive -> archetype: ``Lines`` -> ``LineStrips2D``, ``Points`` -> ``Points2D``, ``Circles`` ->
 ``Ellipses2D``, ``Boxes`` -> ``Boxes2D``, ``Arrows`` -> ``Arrows2D``.
 
-Read a file back with :func:`read_entity_counts` (uses :class:`rerun.chunk.RrdReader`).
+Read a file back with :func:`read_entity_counts` or :func:`read_entity_rows` (both use
+:class:`rerun.chunk.RrdReader`).
 """
 
 from __future__ import annotations
