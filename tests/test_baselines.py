@@ -177,10 +177,18 @@ def test_iterative_deepening_runs_in_the_cart_pendulum_loop(cp_env):
         choice = policy.last_choice
         assert isinstance(choice, HorizonChoice) and N == choice.N
         assert choice.tried == grid[: len(choice.tried)] and choice.tried[-1] == N
-        u0_policy = policy.last_record.u0.copy()
-        obs, _, terminated, truncated, info = cp_env.step_horizon(N)
-        # the env's solve of N repeats the policy's last solve exactly, so it is not charged twice
-        np.testing.assert_array_equal(cp_env.last_record.u0, u0_policy)
+        record, warm = policy.last_solve
+        assert record.N == N
+        # the premise of handing the solve over: solving N again repeats the policy's last solve exactly
+        plant = cp_env.plant
+        again, again_warm = cp_env.mpc.solve(N, plant.x, cp_env.u_prev, plant.mpc_parameters(N), cp_env.theta,
+                                             cp_env.warm)
+        np.testing.assert_array_equal(again.x_pred, record.x_pred)
+        np.testing.assert_array_equal(again_warm.lam_g, warm.lam_g)
+        with pytest.raises(ValueError, match="handed a solve of horizon"):
+            cp_env.step_horizon(N + 1, policy.last_solve)
+        obs, _, terminated, truncated, info = cp_env.step_horizon(N, policy.last_solve)
+        assert cp_env.last_record is record and cp_env.warm is warm  # taken, not solved again
         assert info["cost_computation"] == pytest.approx(cp_env.cost.lambda_N * N)
         assert choice.computation_cost(cp_env.cost.lambda_N) >= info["cost_computation"]
         if terminated or truncated:

@@ -17,10 +17,12 @@ exposes ``last_choice``, a :class:`HorizonChoice` with the chosen ``N``, every h
 tried and their summed measured solve time. The rollout then charges every solve: the
 step's computation cost is ``choice.computation_cost(lambda_N) = lambda_N * sum(tried)``
 (not ``lambda_N * N``) and its solve time ``choice.solve_time_s``. The env's own solve of
-the chosen ``N`` repeats the policy's last solve exactly (same state, warm start and
-parameters; the MPC is stateless and the solvers deterministic), so it is not charged
-again. A rollout hook of about five lines does this (``getattr(policy, "last_choice",
-None)`` after ``policy.horizon``); until it lands, a rollout charges only the chosen ``N``.
+the chosen ``N`` would repeat the policy's last solve exactly (same state, warm start and
+parameters; the MPC is stateless and the solvers deterministic), so the policy also exposes
+``last_solve`` (that solve's record and warm start) and the rollout hands it to the env,
+which takes it instead of solving again (:meth:`ahmpc.envs.horizon.HorizonEnv.step_horizon`,
+``solved``). The rollout does both after ``policy.horizon``
+(:func:`ahmpc.rollout.runner.closed_loop`).
 
 **The decrease test** (:func:`decrease_margin`), with ``V`` the MPC's terminal cost,
 ``l`` its stage cost, ``gamma`` its discount and ``alpha in (0, 1]``:
@@ -156,17 +158,17 @@ class IterativeDeepening:
     extra_steps: int = 1
     name: str = "iterative deepening"
     last_choice: HorizonChoice | None = field(default=None, init=False)
-    last_record: SolveRecord | None = field(default=None, init=False, repr=False)  # the chosen N's solve
+    last_solve: tuple[SolveRecord, WarmStart] | None = field(default=None, init=False, repr=False)  # the chosen N's
 
     def __post_init__(self) -> None:
         self.horizons = _check_grid(self.horizons, self.env.mpc.horizon_max)
 
     def horizon(self, obs: np.ndarray) -> int:
         env = self.env
-        choice, self.last_record, _ = iterative_deepening(env.mpc, env.plant.x, env.u_prev, env.plant.mpc_parameters, env.theta,
-                                           env.warm, self.horizons, self.alpha, self.terminal_feedback,
-                                           self.extra_steps)
-        self.last_choice = choice
+        choice, record, warm = iterative_deepening(env.mpc, env.plant.x, env.u_prev, env.plant.mpc_parameters, env.theta,
+                                                   env.warm, self.horizons, self.alpha, self.terminal_feedback,
+                                                   self.extra_steps)
+        self.last_choice, self.last_solve = choice, (record, warm)
         return choice.N
 
 

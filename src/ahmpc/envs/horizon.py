@@ -310,15 +310,23 @@ class HorizonEnv(gym.Env):
         """How many refits the terminal cost has had (0 for a fixed one): the value function's version."""
         return 0 if self.learner is None else self.learner.n_fits
 
-    def step_horizon(self, N: int):
+    def step_horizon(self, N: int, solved: tuple[SolveRecord, WarmStart] | None = None):
         """One closed-loop step with horizon ``N`` (what every horizon policy calls).
 
+        ``solved``: this step's solve at ``N`` (record and warm start), made already by a policy
+        that solves the MPC itself (iterative deepening) from this state, warm start, stage
+        parameters and value function; it is taken instead of solving the same problem again.
         An out-of-range ``N`` raises ``ValueError`` from :meth:`MPC.ocp`.
         """
         plant = self.plant
         self.mpc.ocp(N)  # validates N before any parameter is computed
+        if solved is not None and solved[0].N != N:
+            raise ValueError(f"step_horizon({N}) was handed a solve of horizon {solved[0].N}")
         P_stage = self.P_stage = plant.mpc_parameters(N)
-        record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
+        if solved is None:
+            record, self.warm = self.mpc.solve(N, plant.x, self.u_prev, P_stage, self.theta, self.warm)
+        else:
+            record, self.warm = solved
         TALLY.step(plant.model.name, N)
         self.last_record = record
         self._solve = (record, P_stage, self.theta)

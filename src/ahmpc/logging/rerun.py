@@ -40,6 +40,7 @@ Read a file back with :func:`read_entity_counts` or :func:`read_entity_rows` (bo
 
 from __future__ import annotations
 
+import functools
 import os
 import uuid
 from collections.abc import Iterator, Mapping
@@ -47,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from ahmpc.logging.scene import C_PLANT, C_PRED, Arrows, Boxes, Circles, FrameDrawing, Lines, Points, Primitive, Scene
@@ -153,9 +155,31 @@ def _send_entity(stream: rr.RecordingStream, entity: str, rows: list[tuple[int, 
         columns = []
         for name in names:
             parts = [components[name] for _, components in group]
-            values = np.concatenate(parts) if isinstance(parts[0], np.ndarray) else [v for part in parts for v in part]
+            if isinstance(parts[0], np.ndarray):
+                values = np.concatenate(parts)
+            elif name == "strips":
+                values = _strips_array([strip for part in parts for strip in part])
+            else:
+                values = [v for part in parts for v in part]
             columns += list(archetype.columns(**{name: values}).partition([len(part) for part in parts]))
         stream.send_columns(entity, indexes=[times], columns=columns)
+
+
+@functools.cache
+def _strips_type() -> pa.DataType:
+    """The Arrow type of rerun's line strips (as its own conversion of one strip makes it)."""
+    return rr.components.LineStrip2DBatch([np.zeros((2, 2))]).as_arrow_array().type
+
+
+def _strips_array(strips: list[np.ndarray]) -> pa.Array:
+    """Line strips (each ``(n_i, 2)``) as one Arrow array of rerun's strip type: the points of all
+    strips in one conversion, not one per strip (rerun's own conversion of a list of strips)."""
+    lengths = np.fromiter((len(s) for s in strips), dtype=np.int32, count=len(strips))
+    points = pa.array(np.concatenate(strips).astype(np.float32).ravel()) if len(strips) else pa.array([], pa.float32())
+    offsets = pa.array(np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32))
+    strip_type = _strips_type()
+    return pa.ListArray.from_arrays(offsets, pa.FixedSizeListArray.from_arrays(points, type=strip_type.value_type),
+                                    type=strip_type)
 
 
 def record_episode(path: str | Path, scene: Scene, steps: list[dict], title: str = "") -> Path:

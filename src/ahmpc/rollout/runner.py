@@ -69,8 +69,8 @@ def charge_every_solve(env: HorizonEnv, info: dict[str, Any], choice: Any) -> di
     (``policy.last_choice``, an :class:`ahmpc.agents.baselines.HorizonChoice`, e.g. iterative
     deepening): its computation cost is ``lambda_N`` times the sum of every horizon tried (the
     total changes by the difference), its solve time the summed time of those solves, and
-    ``horizons_tried`` how many there were. The env's own solve of the chosen horizon repeats
-    the policy's last one exactly, so it is not charged again."""
+    ``horizons_tried`` how many there were. The env takes the policy's solve of the chosen
+    horizon (``policy.last_solve``) instead of solving it again."""
     computation = choice.computation_cost(env.cost.lambda_N)
     return {**info, "cost_computation": computation,
             "cost_total": info["cost_total"] - info["cost_computation"] + computation,
@@ -102,7 +102,8 @@ def closed_loop(env: HorizonEnv, policy: HorizonPolicy, *, episodes: Sequence[di
         obs, _ = env.reset(**reset)
         for k in range(env.plant.max_steps):
             N = int(policy.horizon(obs))
-            obs, _, terminated, truncated, info = env.step_horizon(N)
+            # a policy that solved this step's MPC itself hands its solve of N over (not solved twice)
+            obs, _, terminated, truncated, info = env.step_horizon(N, getattr(policy, "last_solve", None))
             if (choice := getattr(policy, "last_choice", None)) is not None:
                 info = charge_every_solve(env, info, choice)
             taken += 1
