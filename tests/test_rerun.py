@@ -10,7 +10,7 @@ import pytest
 from ahmpc.envs import make_plant
 from ahmpc.logging import rerun as recording
 from ahmpc.logging.rerun import read_entity_counts, read_entity_rows, read_static_entities, record_episode
-from ahmpc.logging.scene import Lines, Points, Scene
+from ahmpc.logging.scene import Arrows, Boxes, Circles, Lines, Points, Scene
 
 T = 7
 
@@ -110,6 +110,51 @@ def test_columns_hold_the_rows_of_one_log_call_per_step(cfg, tmp_path, system):
     assert columns["test/points"][5]["Points2D:labels"] == [f"p{i}" for i in range(6)]
     drawn = [e for e in columns if e.startswith("world/")]
     assert drawn and all(len(columns[e]) >= T - 1 for e in drawn)
+
+
+# what each primitive's geometry is in the file: archetype component -> primitive field (the test's own table)
+GEOMETRY = {Lines: {"LineStrips2D:strips": "strips"}, Points: {"Points2D:positions": "points"},
+            Circles: {"Ellipses2D:centers": "centers"},
+            Boxes: {"Boxes2D:centers": "centers", "Boxes2D:half_sizes": "half_sizes"},
+            Arrows: {"Arrows2D:origins": "origins", "Arrows2D:vectors": "vectors"}}
+
+
+def _expected_scalars(scene, step) -> dict[str, float]:
+    """What a step should log as scalars, read off the step by the test itself."""
+    out = {f"plant/state/{n}": v for n, v in zip(scene.state_names, step["x"])}
+    out |= {f"plant/input/{n}": v for n, v in zip(scene.input_names, np.atleast_1d(step["u"]))}
+    out |= {"mpc/N": step["N"], "mpc/success": float(step["success"]), "cost/stage": step["stage_cost"],
+            **{f"cost/{p}": step[f"cost_{p}"] for p in ("performance", "computation", "constraint")},
+            **step["drawing"].series}
+    if "solve_time_s" in step:
+        out["mpc/solve_time_ms"] = 1e3 * step["solve_time_s"]
+    return {e: float(v) for e, v in out.items()}
+
+
+@pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
+def test_every_row_holds_the_value_its_step_gave(cfg, tmp_path, system):
+    """Independent of the writer's own enumeration: each step's scalars and drawing, read back,
+    are the values of that step (no entity more, none less), geometry at rerun's float32."""
+    plant = make_plant(cfg, system)
+    steps = _steps(plant, 3, [3 + t for t in range(T)])
+    del steps[2]["solve_time_s"]
+    scene = plant.recording_scene()
+    rows = read_entity_rows(record_episode(tmp_path / "ep.rrd", scene, steps))
+    per_step = {e: r for e, r in rows.items() if e != "title" and e not in scene.static and r}
+    for step in steps:
+        t, scalars, drawing = step["t"], _expected_scalars(scene, step), step["drawing"].drawing
+        assert {e for e, r in per_step.items() if t in r} == set(scalars) | set(drawing), t
+        for entity, value in scalars.items():
+            assert per_step[entity][t] == {"Scalars:scalars": [value]}, (t, entity)
+        for entity, primitive in drawing.items():
+            for component, field in GEOMETRY[type(primitive)].items():
+                got, want = per_step[entity][t][component], getattr(primitive, field)
+                if field == "strips":
+                    assert len(got) == len(want)
+                    for g, w in zip(got, want):
+                        np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-6)
+                else:
+                    np.testing.assert_allclose(got, np.asarray(want, dtype=float).reshape(-1, 2), rtol=1e-6, atol=1e-6)
 
 
 def test_the_drawing_follows_the_config(cfg):
