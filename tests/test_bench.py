@@ -4,6 +4,7 @@ is asserted: machines are shared."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -79,3 +80,40 @@ def test_machine_info_names_the_cpu_that_moves_the_records():
     info = machine_info()
     assert info["cpu_model"] == model
     assert info["cpu_simd"] == sorted(set(flags) & {"fma", "avx2", "avx512f"})
+
+
+def test_bookkeeping_bench_times_two_ways_to_the_same_result(tmp_path):
+    """The refit and recording benchmark on a tiny budget: the study's refit and the definition
+    from scratch reach the same theta, the columns and the row-logged file hold the same rows
+    (``same_result``), each row's ratio is the definition's median over its own."""
+    from ahmpc.tools import bench_bookkeeping
+
+    out = tmp_path / "bookkeeping.json"
+    bench_bookkeeping.main(["--out", str(out), "--sizes", "400", "--rounds", "2", "--horizon", "4",
+                            "--params", str(Path(__file__).resolve().parents[1] / "params.yaml")])
+    rows = json.loads(out.read_text())["rows"]
+    assert {(r["system"], r["part"]) for r in rows} == {(s, p) for s in SYSTEMS for p in ("refit", "record")}
+    assert all(r["same_result"] is True and r["n"] == 2 for r in rows)
+    for r in rows:
+        definition = next(d for d in rows if d["candidate"] == "definition" and (d["system"], d["part"]) ==
+                          (r["system"], r["part"]))
+        assert r["ratio_to_definition"] == pytest.approx(definition["median_ms"] / r["median_ms"])
+        assert r["p10_ms"] <= r["median_ms"] <= r["p90_ms"]
+
+
+def test_refit_definition_is_what_the_learner_computes_after_a_changed_fit():
+    """The benchmark's definition follows the fit it is given: from a different previous fit it
+    gives a different theta, so ``same_theta`` is a check that can fail."""
+    from ahmpc.config import load_config
+    from ahmpc.systems import make_model
+    from ahmpc.tools.bench_bookkeeping import refit_definition, synthetic_buffer
+    from ahmpc.value_function import ValueFunctionLearner
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "params.yaml")
+    learner = ValueFunctionLearner.for_model(make_model(cfg, "cart_pendulum"), cfg)
+    synthetic_buffer(learner, 300, 100, seed=1)
+    first = learner.fit()
+    again = refit_definition(learner, first)
+    assert np.array_equal(learner.fit().theta, again.theta)
+    other = refit_definition(learner, type(first)(P=2 * first.P, q=first.q, c=first.c))
+    assert not np.array_equal(other.theta, again.theta)

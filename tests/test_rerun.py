@@ -8,27 +8,19 @@ import numpy as np
 import pytest
 
 from ahmpc.envs import make_plant
-from ahmpc.logging import rerun as recording
 from ahmpc.logging.rerun import read_entity_counts, read_entity_rows, read_static_entities, record_episode
 from ahmpc.logging.scene import Arrows, Boxes, Circles, Lines, Points, Scene
+from ahmpc.tools.bench_bookkeeping import row_logged, synthetic_steps
 
 T = 7
 
 
 def _steps(plant, seed: int, horizons) -> list[dict]:
-    """``T`` plant steps with synthetic predictions, framed as the runner frames them."""
-    rng = np.random.default_rng(seed)
-    plant.reset(seed=seed)
-    steps = []
-    for t, N in zip(range(T), horizons):
-        x, P = plant.x.copy(), plant.mpc_parameters(N)
-        x_pred = x + 0.01 * rng.normal(size=(N + 1, plant.model.nx))
-        u = (plant.action_space.low + plant.action_space.high) / 2
-        plant.step(u)
-        steps.append({"t": t, "x": x, "u": u, "N": N, "stage_cost": float(rng.random()),
-                      "cost_performance": float(rng.random()), "cost_computation": 0.01 * N, "cost_constraint": 0.0,
-                      "solve_time_s": 1e-3 * (1 + N), "success": t != 3, "unknown_key": "ignored",
-                      "drawing": plant.recording_frame(x, x_pred, P)})
+    """``T`` plant steps with synthetic predictions, framed as the runner frames them, each with a
+    key the recording does not know."""
+    steps = synthetic_steps(plant, seed, list(horizons)[:T])
+    for step in steps:
+        step["unknown_key"] = "ignored"
     return steps
 
 
@@ -75,22 +67,6 @@ def test_collision_avoidance_recording(cfg, tmp_path):
         assert counts[entity] == 0
 
 
-def _row_logged(path, scene, steps) -> None:
-    """The reference: every value of every step with its own ``log`` call (what the columns stand for)."""
-    import rerun as rr
-
-    stream = rr.RecordingStream("reference", make_default=False, make_thread_default=False)
-    stream.set_log_tick_enabled(False)
-    stream.set_log_time_enabled(False)
-    stream.save(path)
-    for step in steps:
-        stream.set_time("step", sequence=step["t"])
-        for entity, value in recording._step_values(scene, step):
-            stream.log(entity, rr.Scalars([value]) if isinstance(value, float) else recording._archetype(value))
-    stream.flush()
-    stream.disconnect()
-
-
 @pytest.mark.parametrize("system", ["cart_pendulum", "collision_avoidance"])
 def test_columns_hold_the_rows_of_one_log_call_per_step(cfg, tmp_path, system):
     plant = make_plant(cfg, system)
@@ -101,8 +77,7 @@ def test_columns_hold_the_rows_of_one_log_call_per_step(cfg, tmp_path, system):
         labels = [f"p{i}" for i in range(t + 1)] if t % 2 else None
         step["drawing"].drawing["test/points"] = Points(np.arange(2.0 * (t + 1)).reshape(-1, 2), (1, 2, 3), 0.1, labels)
     columns = read_entity_rows(record_episode(tmp_path / "columns.rrd", plant.recording_scene(), steps))
-    _row_logged(tmp_path / "rows.rrd", plant.recording_scene(), steps)
-    rows = read_entity_rows(tmp_path / "rows.rrd")
+    rows = read_entity_rows(row_logged(tmp_path / "rows.rrd", plant.recording_scene(), steps))
     assert columns == rows
     assert 4 not in columns["mpc/solve_time_ms"] and len(columns["mpc/N"]) == T
     assert columns["mpc/N"][5] == {"Scalars:scalars": [12.0]}
