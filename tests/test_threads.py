@@ -1,4 +1,5 @@
-"""Thread pinning has one place, ``ahmpc.pin_threads``: one BLAS/OpenMP/torch thread per process."""
+"""Thread pinning has one place, ``ahmpc.pin_threads``: one BLAS/OpenMP/torch thread per process;
+so has the SIMD level of the numerical libraries, ``ahmpc.pin_simd``: AVX2/FMA on every CPU that has them."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 import ahmpc
 from ahmpc.runtime.pool import run_pool
@@ -29,6 +32,34 @@ def test_import_ahmpc_pins_threads_before_numpy_and_torch_load():
     env.update({v: "2" for v in ahmpc.THREAD_VARS})
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     assert out.split() == ["2", "2"]
+
+
+_SIMD_PROBE = """
+import ahmpc, numpy, threadpoolctl, torch
+from numpy._core._multiarray_umath import __cpu_features__ as f
+blas = sorted({i.get("architecture") for i in threadpoolctl.threadpool_info() if i["internal_api"] == "openblas"})
+print(",".join(blas), [k for k in ("X86_V4", "AVX512_ICL", "AVX512_SPR") if f.get(k)], torch.backends.cpu.get_cpu_capability())
+"""
+
+
+@pytest.mark.skipif(not set(ahmpc.SIMD_LEVEL) <= ahmpc._cpu_flags(), reason="no AVX2/FMA CPU")
+def test_import_ahmpc_holds_the_libraries_at_avx2_kernels_on_any_cpu():
+    """On a CPU with AVX-512 too, numpy's AVX-512 loops are off, OpenBLAS runs its Haswell (AVX2)
+    kernels and torch its AVX2 ones: the kernels, and so the rounding, of a CPU without AVX-512.
+    A variable the user set is kept."""
+    env = {k: v for k, v in os.environ.items() if k not in ahmpc.SIMD_VARS}
+    env["PYTHONPATH"] = str(SRC)
+    out = subprocess.run([sys.executable, "-c", _SIMD_PROBE], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split(maxsplit=1)[0] == "Haswell" and out.split(maxsplit=1)[1].strip() == "[] AVX2", out
+    env["OPENBLAS_CORETYPE"] = "Sandybridge"  # AVX kernels: any AVX2 CPU runs them
+    out = subprocess.run([sys.executable, "-c", _SIMD_PROBE], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split(maxsplit=1)[0] == "Sandybridge", out
+
+
+def test_xla_is_held_at_avx2_with_one_thread():
+    from ahmpc.agents.sac import _SINGLE_THREAD_XLA
+
+    assert "--xla_cpu_max_isa=AVX2" in _SINGLE_THREAD_XLA.split() and "intra_op_parallelism_threads=1" in _SINGLE_THREAD_XLA
 
 
 def test_pool_workers_run_one_thread_whatever_the_parent_uses():

@@ -49,7 +49,8 @@ from ahmpc.seeding import seed_sequence
 BACKENDS = get_args(get_type_hints(SACConfig)["backend"])  # ("sb3", "sbx"), as params.yaml allows
 DEVICES = get_args(get_type_hints(SACConfig)["device"])  # ("auto", "cpu", "cuda")
 SAC_KIND, SAC_VERSION = "SAC policy", 1  # the header of a saved model (ahmpc.artifacts)
-_SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+# one thread; code generated for AVX2 at most (on an AVX-512 CPU too: ahmpc.pin_simd)
+_SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 --xla_cpu_max_isa=AVX2"
 
 
 class ModelFileError(UserError, ValueError):

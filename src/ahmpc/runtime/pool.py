@@ -160,9 +160,11 @@ def _run_ray(fn: Callable, jobs: list[tuple], workers: int, label: str,
         address = os.environ.get("RAY_ADDRESS")
         ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
                  log_to_driver=True, configure_logging=False)
-    # thread variables in the task's environment before its first import; code is imported by
-    # name on the node (the package must be installed there, docs/cluster.md)
-    env = {"env_vars": {v: "1" for v in ahmpc.THREAD_VARS}}
+    # thread and SIMD variables in the task's environment before its first import (the SIMD
+    # ones as this process has them, ahmpc.pin_simd); code is imported by name on the node (the
+    # package must be installed there, docs/cluster.md)
+    env = {"env_vars": {**{v: "1" for v in ahmpc.THREAD_VARS},
+                        **{v: os.environ[v] for v in ahmpc.SIMD_VARS if v in os.environ}}}
     task = ray.remote(num_cpus=1, max_retries=0)(_ray_task).options(runtime_env=env)
     t0 = time.perf_counter()
     refs: list = []
