@@ -24,6 +24,7 @@ from tqdm import tqdm
 from ahmpc.agents import FixedHorizon
 from ahmpc.config import Config
 from ahmpc.envs.horizon import horizon_cost, make_horizon_env
+from ahmpc.mpc import shared_mpc
 from ahmpc.rollout.runner import closed_loop
 from ahmpc.seeding import episode_seeds, replicate_seed, seed_sequence
 from ahmpc.value_function import QuadraticValueFunction, ValueFunctionLearner
@@ -88,7 +89,7 @@ def collect_fixed_horizon(cfg: Config, system: str, N: int, steps: int | None = 
     steps = cfg.collect.steps if steps is None else steps
     t0 = time.perf_counter()
     ss = seed_sequence(cfg.collect.seed, "collect", system, N)
-    env = make_horizon_env(cfg, system)
+    env = make_horizon_env(cfg, system, shared_mpc(cfg, system))
     learner = ValueFunctionLearner.for_model(env.plant.model, cfg)
     joint = cfg.value_function.fit_mode == "joint"
     seeds = episode_seeds(ss, steps + 1)  # at most one episode per step

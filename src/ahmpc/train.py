@@ -37,6 +37,7 @@ from ahmpc.agents.learned import make_agent, save_policy
 from ahmpc.agents.sac import SACHorizon, value_function_aged_buffer, zero_mean_layer
 from ahmpc.config import Config, to_dict
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
+from ahmpc.mpc import shared_mpc
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.rollout.records import curve_row
 from ahmpc.tally import TALLY
@@ -171,7 +172,7 @@ def training_env(cfg: Config, system: str, N_star: int | None, frozen_vf: Quadra
     lrn = cfg.learner
     if lrn.value_function == "frozen" and frozen_vf is None:
         raise ValueError("learner.value_function frozen needs the collection's value function")
-    env = make_horizon_env(cfg, system, learner=lrn, N_star=N_star)
+    env = make_horizon_env(cfg, system, shared_mpc(cfg, system), learner=lrn, N_star=N_star)
     env.terminal_cost = frozen_vf if lrn.value_function == "frozen" else ValueFunctionLearner.for_model(env.plant.model, cfg)
     if not lrn.normalize:
         return env, env

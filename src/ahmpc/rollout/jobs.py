@@ -10,6 +10,7 @@ import pandas as pd
 from ahmpc.agents import HorizonPolicy
 from ahmpc.config import Config, LearnerConfig
 from ahmpc.envs.horizon import HorizonEnv, make_horizon_env
+from ahmpc.mpc import shared_mpc
 from ahmpc.rollout.evaluate import evaluate_policy
 from ahmpc.value_function import QuadraticValueFunction
 
@@ -27,7 +28,7 @@ def evaluate_job(cfg: Config, system: str, policy: HorizonPolicy | Callable[[Hor
     solves the env's MPC itself). With ``progress`` (e.g. ``"cart_pendulum test N=10"``) one
     line with the mean total and mean horizon is printed when done."""
     vf = QuadraticValueFunction.load(vf_path) if (use_vf and vf_path) else None
-    env = make_horizon_env(cfg, system, terminal_cost=vf, learner=learner, N_star=N_star)
+    env = make_horizon_env(cfg, system, shared_mpc(cfg, system), terminal_cost=vf, learner=learner, N_star=N_star)
     if not hasattr(policy, "horizon"):
         policy = policy(env)
     steps, eps = evaluate_policy(env, policy, episodes, {**labels, "vf": bool(use_vf)},

@@ -54,10 +54,11 @@ def fit_seed(cfg: Config, system: str, replicate: int) -> int:
 def _train(folder: Path, cfg: Config, system: str, replicate: int, inputs: Path) -> tuple[dict, object, pd.DataFrame]:
     from ahmpc.agents.baselines import fit_supervised_predictor, label_best_horizons
     from ahmpc.envs.horizon import make_horizon_env
+    from ahmpc.mpc import shared_mpc
     from ahmpc.value_function import QuadraticValueFunction
 
     sup = cfg.baselines.supervised
-    env = make_horizon_env(cfg, system, terminal_cost=QuadraticValueFunction.load(inputs / "value_function.json"))
+    env = make_horizon_env(cfg, system, shared_mpc(cfg, system), terminal_cost=QuadraticValueFunction.load(inputs / "value_function.json"))
     labels = label_best_horizons(env, labelling_episodes(cfg, system, replicate), sup.horizons, sup.tol)
     model = fit_supervised_predictor(labels, seed=fit_seed(cfg, system, replicate), hidden=sup.hidden,
                                      max_iter=sup.max_iter, horizons=sup.horizons)
