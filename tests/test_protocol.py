@@ -103,6 +103,22 @@ def test_kept_jobs_resume_without_rerunning_and_write_in_job_order(tmp_path):
     assert log.read_text().split() == ["a_x", "b"]
 
 
+def test_kept_jobs_start_the_first_ones_first_and_write_in_listed_order(tmp_path):
+    """One worker runs jobs in the order they are started: the ``first`` ones (in their listed
+    order), then the rest; the tables and files are in the listed order all the same."""
+    rec = records.Records(tmp_path / "root")
+    log = tmp_path / "calls.txt"
+    log.touch()
+    names = ["a", "long_1", "b", "long_2", "c"]
+    groups = {"cart_pendulum": [(n, (n, float(i), str(log))) for i, n in enumerate(names)]}
+    kept = KeptJobs(rec, "fixed", groups, "stamp")
+    tables = kept.run(groups, _fake_job, 1, "test", "process", first=lambda name: name.startswith("long"))
+    assert log.read_text().split() == ["long_1", "long_2", "a", "b", "c"]
+    assert tables["cart_pendulum"].policy.tolist() == names
+    assert kept.write()["cart_pendulum"].policy.tolist() == names
+    assert pd.read_parquet(rec.all_steps("cart_pendulum", "fixed")).name.tolist() == [n for n in names for _ in (0, 1)]
+
+
 # ------------------------------------------------------------------ the protocol's numbers
 HORIZONS = (5, 10)
 

@@ -61,13 +61,19 @@ class KeptJobs:
         self.names: dict[str, list[str]] = {system: [] for system in self.partials}
 
     def run(self, groups: dict[str, list[tuple[str, tuple]]], fn: Callable, workers: int, label: str,
-            backend: str) -> dict[str, Any]:
+            backend: str, first: Callable[[str], bool] | None = None) -> dict[str, Any]:
         """``fn(*job)`` -> ``((steps, episodes), recording files)`` for every ``(name, job)`` of every
-        system in ``groups`` not kept yet; returns the episode tables of these jobs per system."""
+        system in ``groups`` not kept yet; returns the episode tables of these jobs per system.
+
+        ``first(name)``: the jobs to start before the others (the few long ones, so that the
+        workers finish together instead of one running the last long job alone); the results
+        and the written tables do not depend on the order jobs run in."""
         import pandas as pd
 
         todo = [(system, name, job) for system, pairs in groups.items() for name, job in pairs
                 if not self.partials[system].done(name)]
+        if first is not None:
+            todo.sort(key=lambda item: not first(item[1]))  # stable: the listed order within each part
         kept = sum(len(pairs) for pairs in groups.values()) - len(todo)
         if kept:
             print(f"[{label}] resuming: {kept} finished jobs kept in "

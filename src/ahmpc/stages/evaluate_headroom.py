@@ -140,7 +140,9 @@ def main(argv: list[str] | None = None) -> None:
                   f"rollout over N*={N_star}", flush=True)
             second[system] = ([j for name in ("test", "evaluation") for j in job(system, BEST_VF_PAIR, N, M, name)]
                               + [j for name in ro.sets for j in job(system, ROLLOUT, N_star, N_star, name)])
-        kept.run(second, _job, cfg.collect.workers, "evaluate headroom", cfg.workers.backend)
+        # the rollout jobs (every step simulates the plant at every horizon) take most of the time
+        kept.run(second, _job, cfg.collect.workers, "evaluate headroom", cfg.workers.backend,
+                 first=lambda name: f"/{ROLLOUT.replace(' ', '_')}/" in name)
         for system, eps in kept.write().items():
             print(system)
             print(eps[eps.set != "validation"].groupby(["set", "policy", "N_fixed", "vf_N"])[
