@@ -267,6 +267,24 @@ def test_predictor_is_seeded_and_survives_save_load(predictor, tmp_path):
         save_predictors(tmp_path / "empty.safetensors", [])
 
 
+def test_predictor_regresses_as_its_pipeline_to_the_bit(predictor, tmp_path):
+    """The closed loop's prediction (no scikit-learn validation per call) is the pipeline's
+    ``predict``, bit for bit: for single rows as the loop asks, for batches, for a model of
+    another shape, and after a save and load."""
+    X = np.random.default_rng(4).normal(scale=2.0, size=(200, 4))
+    other = fit_supervised_predictor(_synthetic(300, 3), seed=1, hidden=(8,), max_iter=200, horizons=GRID)
+    save_predictors(tmp_path / "p.safetensors", [predictor, other])
+    for model in (predictor, other, *load_predictors(tmp_path / "p.safetensors")):
+        expected = model.pipeline.predict(X)
+        assert np.array_equal(model.regress(X), expected)
+        # one row at a time against the pipeline on that row (BLAS may round a 1-row product
+        # otherwise than the same row inside a batch)
+        assert all(np.array_equal(model.regress(X[i:i + 1]), model.pipeline.predict(X[i:i + 1])) for i in range(len(X)))
+    row = X[:1].copy()
+    predictor.regress(row)
+    assert np.array_equal(row, X[:1])  # the caller's array is not scaled in place
+
+
 def _same(a, b) -> bool:
     """Equality of episode specs (nested dicts and lists of arrays and numbers)."""
     if isinstance(a, dict):

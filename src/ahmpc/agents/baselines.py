@@ -234,9 +234,19 @@ class SupervisedHorizonModel:
         X = np.atleast_2d(np.asarray(X, dtype=float))
         if X.shape[1] != len(self.features):
             raise ValueError(f"predictor expects {len(self.features)} features, got {X.shape[1]}")
-        raw = self.pipeline.predict(X)
         grid = np.asarray(self.horizons)
-        return grid[np.argmin(np.abs(raw[:, None] - grid[None, :]), axis=1)]
+        return grid[np.argmin(np.abs(self.regress(X)[:, None] - grid[None, :]), axis=1)]
+
+    def regress(self, X: np.ndarray) -> np.ndarray:
+        """The pipeline's ``predict`` of the float rows ``X``, bit for bit, without scikit-learn's
+        input validation on every call (most of a closed-loop step's time outside the solver at
+        short horizons): the scaler's centring and scaling as ``StandardScaler.transform`` does
+        them, then the network's own forward pass (``_forward_pass_fast`` without its check)."""
+        scaler, mlp = self.pipeline.named_steps["standardscaler"], self.pipeline.named_steps["mlpregressor"]
+        Z = np.array(X, dtype=float)
+        Z -= scaler.mean_
+        Z /= scaler.scale_
+        return mlp._forward_pass_fast(Z, check_input=False).ravel()
 
     def _tensors(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The scaler's and the network's arrays, and what rebuilds them (:func:`save_predictors`)."""
