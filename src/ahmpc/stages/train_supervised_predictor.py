@@ -58,7 +58,8 @@ def _train(folder: Path, cfg: Config, system: str, replicate: int, inputs: Path)
     from ahmpc.value_function import QuadraticValueFunction
 
     sup = cfg.baselines.supervised
-    env = make_horizon_env(cfg, system, shared_mpc(cfg, system), terminal_cost=QuadraticValueFunction.load(inputs / "value_function.json"))
+    vf = QuadraticValueFunction.load(inputs / "value_function.json")
+    env = make_horizon_env(cfg, system, shared_mpc(cfg, system), terminal_cost=vf)
     labels = label_best_horizons(env, labelling_episodes(cfg, system, replicate), sup.horizons, sup.tol)
     model = fit_supervised_predictor(labels, seed=fit_seed(cfg, system, replicate), hidden=sup.hidden,
                                      max_iter=sup.max_iter, horizons=sup.horizons)
@@ -88,6 +89,7 @@ def main(argv: list[str] | None = None) -> None:
             vf_path = records.model_fixed_value_function(system, sup.horizons[-1], r)
             check_value_function(cfg, system, vf_path, f"collect_fixed_horizon@{system}")
             jobs.append((cfg, system, r, {"value_function.json": vf_path.read_bytes()}))
+    jobs.sort(key=lambda job: job[1] != "collision_avoidance")  # collision avoidance first: its labelling takes longest
     with Timer(args.root, "train_supervised_predictor"):
         results = run_pool(_job, jobs, cfg.collect.workers, "train supervised", cfg.workers.backend)
         for system in args.systems:
