@@ -42,12 +42,15 @@ def test_only_the_most_recently_used_are_kept(cfg, monkeypatch):
     monkeypatch.setattr(mpc_module, "SHARED_MPCS", 2)
     configs = [with_solver_options(cfg, ["cart_pendulum"], max_iter=50 + i) for i in range(3)]
     first = shared_mpc(configs[0], "cart_pendulum")
-    shared_mpc(configs[1], "cart_pendulum")
+    second = shared_mpc(configs[1], "cart_pendulum")
     assert shared_mpc(configs[0], "cart_pendulum") is first  # used again: now the most recent
-    shared_mpc(configs[2], "cart_pendulum")  # evicts configs[1], the least recently used
+    third = shared_mpc(configs[2], "cart_pendulum")  # evicts configs[1], the least recently used
     assert len(mpc_module._shared) == 2
     assert shared_mpc(configs[0], "cart_pendulum") is first
-    assert shared_mpc(configs[1], "cart_pendulum") is not None and len(mpc_module._shared) == 2
+    assert shared_mpc(configs[2], "cart_pendulum") is third
+    rebuilt = shared_mpc(configs[1], "cart_pendulum")  # evicted: built again, evicting configs[0]
+    assert rebuilt is not second and len(mpc_module._shared) == 2
+    assert shared_mpc(configs[2], "cart_pendulum") is third
 
 
 @pytest.mark.parametrize("system", SYSTEMS)
@@ -66,10 +69,13 @@ def test_a_job_on_a_used_mpc_gives_a_fresh_mpcs_steps(cfg, system, tmp_path):
         steps, _ = evaluate_job(small, system, FixedHorizon(N), str(vf_path), use_vf, eps, labels, None)
         return steps.drop(columns=["solve_time_s"])
 
-    job(3, episodes[1:], False)
+    # the jobs before use the same horizon's solver (the state it could carry) and another one
+    job(6, episodes[1:], False)
     job(9, episodes[:1], True)
+    job(6, episodes[:1], True)
     shared = job(6, episodes, True)
-    assert len(mpc_module._shared) == 1  # all three jobs ran on one MPC
+    assert len(mpc_module._shared) == 1  # all the jobs ran on one MPC
+    assert 6 in mpc_module._shared[next(iter(mpc_module._shared))]._ocps
     fresh_env = make_horizon_env(small, system, make_mpc(small, system),
                                  terminal_cost=QuadraticValueFunction.load(vf_path))
     fresh, _ = evaluate_policy(fresh_env, FixedHorizon(6), episodes, {**labels, "vf": True})
