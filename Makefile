@@ -72,7 +72,7 @@ test: install
 bench: compile
 	exec $(PY) -m ahmpc.tools.bench
 
-# The same on CasADi's VM instead of the compiled NLP functions (reports/bench/mpc_vm.json).
+# The same on CasADi's VM instead of the compiled NLP functions (reports/bench/<machine kind>/mpc_vm.json).
 bench-vm: install
 	exec $(PY) -m ahmpc.tools.bench --no-jit
 

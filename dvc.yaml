@@ -734,7 +734,7 @@ stages:
       - reports/timings/evaluate_baselines.json
       - reports/timings/evaluate_headroom.json
       - reports/ablations/collision_avoidance_episodes.csv
-      - reports/bench/mpc.json
+      - reports/bench
       - reports/rl/cart_pendulum_training.json
       - reports/rl/collision_avoidance_training.json
       - reports/eval/cart_pendulum_rl_steps.parquet

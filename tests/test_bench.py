@@ -117,3 +117,19 @@ def test_refit_definition_is_what_the_learner_computes_after_a_changed_fit():
     assert np.array_equal(learner.fit().theta, again.theta)
     other = refit_definition(learner, type(first)(P=2 * first.P, q=first.q, c=first.c))
     assert not np.array_equal(other.theta, again.theta)
+
+
+def test_each_machine_kind_has_its_own_benchmark_folder():
+    """Benchmarks of different CPU kinds never share a file: the folder names the model and the
+    widest SIMD level that moves results; the default file names say which solver options ran."""
+    from ahmpc.tools.bench import variant_name
+    from ahmpc.tools.machine_kind import kind
+
+    assert kind("AMD EPYC", ["avx2", "fma"]) == "amd_epyc_avx2"
+    assert kind("AMD EPYC", ["avx2", "avx512f", "fma"]) == "amd_epyc_avx512"
+    assert kind("Intel(R) Xeon(R) Processor", ["avx2", "avx512f", "fma"]) == "intel_xeon_avx512"
+    assert kind("Intel(R) Core(TM) i7-8650U CPU @ 1.90GHz", ["avx2", "fma"]) == "intel_core_i7_8650u_1_90ghz_avx2"
+    assert kind(None, []) == "unknown_nosimd"
+    assert [variant_name(s, j) for s, j in ((None, None), ("fatrop", True), ("ipopt", True), (None, False),
+                                             ("ipopt", False))] == ["mpc", "mpc", "mpc_ipopt", "mpc_vm", "mpc_ipopt_vm"]
+

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,8 @@ from ahmpc.rollout.records import (BEST_VF_PAIR, ITERATIVE_DEEPENING, ORACLE, RL
 from ahmpc.analysis.statistics import (ABLATION_TITLES, CONVERGENCE_TOL, PARTS, abrupt_change, ablation_defaults,
                                          ablation_stats, policy_totals,
                                          short_long_split)
+
+BENCH_DIR = Path("reports/bench")  # the MPC benchmarks, one folder per machine kind (ahmpc.tools.machine_kind)
 
 SYSTEM_TITLES = {"cart_pendulum": "Cart-pendulum", "collision_avoidance": "Collision avoidance"}
 
@@ -525,6 +528,15 @@ def timings_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def floor_benchmarks(timings: list[dict[str, Any]]) -> list[str]:
+    """The MPC benchmark files (relative to ``reports/bench``) the stages' floors were computed
+    from (``floor_basis.benchmarks`` of their timing files), most used first."""
+    used = Counter(name for r in timings
+                   for kind, name in ((r["data"].get("floor_basis") or {}).get("benchmarks") or {}).items()
+                   if kind.count("/") == 2)  # <system>/<solver>/<jit|vm>; SAC keys have one slash
+    return [name for name, _ in used.most_common()]
+
+
 def bench_table(path: Path) -> str | None:
     if not Path(path).is_file():
         return None
@@ -588,13 +600,16 @@ def render_results(cfg: Config, root: Path, metrics: dict[str, dict], stats: dic
     out += learner_section(metrics, protocols or {})
     out += learner_ablations_section(metrics, cfg.statistics.confidence)
     out += design_choices(cfg, load_ablations(root))
+    timings = load_timings(root)
     out += ["## Wall time of the stages", "", "Measured on this machine (`reports/timings/*.json`); the floor is the "
             "stage's MPC calls and SAC gradient steps at the benchmark's median times over its workers "
             "(`python -m ahmpc.tools.floor`, which also splits the time).", "",
-            timings_table(load_timings(root)), ""]
-    bench = bench_table(Records(root).bench)
-    if bench:
-        out += ["## MPC benchmark", "", "From `reports/bench/mpc.json` (times per solve).", "", bench, ""]
+            timings_table(timings), ""]
+    for name in floor_benchmarks(timings):
+        bench = bench_table(root / BENCH_DIR / name)
+        if bench:
+            out += [f"## MPC benchmark `{name}`", "", f"From `{BENCH_DIR / name}`, which the stages' floors "
+                    "used (`python -m ahmpc.tools.bench`; times per solve).", "", bench, ""]
     out += ["## Figures", ""]
     out += [f"- [{name}](figures/{name}.png) ([pdf](figures/{name}.pdf)): {cap}" for name, cap in FIGURES.items()]
     out.append("")

@@ -12,7 +12,8 @@ Computed from the saved records only (written by earlier pipeline stages):
 * ``reports/eval/<system>_rl_steps.parquet``: the horizons RL chose on the evaluation set;
 * ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``) and
   ``reports/ablations/<system>_learner_episodes.csv`` (stage ``learner_ablations``, if present);
-* ``reports/timings/*.json`` (every stage's wall time) and, if present, ``reports/bench/mpc.json``.
+* ``reports/timings/*.json`` (every stage's wall time and floor) and the MPC benchmarks the floors
+  used (``reports/bench/<machine kind>/mpc*.json``).
 
 Where the parts live: paths, columns and loaders in :mod:`ahmpc.rollout.records`, the
 statistics in :mod:`ahmpc.analysis.statistics`, the numbers of ``metrics.json`` in

@@ -1,7 +1,7 @@
 """Stage ``report``: ``reports/metrics.json`` and the generated results page ``reports/results.md``.
 
 Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_curve.csv``,
-``reports/timings/*.json`` and, if present, ``reports/bench/mpc.json``; the page links the
+``reports/timings/*.json`` and the MPC benchmarks the stages' floors used; the page links the
 figures of the ``figures`` stage (``reports/figures/<name>.png``). The two systems are computed
 in parallel, one worker process each (:func:`ahmpc.analysis.report.system_report`); the outputs
 are the same as one after the other. No timing file of its own (it would be one of its own inputs).

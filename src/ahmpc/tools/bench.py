@@ -14,7 +14,9 @@ the warm start). Timed is ``env.last_record.solve_time_s`` of every solve, i.e. 
 Threads are pinned to one (``import ahmpc`` sets ``OMP_NUM_THREADS=1`` etc. unless set; the
 Makefile exports it too). No torch is imported.
 
-Output: a table on stdout and a JSON file::
+Output: a table on stdout and ``reports/bench/<machine kind>/mpc.json``
+(:mod:`ahmpc.tools.machine_kind`; a variant of the solver options is written beside it as
+``mpc_<solver>.json``, ``mpc_vm.json`` or ``mpc_<solver>_vm.json`` unless ``--out`` is given)::
 
     {"machine": {...}, "versions": {...}, "settings": {...}, "build_s": {...},
      "rows": [{"system", "mode", "N", "solves", "median_ms", "p90_ms",
@@ -48,6 +50,7 @@ from ahmpc.rollout.runner import RandomHorizon, closed_loop
 from ahmpc.runtime.provenance import versions
 from ahmpc.runtime.timing import cpu_info
 from ahmpc.seeding import episode_seeds, seed_sequence
+from ahmpc.tools.machine_kind import default_path
 
 DEFAULT_EPISODES = 5
 
@@ -223,9 +226,17 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join([HEADER, *(_format_row(r) for r in result["rows"])])
 
 
+def variant_name(solver: str | None, jit: bool | None) -> str:
+    """The benchmark file's name for the solver options given on the command line: ``mpc``
+    for params.yaml's, ``mpc_ipopt`` for IPOPT as every system's solver, ``mpc_vm`` for CasADi's
+    VM (``--jit``, params.yaml's default, adds nothing)."""
+    return "_".join(["mpc"] + ([solver] if solver and solver != "fatrop" else []) + (["vm"] if jit is False else []))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m ahmpc.tools.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("reports/bench/mpc.json"), help="JSON output file")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="JSON output file (default: reports/bench/<machine kind>/mpc[_<variant>].json)")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per system and horizon")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
     ap.add_argument("--seed", type=int, default=None, help="root seed of the episodes (default: test.seed of the params file)")
@@ -246,12 +257,10 @@ def main(argv: list[str] | None = None) -> None:
     override = {} if args.jit is None else {"jit": args.jit}
     if args.solver:
         override["solver"] = args.solver
-    if override:  # a variant: both systems changed, written beside the default file unless --out is given
+    if override:  # a variant: both systems changed
         cfg = with_solver_options(cfg, SYSTEMS, **override)
-        if args.out == Path("reports/bench/mpc.json"):
-            suffix = "_".join(([args.solver] if args.solver else []) +
-                              ([] if args.jit is None else ["jit" if args.jit else "vm"]))
-            args.out = Path(f"reports/bench/mpc_{suffix}.json")
+    if args.out is None:
+        args.out = default_path(variant_name(args.solver, args.jit))
     t0 = time.perf_counter()
     result = run(cfg, episodes=args.episodes, seed=args.seed, systems=tuple(args.systems), horizons=args.horizons,
                  log=lambda s: print(s, flush=True))

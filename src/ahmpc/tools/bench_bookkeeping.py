@@ -20,7 +20,8 @@ machine load hits both alike; both give the same result, which the benchmark che
   ``same_rows``: every entity's rows read back from both files are equal
   (:func:`~ahmpc.logging.rerun.read_entity_rows`).
 
-Output: a table on stdout and ``reports/bench/bookkeeping.json``::
+Output: a table on stdout and ``reports/bench/<machine kind>/bookkeeping.json``
+(:mod:`ahmpc.tools.machine_kind`)::
 
     {"machine": {...}, "settings": {...}, "rows": [{"system", "part", "size", "candidate", "n",
      "median_ms", "p10_ms", "p90_ms", "ratio_to_definition", "same_result"}]}
@@ -42,6 +43,7 @@ import numpy as np
 
 from ahmpc.config import SYSTEMS, Config, load_config
 from ahmpc.tools.bench import machine_info
+from ahmpc.tools.machine_kind import default_path
 
 DEFAULT_SIZES = (10_000, 30_000, 100_000)
 DEFAULT_ROUNDS = 7
@@ -191,7 +193,8 @@ def table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m ahmpc.tools.bench_bookkeeping", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("reports/bench/bookkeeping.json"), help="JSON output file")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="JSON output file (default: reports/bench/<machine kind>/bookkeeping.json)")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
     ap.add_argument("--systems", nargs="+", choices=SYSTEMS, default=list(SYSTEMS), help="systems to benchmark")
     ap.add_argument("--parts", nargs="+", choices=("refit", "record"), default=["refit", "record"], help="what to time")
@@ -210,6 +213,7 @@ def main(argv: list[str] | None = None) -> None:
         if "record" in args.parts:
             rows += bench_record(cfg, system, args.horizon, args.rounds)
     print(table(rows))
+    args.out = args.out or default_path("bookkeeping")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     settings = {"sizes": args.sizes, "horizon": args.horizon, "rounds": args.rounds, "params": str(args.params)}
     args.out.write_text(json.dumps({"machine": machine, "settings": settings, "rows": rows}, indent=2) + "\n")

@@ -22,7 +22,7 @@ change of machine load hits all of them alike.
 Also timed (same interleaving): ``predict`` of one observation, deterministic, which the
 training loop calls once per environment step and the evaluation once per MPC step.
 
-Output: a table on stdout and ``reports/bench/sac.json``::
+Output: a table on stdout and ``reports/bench/<machine kind>/sac.json`` (:mod:`ahmpc.tools.machine_kind`)::
 
     {"machine": {..., "loadavg_before", "loadavg_after", "uptime"}, "versions": {...},
      "settings": {...}, "rows": [{"system", "candidate", "what", "n", "median_ms",
@@ -49,6 +49,7 @@ import numpy as np
 from ahmpc.agents.sac import horizon_observation_shape, make_sac, pin_jax_threads, sac_seed
 from ahmpc.config import SYSTEMS, Config, load_config
 from ahmpc.tools.bench import machine_info
+from ahmpc.tools.machine_kind import default_path
 
 CANDIDATES = ("sb3", "sb3_fused_adam", "sb3_foreach_adam", "sb3_compile", "sbx")
 DEFAULT_FILL = 10_000
@@ -220,7 +221,7 @@ def table(result: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m ahmpc.tools.bench_sac", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("reports/bench/sac.json"), help="JSON output file")
+    ap.add_argument("--out", type=Path, default=None, help="JSON output file (default: reports/bench/<machine kind>/sac.json)")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file (its sac section)")
     ap.add_argument("--systems", nargs="+", choices=SYSTEMS, default=list(SYSTEMS), help="systems (observation sizes)")
     ap.add_argument("--candidates", nargs="+", choices=CANDIDATES, default=list(CANDIDATES), help="what to time")
@@ -237,6 +238,7 @@ def main(argv: list[str] | None = None) -> None:
     result = run(cfg, tuple(args.systems), tuple(args.candidates), args.fill, args.rounds, args.steps_per_round)
     print(table(result))
     print(result["machine"]["uptime_after"])
+    args.out = args.out or default_path("sac")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")
