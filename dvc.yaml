@@ -585,6 +585,8 @@ stages:
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
       - src/ahmpc/runtime/floor.py
+      - src/ahmpc/runtime/pool.py
+      - src/ahmpc/runtime/signals.py
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/stages/__init__.py
       - src/ahmpc/stages/notebooks.py

@@ -5,8 +5,10 @@
 Every ``<notebooks>/*.py`` (jupytext percent script) is converted to a notebook, executed with
 papermill on the ``python3`` kernel (this venv's interpreter) with the parameter
 ``ROOT=<absolute root>`` and the root as working directory, and exported with nbconvert to
-``<root>/<out>/<name>.html`` (figures embedded as PNG). The executed ``.ipynb`` lives in a
-temporary directory only. The notebooks read pipeline outputs and write nothing.
+``<root>/<out>/<name>.html`` (figures embedded as PNG). The notebooks run side by side, one
+worker process each, as many at once as the machine has cores (:func:`ahmpc.runtime.pool.run_pool`).
+The executed ``.ipynb`` lives in a temporary directory only. The notebooks read pipeline outputs
+and write nothing.
 
 A failing notebook fails the stage (after the others have run) with the failing cell's error;
 its HTML is not written.
@@ -104,6 +106,16 @@ def execute_notebook(script: Path, root: Path, html_path: Path, workdir: Path) -
     return time.perf_counter() - t0
 
 
+def notebook_job(script: Path, root: Path, html: Path, workdir: Path) -> tuple[float | None, str | None]:
+    """A pool job: :func:`execute_notebook`, then ``(seconds, None)``, or ``(None, the failing
+    cell's error)`` with no HTML left behind, so that the other notebooks still run."""
+    try:
+        return execute_notebook(script, root, html, workdir), None
+    except Exception as exc:  # noqa: BLE001 - reported by run_notebooks, the stage fails
+        html.unlink(missing_ok=True)
+        return None, _cell_error(exc)
+
+
 def run_notebooks(root: Path | str, out_dir: Path | str, notebooks_dir: Path | str | None = None,
                   names: list[str] | None = None) -> list[Path]:
     """Execute every notebook script of ``notebooks_dir`` against ``root``; return the HTML paths.
@@ -122,22 +134,31 @@ def run_notebooks(root: Path | str, out_dir: Path | str, notebooks_dir: Path | s
         raise FileNotFoundError(f"no notebook scripts (*.py) in {nb_dir}")
     argv = ensure_kernel()
     print(f"[notebooks] {len(scripts)} notebook(s) from {nb_dir}, ROOT={root}, kernel {KERNEL}: {argv[0]}", flush=True)
+    from ahmpc.runtime.pool import run_pool
+
     written, failures = [], []
-    with tempfile.TemporaryDirectory(prefix="ahmpc-notebooks-") as tmp:
-        for i, script in enumerate(scripts, 1):
-            html = out_dir / f"{script.stem}.html"
-            print(f"[notebooks] {i}/{len(scripts)} {script.name} ...", flush=True)
-            try:
-                dt = execute_notebook(script, root, html, Path(tmp))
-            except Exception as exc:  # noqa: BLE001 - reported below, the stage fails
-                html.unlink(missing_ok=True)
-                msg = _cell_error(exc)
-                failures.append(f"{script.name}: {msg}")
-                print(f"[notebooks] {i}/{len(scripts)} {script.name} FAILED:\n{msg}", flush=True)
-                continue
-            written.append(html)
-            print(f"[notebooks] {i}/{len(scripts)} {script.name} -> {html} ({dt:.1f} s, "
+    htmls = [out_dir / f"{script.stem}.html" for script in scripts]
+    done = 0
+
+    def report(i: int, result: tuple[float | None, str | None]) -> None:
+        nonlocal done
+        done += 1
+        (dt, msg), script, html = result, scripts[i], htmls[i]
+        if msg is not None:
+            print(f"[notebooks] {done}/{len(scripts)} {script.name} FAILED:\n{msg}", flush=True)
+        else:
+            print(f"[notebooks] {done}/{len(scripts)} {script.name} -> {html} ({dt:.1f} s, "
                   f"{html.stat().st_size / 1e3:.0f} kB)", flush=True)
+
+    print(f"[notebooks] running {', '.join(s.name for s in scripts)}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="ahmpc-notebooks-") as tmp:
+        jobs = [(script, root, html, Path(tmp)) for script, html in zip(scripts, htmls)]
+        results = run_pool(notebook_job, jobs, min(len(jobs), os.cpu_count() or 1), "notebooks", on_done=report)
+    for script, html, (_, msg) in zip(scripts, htmls, results):
+        if msg is None:
+            written.append(html)
+        else:
+            failures.append(f"{script.name}: {msg}")
     if failures:
         raise RuntimeError("notebook(s) failed:\n" + "\n\n".join(failures))
     return written
