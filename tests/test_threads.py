@@ -51,6 +51,11 @@ def test_import_ahmpc_holds_the_libraries_at_avx2_kernels_on_any_cpu():
     env["PYTHONPATH"] = str(SRC)
     out = subprocess.run([sys.executable, "-c", _SIMD_PROBE], env=env, capture_output=True, text=True, check=True).stdout
     assert out.split(maxsplit=1)[0] == "Haswell" and out.split(maxsplit=1)[1].strip() == "[] AVX2", out
+    # on a CPU without AVX-512 numpy has no such loops to turn off: that numpy was told to is
+    # what shows the pin there
+    code = "import ahmpc, numpy, os; print(os.environ.get('NPY_DISABLE_CPU_FEATURES'))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.strip() == ahmpc.SIMD_VARS["NPY_DISABLE_CPU_FEATURES"], out
     env["OPENBLAS_CORETYPE"] = "Sandybridge"  # AVX kernels: any AVX2 CPU runs them
     out = subprocess.run([sys.executable, "-c", _SIMD_PROBE], env=env, capture_output=True, text=True, check=True).stdout
     assert out.split(maxsplit=1)[0] == "Sandybridge", out
