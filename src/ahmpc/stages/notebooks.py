@@ -150,7 +150,6 @@ def run_notebooks(root: Path | str, out_dir: Path | str, notebooks_dir: Path | s
             print(f"[notebooks] {done}/{len(scripts)} {script.name} -> {html} ({dt:.1f} s, "
                   f"{html.stat().st_size / 1e3:.0f} kB)", flush=True)
 
-    print(f"[notebooks] running {', '.join(s.name for s in scripts)}", flush=True)
     with tempfile.TemporaryDirectory(prefix="ahmpc-notebooks-") as tmp:
         jobs = [(script, root, html, Path(tmp)) for script, html in zip(scripts, htmls)]
         results = run_pool(notebook_job, jobs, min(len(jobs), os.cpu_count() or 1), "notebooks", on_done=report)
