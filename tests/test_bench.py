@@ -119,9 +119,10 @@ def test_refit_definition_is_what_the_learner_computes_after_a_changed_fit():
     assert not np.array_equal(other.theta, again.theta)
 
 
-def test_each_machine_kind_has_its_own_benchmark_folder():
+def test_each_machine_kind_has_its_own_benchmark_folder(cfg):
     """Benchmarks of different CPU kinds never share a file: the folder names the model and the
     widest SIMD level that moves results; the default file names say which solver options ran."""
+    from ahmpc.config import with_solver_options
     from ahmpc.tools.bench import variant_name
     from ahmpc.tools.machine_kind import kind
 
@@ -130,6 +131,11 @@ def test_each_machine_kind_has_its_own_benchmark_folder():
     assert kind("Intel(R) Xeon(R) Processor", ["avx2", "avx512f", "fma"]) == "intel_xeon_avx512"
     assert kind("Intel(R) Core(TM) i7-8650U CPU @ 1.90GHz", ["avx2", "fma"]) == "intel_core_i7_8650u_1_90ghz_avx2"
     assert kind(None, []) == "unknown_nosimd"
-    assert [variant_name(s, j) for s, j in ((None, None), ("fatrop", True), ("ipopt", True), (None, False),
-                                             ("ipopt", False))] == ["mpc", "mpc", "mpc_ipopt", "mpc_vm", "mpc_ipopt_vm"]
+    compiled = with_solver_options(cfg, SYSTEMS, solver="fatrop", jit=True)
+    names = [variant_name(with_solver_options(compiled, SYSTEMS, **o), SYSTEMS)
+             for o in ({}, {"solver": "ipopt"}, {"jit": False}, {"solver": "ipopt", "jit": False})]
+    assert names == ["mpc", "mpc_ipopt", "mpc_vm", "mpc_ipopt_vm"]
+    # named by what the benchmarked systems run, whichever flags set it
+    one_vm = with_solver_options(compiled, ["cart_pendulum"], jit=False)
+    assert variant_name(one_vm, ["collision_avoidance"]) == "mpc" and variant_name(one_vm, SYSTEMS) == "mpc_vm"
 

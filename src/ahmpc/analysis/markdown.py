@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
+from fnmatch import fnmatch
 from pathlib import Path
 from typing import Any
 
@@ -530,10 +531,11 @@ def timings_table(rows: list[dict[str, Any]]) -> str:
 
 def floor_benchmarks(timings: list[dict[str, Any]]) -> list[str]:
     """The MPC benchmark files (relative to ``reports/bench``) the stages' floors were computed
-    from (``floor_basis.benchmarks`` of their timing files), most used first."""
+    from (``floor_basis.benchmarks`` of their timing files), most used first; an MPC benchmark is
+    a ``mpc*.json`` file, as :mod:`ahmpc.runtime.floor` looks for them."""
     used = Counter(name for r in timings
-                   for kind, name in ((r["data"].get("floor_basis") or {}).get("benchmarks") or {}).items()
-                   if kind.count("/") == 2)  # <system>/<solver>/<jit|vm>; SAC keys have one slash
+                   for name in ((r["data"].get("floor_basis") or {}).get("benchmarks") or {}).values()
+                   if fnmatch(Path(name).name, "mpc*.json"))
     return [name for name, _ in used.most_common()]
 
 

@@ -39,7 +39,7 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -226,11 +226,14 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join([HEADER, *(_format_row(r) for r in result["rows"])])
 
 
-def variant_name(solver: str | None, jit: bool | None) -> str:
-    """The benchmark file's name for the solver options given on the command line: ``mpc``
-    for params.yaml's, ``mpc_ipopt`` for IPOPT as every system's solver, ``mpc_vm`` for CasADi's
-    VM (``--jit``, params.yaml's default, adds nothing)."""
-    return "_".join(["mpc"] + ([solver] if solver and solver != "fatrop" else []) + (["vm"] if jit is False else []))
+def variant_name(cfg: Config, systems: Iterable[str]) -> str:
+    """The benchmark file's name for the solver options ``cfg`` gives ``systems`` (what the file's
+    ``settings.solvers`` records): ``mpc`` for fatrop on compiled NLP functions, else the other
+    primary solvers and ``vm`` where CasADi's VM evaluates the NLP (``mpc_ipopt``, ``mpc_vm``,
+    ``mpc_ipopt_vm``)."""
+    options = [getattr(cfg.mpc, s) for s in systems]
+    solvers = sorted({o.solver for o in options} - {"fatrop"})
+    return "_".join(["mpc", *solvers, *(["vm"] if not all(o.jit for o in options) else [])])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -260,7 +263,7 @@ def main(argv: list[str] | None = None) -> None:
     if override:  # a variant: both systems changed
         cfg = with_solver_options(cfg, SYSTEMS, **override)
     if args.out is None:
-        args.out = default_path(variant_name(args.solver, args.jit))
+        args.out = default_path(variant_name(cfg, args.systems))
     t0 = time.perf_counter()
     result = run(cfg, episodes=args.episodes, seed=args.seed, systems=tuple(args.systems), horizons=args.horizons,
                  log=lambda s: print(s, flush=True))
