@@ -576,6 +576,10 @@ stages:
     cmd: python -m ahmpc.stages.notebooks
     deps:
       - src/ahmpc/__init__.py
+      - src/ahmpc/analysis/__init__.py
+      - src/ahmpc/analysis/intervals.py
+      - src/ahmpc/analysis/notebook.py
+      - src/ahmpc/analysis/rliable_import.py
       - src/ahmpc/config.py
       - src/ahmpc/errors.py
       - src/ahmpc/registration.py
@@ -592,6 +596,7 @@ stages:
       - src/ahmpc/stages/notebooks.py
       - src/ahmpc/supervise.py
       - src/ahmpc/tally.py
+      - src/ahmpc/value_function.py
       - notebooks/vf_ablation.py
       - notebooks/learned_horizon.py
       - reports/eval/cart_pendulum_fixed_episodes.csv
@@ -644,6 +649,8 @@ stages:
       - src/ahmpc/runtime/cli.py
       - src/ahmpc/runtime/files.py
       - src/ahmpc/runtime/floor.py
+      - src/ahmpc/runtime/pool.py
+      - src/ahmpc/runtime/signals.py
       - src/ahmpc/runtime/timing.py
       - src/ahmpc/seeding.py
       - src/ahmpc/stages/__init__.py
@@ -743,6 +750,8 @@ stages:
       - reports/eval/collision_avoidance_rl_steps.parquet
       - reports/ablations/cart_pendulum_learner_episodes.csv
       - reports/ablations/collision_avoidance_learner_episodes.csv
+      - reports/ablations/cart_pendulum_learner_recipe.json
+      - reports/ablations/collision_avoidance_learner_recipe.json
     params:
       - statistics
       - horizon_policy.cart_pendulum.lambda_N

@@ -50,8 +50,7 @@ import pandas as pd
 import seaborn as sns
 from IPython.display import Markdown, display
 
-from ahmpc.analysis import intervals
-from ahmpc.analysis.notebook import inputs_report, project_root, skip_remaining_cells
+from ahmpc.analysis.notebook import inputs_report, paired_comparisons, project_root, skip_remaining_cells
 from ahmpc.config import SYSTEMS, load_config
 from ahmpc.rollout import records
 from ahmpc.value_function import QuadraticValueFunction
@@ -157,28 +156,38 @@ print(f"{len(paired)} paired episodes")
 paired[KEYS + ["total_novf", "total_vf", "diff", "violation_novf", "violation_vf"]].head(8)
 
 # %%
-def bootstrap(g: pd.DataFrame) -> dict:
-    """Mean paired difference (without minus with the value function) and its percent of the no-vf
-    cost, with paired stratified-bootstrap CIs (rliable, via intervals.paired_comparison): runs are
-    a fixed horizon's replicates or RL's seeds, resampled within the resampled episodes."""
+def run_matrices(g: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """A policy's run x episode totals with and without the value function: runs are a fixed
+    horizon's collection replicates (each paired with the one run without value function) or RL's seeds."""
     run = "replicate" if (g.kind == "fixed").all() else "seed"
     vf = g.pivot_table(index=run, columns="episode", values="total_vf").to_numpy(float)
     novf = g.drop_duplicates([run if run == "seed" else "seed", "episode"]).pivot_table(
         index=run if run == "seed" else "seed", columns="episode", values="total_novf").to_numpy(float)
+    return vf, novf
+
+
+def summary(vf: np.ndarray, novf: np.ndarray, c) -> dict:
+    """Mean paired difference (without minus with the value function) and its percent of the no-vf
+    cost, with the paired stratified-bootstrap CIs of ``c`` (rliable, `intervals.paired_comparison`:
+    runs resampled within the resampled episodes); ``c`` is None with fewer than 2 episodes."""
     out = {"n": vf.shape[1], "runs": vf.shape[0], "mean_novf": novf.mean(), "mean_vf": vf.mean()}
-    if vf.shape[1] < 2:
+    if c is None:
         return {**out, "mean_diff": novf.mean() - vf.mean(), "lo": np.nan, "hi": np.nan, "pct": np.nan,
                 "pct_lo": np.nan, "pct_hi": np.nan, "share_better": np.nan}
-    c = intervals.paired_comparison(vf, novf, STATS.seed, STATS.reps, STATS.confidence)
     return {**out, "mean_diff": c.gain, "lo": c.gain_ci[0], "hi": c.gain_ci[1], "pct": 100 * c.relative_gain,
             "pct_lo": 100 * c.relative_gain_ci[0], "pct_hi": 100 * c.relative_gain_ci[1],
             "share_better": float(np.mean(c.episode_gain > 0)), "p_improvement": c.probability_of_improvement}
 
 
+groups = list(pd.concat([paired, rl_all], ignore_index=True).groupby(["system", "label"], sort=False))
+mats = [run_matrices(g) for _, g in groups]
+# every comparison seeds its own bootstrap: side by side they give what one after the other would
+boot = paired_comparisons([m for m in mats if m[0].shape[1] >= 2], STATS)
 rows = []
-for (system, lab), g in pd.concat([paired, rl_all], ignore_index=True).groupby(["system", "label"], sort=False):
-    r = bootstrap(g)
-    rows.append({"system": system, "label": lab, "kind": g.kind.iloc[0], "N_fixed": int(g.N_fixed.iloc[0]), **r})
+for ((system, lab), g), (vf, novf) in zip(groups, mats):
+    c = boot.pop(0) if vf.shape[1] >= 2 else None
+    rows.append({"system": system, "label": lab, "kind": g.kind.iloc[0], "N_fixed": int(g.N_fixed.iloc[0]),
+                 **summary(vf, novf, c)})
 ablation = pd.DataFrame(rows)
 if not ablation.empty:
     ablation["label"] = pd.Categorical(ablation.label, order(ablation.label))

@@ -1,4 +1,5 @@
-"""``dvc.yaml`` lists every source file a stage runs: the import closure of its module inside ``ahmpc``.
+"""``dvc.yaml`` lists every source file a stage runs: the import closure of its module inside
+``ahmpc``, and of every Python file outside ``src/`` it lists (the notebooks it executes).
 
 The closure is computed from the code (every ``import`` statement, also those inside
 functions, and the ``__init__`` of every package on the way), so a module added or
@@ -74,6 +75,19 @@ def import_closure(module: str) -> set[Path]:
     return files
 
 
+def stage_closure(module: str, deps: list[str]) -> set[Path]:
+    """The source files a stage runs: the import closure of its module and of the ahmpc modules
+    every Python file among its deps outside ``src/`` imports (``notebooks/*.py``, executed in
+    their own kernels by the stage ``notebooks``)."""
+    files = import_closure(module)
+    for dep in deps:
+        path = ROOT / dep
+        if dep.endswith(".py") and not dep.startswith("src/") and path.is_file():
+            for name in sorted(imported_modules(path, "__main__")):
+                files |= import_closure(name)
+    return files
+
+
 def stage_modules() -> dict[str, tuple[str, list[str]]]:
     """Stage name -> (module its ``cmd`` runs, its deps) for every stage of ``dvc.yaml``."""
     stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
@@ -104,6 +118,15 @@ def test_closure_follows_imports_inside_functions_and_packages():
     assert "ahmpc/registration.py" in {str(f.relative_to(SRC)) for f in import_closure("ahmpc.errors")}
 
 
+def test_a_notebook_brings_its_imports():
+    # known answer: the value-function notebook reads the value functions and runs the
+    # paired comparisons of ahmpc.analysis; the stage module itself imports neither
+    module, deps = stage_modules()["notebooks"]
+    closure = {str(f.relative_to(SRC)) for f in stage_closure(module, deps)}
+    assert {"ahmpc/value_function.py", "ahmpc/analysis/intervals.py", "ahmpc/analysis/notebook.py"} <= closure
+    assert "ahmpc/value_function.py" not in {str(f.relative_to(SRC)) for f in import_closure(module)}
+
+
 def test_uncovered_finds_a_missing_file():
     files = {ROOT / "src/ahmpc/config.py", ROOT / "src/ahmpc/mpc/ocp.py"}
     assert uncovered(files, ["src/ahmpc/mpc"]) == ["src/ahmpc/config.py"]
@@ -115,7 +138,7 @@ def test_uncovered_finds_a_missing_file():
 def test_dvc_yaml_lists_the_import_closure_of_every_stage(stage):
     module, deps = stage_modules()[stage]
     assert module_file(module) is not None, f"dvc.yaml: stage {stage!r} runs {module}, which is not under src/"
-    missing = uncovered(import_closure(module), deps)
+    missing = uncovered(stage_closure(module, deps), deps)
     assert not missing, f"dvc.yaml: stage {stage!r} misses deps {missing}"
 
 
@@ -149,7 +172,7 @@ def test_a_stage_depends_on_no_source_it_does_not_import(stage):
     """No dep file outside the stage's import closure: a change of the learner's code (SAC,
     ``ahmpc.train``) must not invalidate the collection and the fixed-horizon evaluations."""
     module, deps = stage_modules()[stage]
-    closure = {str(f.relative_to(ROOT)) for f in import_closure(module)}
+    closure = {str(f.relative_to(ROOT)) for f in stage_closure(module, deps)}
     extra = [d for d in deps if d.startswith("src/") and not any(_covers([d], f) for f in closure)]
     assert not extra, f"dvc.yaml: stage {stage!r} depends on {extra}, which it does not import"
 

@@ -2,7 +2,8 @@
 
 Every ``fig_*`` function takes loaded data and returns a :class:`matplotlib.figure.Figure`;
 :func:`make_figures` loads the records of a project root and writes
-``reports/figures/<name>.png`` and ``.pdf``:
+``reports/figures/<name>.png`` and ``.pdf``; :func:`draw` is one job of the stage ``figures``
+(one figure, or one system's performance profile), which runs them side by side:
 
 * ``test_costs`` (paper Fig. 3), ``vf_improvement`` (Fig. 2), ``training_curves`` (Fig. 4),
   ``ca_episode`` (Fig. 1);
@@ -42,6 +43,7 @@ CLIP_FACTOR = 4.0  # test_costs: y axis cut at this multiple of the cheapest pol
 MIN_FIT_SOLVES = 5  # solve_time: horizons with fewer solves are shown but not fitted
 VF_CLIP = 100.0  # vf_improvement: y axis cut at -100 % (the value function doubled the cost)
 FIGURE_NAMES = tuple(FIGURES)
+PROFILE = "performance_profile"  # the stage's jobs performance_profile_<system> (evaluation set)
 FORMATS = ("png", "pdf")
 DPI = 150  # of the PNGs
 TITLES = SYSTEM_TITLES
@@ -511,6 +513,7 @@ def performance_profiles(cfg: Config, root: Path, systems=SYSTEMS) -> list[Path]
     from ahmpc.analysis.metrics import profile_scores, protocol_inputs_missing
 
     st = cfg.statistics
+    style()
     written = []
     for system in systems:
         why = protocol_inputs_missing(root, system, evaluated=(rec.BASELINES,))  # the profile shows no headroom rows
@@ -521,3 +524,21 @@ def performance_profiles(cfg: Config, root: Path, systems=SYSTEMS) -> list[Path]
             profile_scores(root, system), rec.Records(root).performance_profile(system), st.seed, st.reps,
             confidence=st.confidence, title=f"{SYSTEM_TITLES[system]}: evaluation set, with value function"))
     return written
+
+
+def figure_jobs(names=FIGURE_NAMES, profiles: bool = True, systems=SYSTEMS) -> list[str]:
+    """The jobs of the stage ``figures`` for :func:`draw`: every system's performance profile (if
+    ``profiles``; the longest jobs, so first), then the figures of ``names``."""
+    return [f"{PROFILE}_{system}" for system in systems if profiles] + list(names)
+
+
+def draw(cfg: Config, root: Path, job: str, formats=FORMATS, dpi: int = DPI) -> list[Path]:
+    """One job of the stage ``figures``: the figure ``job`` of :data:`FIGURE_NAMES` (in ``formats``),
+    or ``performance_profile_<system>`` (:func:`performance_profiles`, PNG); returns the written paths.
+    Each figure is drawn from the records alone, so the jobs may run in any order or side by side."""
+    if job in FIGURE_NAMES:
+        return make_figures(cfg, root, [job], formats, dpi)
+    system = job.removeprefix(f"{PROFILE}_")
+    if system == job or system not in SYSTEMS:
+        raise ValueError(f"unknown figure {job!r}; expected one of {list(figure_jobs())}")
+    return performance_profiles(cfg, root, (system,))

@@ -19,9 +19,10 @@ import numpy as np
 import pandas as pd
 
 from ahmpc.config import SYSTEMS, StatisticsConfig
+from ahmpc.errors import UserError
 from ahmpc.rollout.records import (BASELINES, BEST_VF_PAIR, HEADROOM, ITERATIVE_DEEPENING, KINDS, ORACLE, RL, RL_STEP0,
                                    ROLLOUT, RUN, SUPERVISED, WRITER, Records, horizon_of, load_curve, load_episodes,
-                                   policy_order)
+                                   policy_order, require)
 from ahmpc.analysis.statistics import (CONVERGENCE_TOL, convergence_step, curve_jumps, improvement_pct, per_replicate,
                                          policy_stats, ranked_fixed, short_long_split, vf_improvement, vf_lowers_fixed)
 
@@ -436,11 +437,11 @@ def learner_diagnostics(root: Path, system: str, N_star: int) -> dict[str, Any] 
 
 def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any] | None:
     """The learner's options (stage ``learner_ablations``) of ``system`` by the selection rule:
-    every variant's mean with its interval (runs: seeds), its paired gain over the default
-    (:func:`ahmpc.analysis.intervals.ablation_comparisons`) and the recipe
-    (:func:`ahmpc.analysis.statistics.chosen_recipe`); ``None`` without the stage's records."""
+    every variant's mean with its interval (runs: seeds), its paired gain over the default and the
+    recipe, as the stage decided them (:func:`screen_comparisons`: read from its recipe file, not
+    bootstrapped again); ``None`` without the stage's records."""
     from ahmpc.analysis import intervals as st
-    from ahmpc.analysis.statistics import learner_recipe
+    from ahmpc.analysis.statistics import ablation_defaults
     from ahmpc.config import LEARNER_ABLATIONS, ablations_of
     from ahmpc.rollout.records import load_learner_ablations
 
@@ -448,7 +449,8 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
         return None
     eps = load_learner_ablations(root, system)
     labels = [a.label for a in ablations_of(LEARNER_ABLATIONS)]
-    defaults, cmp, recipe = learner_recipe(eps, cfg)
+    defaults = {k: v for k, v in ablation_defaults(cfg).items() if k in labels}
+    cmp, recipe = screen_comparisons(root, system, cfg)
     s = cfg.statistics
     boot = {"seed": s.seed, "reps": s.reps, "confidence": s.confidence}
     scores = st.score_matrices(eps.assign(variant=eps.variant.astype(str)), run="replicate", by=("ablation", "variant"))
@@ -461,4 +463,33 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
     means = means.sort_values("_o", kind="stable").drop(columns="_o")
     return {"episode_set": cfg.ablations.episode_set, "seeds": sorted(int(r) for r in eps.replicate.unique()),
             "defaults": defaults, "means": means.drop(columns="policy").to_dict("records"),
-            "comparisons": cmp.to_dict("records"), "recipe": recipe}
+            "comparisons": cmp, "recipe": recipe}
+
+
+def screen_comparisons(root: Path, system: str, cfg: Any) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """The paired comparisons of the learner's screen and the recipe the selection rule chose, from
+    ``reports/ablations/<system>_learner_recipe.json`` (the stage ``learner_ablations`` wrote it from
+    :func:`ahmpc.analysis.statistics.learner_recipe` on the same records, so bootstrapping them
+    again would give the same numbers): one row per non-default variant (``ablation``,
+    ``variant``, ``default``, ``pairs``, ``gain``, ``gain_lo``, ``gain_hi``, ``verdict``) and, per
+    option, the chosen variant, every variant spelt as the records spell it (the file holds the
+    params values: ``[]`` for the records' ``()``)."""
+    from ahmpc.analysis.intervals import _verdict
+    from ahmpc.config import LEARNER_ABLATIONS, ablations_of, to_dict, value_at
+
+    spelt = {a.label: {json.dumps(to_dict(v)): str(v) for v in (*getattr(cfg.ablations, a.option), value_at(cfg, a.path))}
+             for a in ablations_of(LEARNER_ABLATIONS)}
+    path = require(Records(root).learner_recipe(system), "learner_ablations")
+    try:
+        options = json.loads(path.read_text())["options"]
+
+        def name(o: dict, value: Any) -> str:
+            return spelt[o["ablation"]][json.dumps(value)]
+
+        rows = [{"ablation": o["ablation"], "variant": name(o, v["variant"]), "default": name(o, o["default"]),
+                 "pairs": int(v["pairs"]), "gain": float(v["gain"]), "gain_lo": float(v["ci"][0]),
+                 "gain_hi": float(v["ci"][1]), "verdict": _verdict(tuple(v["ci"]))}
+                for o in options for v in o["variants"]]
+        return rows, {o["ablation"]: name(o, o["chosen"]) for o in options}
+    except (ValueError, KeyError, TypeError, IndexError) as exc:  # JSONDecodeError is a ValueError
+        raise UserError(f"{path}: not a learner recipe of these params ({type(exc).__name__}: {exc})") from None

@@ -11,7 +11,8 @@ Computed from the saved records only (written by earlier pipeline stages):
   training; ``reports/rl/<system>_training.json``: the checkpoint each seed kept;
 * ``reports/eval/<system>_rl_steps.parquet``: the horizons RL chose on the evaluation set;
 * ``reports/ablations/collision_avoidance_episodes.csv`` (stage ``ablations``) and
-  ``reports/ablations/<system>_learner_episodes.csv`` (stage ``learner_ablations``, if present);
+  ``reports/ablations/<system>_learner_{episodes.csv,recipe.json}`` (stage ``learner_ablations``,
+  if present: the screen's episodes, and its paired comparisons and recipe as the stage chose them);
 * ``reports/timings/*.json`` (every stage's wall time and floor) and the MPC benchmarks the floors
   used (``reports/bench/<machine kind>/mpc*.json``).
 
