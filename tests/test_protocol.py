@@ -297,13 +297,13 @@ def test_learner_options_section_names_the_recipe_and_an_unscreened_combination(
 
 
 def test_a_system_of_the_report_computed_in_a_worker_is_the_same(project, tmp_path):
-    """The stage ``report`` computes each system in a worker process of the pool: its metrics,
+    """The stage ``report`` computes each part in a worker process of the pool: a system's metrics,
     protocol (bootstrap intervals) included, are byte for byte the ones computed in this process."""
     import shutil
 
     import yaml
 
-    from ahmpc.analysis.report import system_report
+    from ahmpc.analysis.report import report_part
     from ahmpc.config import load_config
     from ahmpc.runtime.pool import run_pool
 
@@ -323,8 +323,8 @@ def test_a_system_of_the_report_computed_in_a_worker_is_the_same(project, tmp_pa
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(raw))
     cfg = load_config(params)
-    here = system_report(root, "cart_pendulum", cfg)
-    (there,) = run_pool(system_report, [(root, "cart_pendulum", cfg)], 1, "report")
+    here = report_part(root, cfg, "protocol", "cart_pendulum")
+    (there,) = run_pool(report_part, [(root, cfg, "protocol", "cart_pendulum")], 1, "report")
     assert "protocol_not_computed" not in here[0] and here[2] is not None and "rl" in here[0]
     dump = lambda m: json.dumps(metrics.clean(m), indent=1, allow_nan=False)  # noqa: E731 - as report writes it
     assert dump(there[0]) == dump(here[0])
@@ -334,12 +334,12 @@ def test_a_system_of_the_report_computed_in_a_worker_is_the_same(project, tmp_pa
 def test_a_jobs_missing_input_leaves_the_pool_as_the_users_error(tmp_path):
     """A pool job's :class:`~ahmpc.errors.UserError` is raised as it is (the user's one line,
     exit status 2), not wrapped as a failed job."""
-    from ahmpc.analysis.report import system_report
+    from ahmpc.analysis.report import report_part
     from ahmpc.config import load_config
     from ahmpc.errors import MissingInput
     from ahmpc.runtime.pool import run_pool
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "params.yaml")
     with pytest.raises(MissingInput, match=r"cart_pendulum_fixed_episodes\.csv not found") as exc:
-        run_pool(system_report, [(tmp_path, "cart_pendulum", cfg)], 1, "report")
+        run_pool(report_part, [(tmp_path, cfg, "protocol", "cart_pendulum")], 1, "report")
     assert "job 1 of 1" not in str(exc.value)

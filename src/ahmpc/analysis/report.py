@@ -29,40 +29,60 @@ from typing import Any
 
 import pandas as pd
 
-from ahmpc.analysis.markdown import render_results
+from ahmpc.analysis.markdown import design_choice_comparisons, render_results
 from ahmpc.analysis.metrics import clean, compute, learner_ablation_results
 from ahmpc.config import SYSTEMS, Config
-from ahmpc.rollout.records import Records
+from ahmpc.rollout.records import Records, load_ablations
 
 SystemReport = tuple[dict[str, Any], pd.DataFrame, Any]  # metrics, test-set statistics, Protocol or None
+Job = tuple[str, str | None]  # (part, system): a part of the report, one system's or (None) the study's
+DESIGN = "design_choices"  # the part without a system: the unicycle MPC's design choices (stage ablations)
 
 
-def system_report(root: Path, system: str, cfg: Config) -> SystemReport:
-    """One system's metrics (the learner's options included), its test-set statistics and its
-    :class:`~ahmpc.analysis.metrics.Protocol` (``None`` if its inputs are missing). The systems
-    share no draw (every interval seeds its own bootstrap, ``statistics.seed``), so they may be
-    computed in any order or in parallel (the stage ``report`` does)."""
-    metrics, stats, protocols = compute(root, systems=(system,), statistics=cfg.statistics)
-    learner = learner_ablation_results(root, system, cfg)
-    if learner is not None:
-        metrics[system]["learner_ablations"] = learner
-    return metrics[system], stats[system], protocols.get(system)
+def report_jobs(systems=SYSTEMS) -> list[Job]:
+    """The parts of the report, longest first: every system's metrics and protocol, the design
+    choices, every system's learner screen. They share no draw (every interval seeds its own
+    bootstrap, ``statistics.seed``), so they may be computed in any order or in parallel (the stage
+    ``report`` does, :func:`report_part` each)."""
+    return [("protocol", s) for s in systems] + [(DESIGN, None)] + [("learner", s) for s in systems]
 
 
-def write_outputs(cfg: Config, root: Path, parts: dict[str, SystemReport]) -> tuple[Path, Path]:
-    """Write ``reports/metrics.json`` and ``reports/results.md`` from every system's
-    :func:`system_report`; returns both paths."""
+def report_part(root: Path, cfg: Config, part: str, system: str | None) -> Any:
+    """One job of :func:`report_jobs`: ``protocol``: the system's metrics, its test-set statistics
+    and its :class:`~ahmpc.analysis.metrics.Protocol` (``None`` if its inputs are missing);
+    ``learner``: the system's learner options (:func:`~ahmpc.analysis.metrics.learner_ablation_results`,
+    ``None`` without the screen's records); :data:`DESIGN`: the paired comparisons of the stage
+    ``ablations`` (:func:`~ahmpc.analysis.markdown.design_choice_comparisons`)."""
+    if part == "protocol":
+        metrics, stats, protocols = compute(root, systems=(system,), statistics=cfg.statistics)
+        return metrics[system], stats[system], protocols.get(system)
+    if part == "learner":
+        return learner_ablation_results(root, system, cfg)
+    if part == DESIGN:
+        return design_choice_comparisons(cfg, load_ablations(root))
+    raise ValueError(f"unknown part of the report {part!r}")
+
+
+def write_outputs(cfg: Config, root: Path, parts: dict[Job, Any]) -> tuple[Path, Path]:
+    """Write ``reports/metrics.json`` and ``reports/results.md`` from the result of every job of
+    :func:`report_jobs` (job -> :func:`report_part`); returns both paths."""
     rec = Records(root)
-    metrics = {system: part[0] for system, part in parts.items()}
-    stats = {system: part[1] for system, part in parts.items()}
-    protocols = {system: part[2] for system, part in parts.items() if part[2] is not None}
+    metrics, stats, protocols = {}, {}, {}
+    for system in SYSTEMS:
+        if ("protocol", system) not in parts:
+            continue
+        metrics[system], stats[system], protocol = parts["protocol", system]
+        if protocol is not None:
+            protocols[system] = protocol
+        if parts.get(("learner", system)) is not None:
+            metrics[system]["learner_ablations"] = parts["learner", system]
     rec.reports.mkdir(parents=True, exist_ok=True)
     rec.metrics.write_text(json.dumps(clean(metrics), indent=1, allow_nan=False) + "\n")
-    rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats, protocols))
+    rec.results_page.write_text(render_results(cfg, rec.root, metrics, stats, protocols, parts[DESIGN, None]))
     return rec.results_page, rec.metrics
 
 
 def write_report(cfg: Config, root: Path) -> tuple[Path, Path]:
-    """Write ``reports/metrics.json`` and ``reports/results.md``, one system after the other."""
+    """Write ``reports/metrics.json`` and ``reports/results.md``, one part after the other."""
     root = Records(root).root
-    return write_outputs(cfg, root, {system: system_report(root, system, cfg) for system in SYSTEMS})
+    return write_outputs(cfg, root, {job: report_part(root, cfg, *job) for job in report_jobs()})

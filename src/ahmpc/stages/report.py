@@ -2,23 +2,22 @@
 
 Reads ``reports/eval/<system>_{fixed,rl}_episodes.csv``, ``reports/rl/<system>_curve.csv``,
 ``reports/timings/*.json`` and the MPC benchmarks the stages' floors used; the page links the
-figures of the ``figures`` stage (``reports/figures/<name>.png``). The two systems are computed
-in parallel, one worker process each (:func:`ahmpc.analysis.report.system_report`); the outputs
-are the same as one after the other. No timing file of its own (it would be one of its own inputs).
+figures of the ``figures`` stage (``reports/figures/<name>.png``). The parts of the report (each
+system's protocol and learner screen, the design choices) are computed in parallel, one worker
+process per core (:func:`ahmpc.analysis.report.report_part`); the outputs are the same as one
+after the other. No timing file of its own (it would be one of its own inputs).
 """
 
 from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 
-from ahmpc.config import SYSTEMS
 from ahmpc.runtime.cli import cli, load, parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    from ahmpc.analysis.report import system_report, write_outputs
+    from ahmpc.analysis.report import report_jobs, report_part, write_outputs
     from ahmpc.rollout.records import Records
     from ahmpc.runtime.pool import run_pool
 
@@ -26,8 +25,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     cfg = load(args)
     root = Records(args.root).root
-    parts = run_pool(system_report, [(root, system, cfg) for system in SYSTEMS], os.cpu_count() or 1, "report")
-    results, metrics = write_outputs(cfg, root, dict(zip(SYSTEMS, parts)))
+    jobs = report_jobs()
+    parts = run_pool(report_part, [(root, cfg, *job) for job in jobs], os.cpu_count() or 1, "report")
+    results, metrics = write_outputs(cfg, root, dict(zip(jobs, parts)))
     print(f"[report] wrote {results} and {metrics}")
     for system, m in json.loads(metrics.read_text()).items():
         print(f"[report] {system}: best fixed N={m['best_fixed_horizon']} ({m['best_fixed_cost']}), "
