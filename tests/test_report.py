@@ -251,6 +251,21 @@ def test_figures_stage_writes_pngs(project: Path):
     assert (project / "reports" / "timings" / "figures.json").is_file()
 
 
+def test_figures_drawn_side_by_side_are_the_files_of_one_process(project: Path, tmp_path: Path):
+    """The stage draws every figure in its own pool job (fresh worker processes); each file is
+    the one a single process drawing them all in a row writes (the style is every job's own)."""
+    from ahmpc.analysis.figures import FIGURE_NAMES, make_figures
+    from ahmpc.stages.figures import main
+
+    alone = tmp_path / "alone"
+    shutil.copytree(project, alone)
+    main(["--params", str(PARAMS), "--root", str(project), "--formats", "png", "--dpi", "50"])
+    in_a_row = make_figures(load_config(PARAMS), alone, formats=("png",), dpi=50)
+    assert sorted(p.stem for p in in_a_row) == sorted(FIGURE_NAMES)
+    for path in in_a_row:
+        assert (project / "reports" / "figures" / path.name).read_bytes() == path.read_bytes(), path.name
+
+
 def test_a_figure_saved_twice_gives_the_same_bytes(tmp_path: Path, monkeypatch):
     import matplotlib
 
