@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -60,15 +59,14 @@ def paired_comparisons(pairs: Sequence[tuple[np.ndarray, np.ndarray]], statistic
     (run x episode matrices) with the bootstrap of ``statistics`` (seed, reps, confidence), in
     ``workers`` processes (default: one per core; :func:`ahmpc.runtime.pool.run_pool`), results
     in order. Every comparison seeds its own bootstrap, so the results are those of one call after
-    the other. Prints one line (the pool's per-job lines would fill the notebook)."""
+    the other. Prints one line, without times (the pool's per-job lines would fill the notebook,
+    and its times would make two runs' outputs differ)."""
     from ahmpc.analysis.intervals import paired_comparison
     from ahmpc.runtime.pool import run_pool
 
     jobs = [(x, ref, statistics.seed, statistics.reps, statistics.confidence) for x, ref in pairs]
-    workers = workers or os.cpu_count() or 1
-    t0 = time.perf_counter()
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     with contextlib.redirect_stdout(io.StringIO()):
         out = run_pool(paired_comparison, jobs, workers, "paired comparisons")
-    print(f"{len(jobs)} paired comparisons, {statistics.reps} resamples each, on {min(workers, len(jobs))} "
-          f"worker(s): {time.perf_counter() - t0:.0f} s")
+    print(f"{len(jobs)} paired comparisons, {statistics.reps} resamples each, on {workers} worker process(es)")
     return out
