@@ -40,7 +40,10 @@ ROOT = None  # project root; None: found from the working directory (the folder 
 
 # %%
 # %matplotlib inline
+import contextlib
+import io
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -50,9 +53,11 @@ import pandas as pd
 import seaborn as sns
 from IPython.display import Markdown, display
 
-from ahmpc.analysis.notebook import inputs_report, paired_comparisons, project_root, skip_remaining_cells
+from ahmpc.analysis import intervals
+from ahmpc.analysis.notebook import inputs_report, project_root, skip_remaining_cells
 from ahmpc.config import SYSTEMS, load_config
 from ahmpc.rollout import records
+from ahmpc.runtime.pool import run_pool
 from ahmpc.value_function import QuadraticValueFunction
 
 root = project_root(ROOT)
@@ -181,8 +186,11 @@ def summary(vf: np.ndarray, novf: np.ndarray, c) -> dict:
 
 groups = list(pd.concat([paired, rl_all], ignore_index=True).groupby(["system", "label"], sort=False))
 mats = [run_matrices(g) for _, g in groups]
-# every comparison seeds its own bootstrap: side by side they give what one after the other would
-boot = paired_comparisons([m for m in mats if m[0].shape[1] >= 2], STATS)
+# in worker processes, one per core (the pool's lines of progress not shown); every comparison
+# seeds its own bootstrap, so side by side they give what one after the other would
+jobs = [(vf, novf, STATS.seed, STATS.reps, STATS.confidence) for vf, novf in mats if vf.shape[1] >= 2]
+with contextlib.redirect_stdout(io.StringIO()):
+    boot = run_pool(intervals.paired_comparison, jobs, os.cpu_count() or 1, "paired comparisons")
 rows = []
 for ((system, lab), g), (vf, novf) in zip(groups, mats):
     c = boot.pop(0) if vf.shape[1] >= 2 else None

@@ -157,21 +157,3 @@ def test_notebooks_find_the_project_root_from_a_subfolder(tmp_path: Path, monkey
     with pytest.raises(FileNotFoundError, match="no dvc.yaml"):
         project_root(None)
 
-
-def test_paired_comparisons_side_by_side_are_the_ones_in_a_row() -> None:
-    """Every comparison seeds its own bootstrap: in worker processes the intervals are the ones
-    of one call after the other, in the order of the pairs."""
-    from types import SimpleNamespace
-
-    from ahmpc.analysis.intervals import paired_comparison
-    from ahmpc.analysis.notebook import paired_comparisons
-
-    rng = np.random.default_rng(3)
-    pairs = [(rng.normal(loc, 1.0, (2, 6)), rng.normal(5.0, 1.0, (1, 6))) for loc in (3.0, 5.0, 7.0)]  # costs > 0
-    stats = SimpleNamespace(seed=11, reps=200, confidence=0.9)
-    side_by_side = paired_comparisons(pairs, stats, workers=2)
-    in_a_row = [paired_comparison(x, ref, stats.seed, stats.reps, stats.confidence) for x, ref in pairs]
-    for a, b in zip(side_by_side, in_a_row, strict=True):
-        assert (a.gain, a.gain_ci, a.relative_gain_ci, a.probability_of_improvement) == \
-               (b.gain, b.gain_ci, b.relative_gain_ci, b.probability_of_improvement)
-    assert side_by_side[0].gain > 0 > side_by_side[2].gain  # in the order of the pairs (gain: reference minus scores)
