@@ -219,6 +219,7 @@ if systems_present:
         ab = ablation[ablation.system == system].set_index("label").reindex(labs)
         x = np.arange(len(labs))
         ax = axes[0, j]
+        np.random.seed(STATS.seed)  # seaborn's jitter draws from numpy's global generator
         sns.stripplot(data=pts, x="label", y="diff", order=labs, hue="kind", ax=ax, alpha=0.55, jitter=0.2,
                       size=4, legend=j == 0)
         ax.errorbar(x, ab.mean_diff, yerr=[ab.mean_diff - ab.lo, ab.hi - ab.mean_diff], fmt="o", color="k",
@@ -329,6 +330,7 @@ if not cart.empty:
     display(viol)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     c = cart.assign(**{"violated without V": cart.violation_novf})
+    np.random.seed(STATS.seed)  # the jitter, as above
     sns.stripplot(data=c, x="label", y="diff", hue="violated without V", order=order(c.label), ax=axes[0],
                   dodge=False, jitter=0.2, alpha=0.7, palette={True: "tab:red", False: "tab:blue"})
     axes[0].axhline(0, color="0.3", lw=1)
