@@ -156,4 +156,3 @@ def test_notebooks_find_the_project_root_from_a_subfolder(tmp_path: Path, monkey
     monkeypatch.chdir(tmp_path.parent)
     with pytest.raises(FileNotFoundError, match="no dvc.yaml"):
         project_root(None)
-

@@ -441,7 +441,6 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
     recipe, as the stage decided them (:func:`screen_comparisons`: read from its recipe file, not
     bootstrapped again); ``None`` without the stage's records."""
     from ahmpc.analysis import intervals as st
-    from ahmpc.analysis.statistics import ablation_defaults
     from ahmpc.config import LEARNER_ABLATIONS, ablations_of
     from ahmpc.rollout.records import load_learner_ablations
 
@@ -449,8 +448,7 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
         return None
     eps = load_learner_ablations(root, system)
     labels = [a.label for a in ablations_of(LEARNER_ABLATIONS)]
-    defaults = {k: v for k, v in ablation_defaults(cfg).items() if k in labels}
-    cmp, recipe = screen_comparisons(root, system, cfg)
+    defaults, cmp, recipe = screen_comparisons(root, system, cfg)
     s = cfg.statistics
     boot = {"seed": s.seed, "reps": s.reps, "confidence": s.confidence}
     scores = st.score_matrices(eps.assign(variant=eps.variant.astype(str)), run="replicate", by=("ablation", "variant"))
@@ -466,8 +464,8 @@ def learner_ablation_results(root: Path, system: str, cfg: Any) -> dict[str, Any
             "comparisons": cmp, "recipe": recipe}
 
 
-def screen_comparisons(root: Path, system: str, cfg: Any) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """The paired comparisons of the learner's screen and the recipe the selection rule chose, from
+def screen_comparisons(root: Path, system: str, cfg: Any) -> tuple[dict[str, str], list[dict[str, Any]], dict[str, str]]:
+    """The defaults, the paired comparisons of the learner's screen and the recipe the selection rule chose, from
     ``reports/ablations/<system>_learner_recipe.json`` (the stage ``learner_ablations`` wrote it from
     :func:`ahmpc.analysis.statistics.learner_recipe` on the same records, so bootstrapping them
     again would give the same numbers): one row per non-default variant (``ablation``,
@@ -490,6 +488,7 @@ def screen_comparisons(root: Path, system: str, cfg: Any) -> tuple[list[dict[str
                  "pairs": int(v["pairs"]), "gain": float(v["gain"]), "gain_lo": float(v["ci"][0]),
                  "gain_hi": float(v["ci"][1]), "verdict": _verdict(tuple(v["ci"]))}
                 for o in options for v in o["variants"]]
-        return rows, {o["ablation"]: name(o, o["chosen"]) for o in options}
+        return ({o["ablation"]: name(o, o["default"]) for o in options}, rows,
+                {o["ablation"]: name(o, o["chosen"]) for o in options})
     except (ValueError, KeyError, TypeError, IndexError) as exc:  # JSONDecodeError is a ValueError
         raise UserError(f"{path}: not a learner recipe of these params ({type(exc).__name__}: {exc})") from None
